@@ -1,0 +1,216 @@
+//! Microphone capture through cpal: any device, rate, channel count and sample format.
+//!
+//! The data callback only converts, downmixes and pushes into the [`super::ring`] SPSC ring (see there for the
+//! overflow policy). The error callback records the error kind in an atomic; the live runner polls it and
+//! reopens the device when it vanished, keeping the pipeline's state.
+
+use super::ring::{capture_ring, CaptureConsumer, CaptureProducer};
+use crate::clock::{Clock, MonotonicClock};
+use crate::error::AudioError;
+use cpal::traits::{DeviceTrait, HostTrait, StreamTrait};
+use cpal::{FromSample, SampleFormat, SizedSample};
+use std::sync::atomic::{AtomicU8, Ordering};
+use std::sync::Arc;
+use std::time::Duration;
+
+/// One input device as listed by `adamesh devices`.
+#[derive(Debug, Clone)]
+pub struct InputDeviceInfo {
+    pub id: String,
+    pub description: String,
+    pub is_default: bool,
+    pub default_config: Option<String>,
+}
+
+/// Lists input devices of the default host.
+pub fn list_input_devices() -> Result<Vec<InputDeviceInfo>, AudioError> {
+    let host = cpal::default_host();
+    let default_id = host
+        .default_input_device()
+        .and_then(|d| d.id().ok())
+        .map(|i| i.to_string());
+    let devices = host.input_devices().map_err(|e| AudioError::Device {
+        name: "(host)".into(),
+        reason: e.to_string(),
+    })?;
+    let mut out = Vec::new();
+    for d in devices {
+        let id = d.id().map(|i| i.to_string()).unwrap_or_default();
+        let description = d.description().map(|x| x.to_string()).unwrap_or_default();
+        let default_config = d.default_input_config().ok().map(|c| {
+            format!(
+                "{} Hz, {} ch, {:?}",
+                c.sample_rate(),
+                c.channels(),
+                c.sample_format()
+            )
+        });
+        out.push(InputDeviceInfo {
+            is_default: default_id.as_deref() == Some(id.as_str()),
+            id,
+            description,
+            default_config,
+        });
+    }
+    Ok(out)
+}
+
+fn find_device(name: Option<&str>) -> Result<cpal::Device, AudioError> {
+    let host = cpal::default_host();
+    let Some(want) = name else {
+        return host
+            .default_input_device()
+            .ok_or(AudioError::NoDefaultDevice);
+    };
+    let devices: Vec<cpal::Device> = host
+        .input_devices()
+        .map_err(|e| AudioError::Device {
+            name: want.into(),
+            reason: e.to_string(),
+        })?
+        .collect();
+    let id_of = |d: &cpal::Device| d.id().map(|i| i.to_string()).unwrap_or_default();
+    let desc_of = |d: &cpal::Device| d.description().map(|x| x.to_string()).unwrap_or_default();
+    let lower = want.to_ascii_lowercase();
+    // Exact id, then exact description, then a substring of either (case-insensitive).
+    let pick = devices
+        .iter()
+        .position(|d| id_of(d) == want)
+        .or_else(|| devices.iter().position(|d| desc_of(d) == want))
+        .or_else(|| {
+            devices.iter().position(|d| {
+                id_of(d).to_ascii_lowercase().contains(&lower)
+                    || desc_of(d).to_ascii_lowercase().contains(&lower)
+            })
+        });
+    match pick {
+        Some(i) => Ok(devices
+            .into_iter()
+            .nth(i)
+            .ok_or(AudioError::NoDefaultDevice)?),
+        None => Err(AudioError::DeviceNotFound {
+            name: want.into(),
+            available: devices.iter().map(id_of).collect::<Vec<_>>().join(", "),
+        }),
+    }
+}
+
+/// Stream health as seen by the error callback.
+pub mod health {
+    pub const OK: u8 = 0;
+    pub const DEVICE_GONE: u8 = 1;
+    pub const OTHER_ERROR: u8 = 2;
+}
+
+/// An open, playing capture stream and the worker's end of its ring.
+pub struct Capture {
+    _stream: cpal::Stream,
+    pub consumer: CaptureConsumer,
+    pub sample_rate: u32,
+    pub channels: u16,
+    pub device_id: String,
+    health: Arc<AtomicU8>,
+}
+
+impl Capture {
+    /// Opens `name` (or the default input), at its default configuration, with a ring of `ring_seconds`.
+    pub fn open(
+        name: Option<&str>,
+        ring_seconds: f32,
+        clock: MonotonicClock,
+    ) -> Result<Capture, AudioError> {
+        let device = find_device(name)?;
+        let device_id = device.id().map(|i| i.to_string()).unwrap_or_default();
+        let dev_err = |reason: String| AudioError::Device {
+            name: device_id.clone(),
+            reason,
+        };
+        let supported = device
+            .default_input_config()
+            .map_err(|e| dev_err(format!("no usable input configuration: {e}")))?;
+        let sample_rate = supported.sample_rate();
+        super::check_rate(sample_rate)?;
+        let channels = supported.channels();
+        if channels == 0 {
+            return Err(AudioError::Channels { channels });
+        }
+        let capacity = ((sample_rate as f32 * ring_seconds.max(0.1)) as usize).max(1024);
+        let (producer, consumer) = capture_ring(capacity, 1024);
+        let health = Arc::new(AtomicU8::new(health::OK));
+        let config = supported.config();
+        let format = supported.sample_format();
+        let stream = match format {
+            SampleFormat::I8 => build::<i8>(&device, config, producer, clock, health.clone()),
+            SampleFormat::I16 => build::<i16>(&device, config, producer, clock, health.clone()),
+            SampleFormat::I24 => {
+                build::<cpal::I24>(&device, config, producer, clock, health.clone())
+            }
+            SampleFormat::I32 => build::<i32>(&device, config, producer, clock, health.clone()),
+            SampleFormat::I64 => build::<i64>(&device, config, producer, clock, health.clone()),
+            SampleFormat::U8 => build::<u8>(&device, config, producer, clock, health.clone()),
+            SampleFormat::U16 => build::<u16>(&device, config, producer, clock, health.clone()),
+            SampleFormat::U24 => {
+                build::<cpal::U24>(&device, config, producer, clock, health.clone())
+            }
+            SampleFormat::U32 => build::<u32>(&device, config, producer, clock, health.clone()),
+            SampleFormat::U64 => build::<u64>(&device, config, producer, clock, health.clone()),
+            SampleFormat::F32 => build::<f32>(&device, config, producer, clock, health.clone()),
+            SampleFormat::F64 => build::<f64>(&device, config, producer, clock, health.clone()),
+            other => return Err(dev_err(format!("unsupported sample format {other:?}"))),
+        }
+        .map_err(|e| dev_err(format!("cannot open input stream: {e}")))?;
+        stream
+            .play()
+            .map_err(|e| dev_err(format!("cannot start input stream: {e}")))?;
+        Ok(Capture {
+            _stream: stream,
+            consumer,
+            sample_rate,
+            channels,
+            device_id,
+            health,
+        })
+    }
+
+    /// OK, DEVICE_GONE or OTHER_ERROR (see [`health`]).
+    pub fn health(&self) -> u8 {
+        self.health.load(Ordering::Relaxed)
+    }
+}
+
+fn build<T>(
+    device: &cpal::Device,
+    config: cpal::StreamConfig,
+    mut producer: CaptureProducer,
+    clock: MonotonicClock,
+    health_flag: Arc<AtomicU8>,
+) -> Result<cpal::Stream, cpal::Error>
+where
+    T: SizedSample + Send + 'static,
+    f32: FromSample<T>,
+{
+    let channels = config.channels as usize;
+    device.build_input_stream::<T, _, _>(
+        config,
+        move |data: &[T], _info: &cpal::InputCallbackInfo| {
+            // Real-time: a clock read, conversion, and lock-free pushes. Nothing else.
+            let now = clock.now();
+            producer.push_interleaved(data, channels, now, |s| {
+                <f32 as FromSample<T>>::from_sample_(s)
+            });
+        },
+        move |err: cpal::Error| {
+            let code = match err.kind() {
+                cpal::ErrorKind::DeviceNotAvailable | cpal::ErrorKind::HostUnavailable => {
+                    health::DEVICE_GONE
+                }
+                _ => health::OTHER_ERROR,
+            };
+            health_flag.store(code, Ordering::Relaxed);
+        },
+        Some(Duration::from_secs(3)),
+    )
+}
+
+/// How long to wait between attempts to reopen a vanished device.
+pub const REOPEN_INTERVAL: Duration = Duration::from_millis(500);

@@ -1,0 +1,262 @@
+//! Every setting in one TOML file (`--config`), validated with messages that name the field.
+
+use crate::error::ConfigError;
+use std::path::{Path, PathBuf};
+
+#[derive(Debug, Clone, PartialEq, serde::Deserialize, serde::Serialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct Config {
+    pub models: ModelsConfig,
+    pub audio: AudioConfig,
+    pub stream: StreamConfig,
+    pub scheduler: SchedulerConfig,
+    pub runtime: RuntimeConfig,
+}
+
+#[derive(Debug, Clone, PartialEq, serde::Deserialize, serde::Serialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct ModelsConfig {
+    /// Folder with manifest.toml and the ONNX files.
+    pub dir: PathBuf,
+}
+
+#[derive(Debug, Clone, PartialEq, serde::Deserialize, serde::Serialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct AudioConfig {
+    /// Input device name (substring of its id or description); None = the default input.
+    pub device: Option<String>,
+    /// Capacity of the capture ring, seconds.
+    pub ring_seconds: f32,
+    /// Audio waiting beyond this is dropped (oldest first) so latency cannot grow, milliseconds.
+    pub max_backlog_ms: u32,
+}
+
+#[derive(Debug, Clone, PartialEq, serde::Deserialize, serde::Serialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct StreamConfig {
+    /// Encoder lookahead: audio after a frame the encoder may see, milliseconds (multiple of 20).
+    pub lookahead_ms: u32,
+    /// Output frames (40 ms) per inference step: 1 or 2.
+    pub hop_frames: usize,
+    /// Encoder left context in 50 Hz frames; None = the model's trained context.
+    pub encoder_context_frames: Option<usize>,
+    /// Expression left context in 25 fps frames; None = the model's trained context.
+    pub expression_context_frames: Option<usize>,
+}
+
+#[derive(Debug, Clone, PartialEq, serde::Deserialize, serde::Serialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct SchedulerConfig {
+    /// Output frame rate.
+    pub fps: f64,
+    /// Frames are shown at capture time + this delay, milliseconds.
+    pub playout_delay_ms: f64,
+    /// A missing frame is held this long, then the face decays toward neutral, milliseconds.
+    pub hold_ms: f64,
+    /// Time constant of the decay toward neutral, milliseconds.
+    pub decay_ms: f64,
+    /// Capacity of the worker -> scheduler frame queue (frames). Full: the oldest frame is dropped.
+    pub queue_frames: usize,
+}
+
+#[derive(Debug, Clone, PartialEq, serde::Deserialize, serde::Serialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct RuntimeConfig {
+    /// ONNX Runtime intra-op threads per session.
+    pub intra_threads: usize,
+    /// Print p50/p99 latency, late frames and CPU share once a second.
+    pub stats: bool,
+}
+
+impl Default for Config {
+    fn default() -> Self {
+        Self {
+            models: ModelsConfig::default(),
+            audio: AudioConfig::default(),
+            stream: StreamConfig::default(),
+            scheduler: SchedulerConfig::default(),
+            runtime: RuntimeConfig::default(),
+        }
+    }
+}
+
+impl Default for ModelsConfig {
+    fn default() -> Self {
+        Self {
+            dir: PathBuf::from("models"),
+        }
+    }
+}
+
+impl Default for AudioConfig {
+    fn default() -> Self {
+        Self {
+            device: None,
+            ring_seconds: 2.0,
+            max_backlog_ms: 400,
+        }
+    }
+}
+
+impl Default for StreamConfig {
+    fn default() -> Self {
+        Self {
+            lookahead_ms: 80,
+            hop_frames: 1,
+            encoder_context_frames: None,
+            expression_context_frames: None,
+        }
+    }
+}
+
+impl Default for SchedulerConfig {
+    fn default() -> Self {
+        Self {
+            fps: 25.0,
+            playout_delay_ms: 150.0,
+            hold_ms: 200.0,
+            decay_ms: 300.0,
+            queue_frames: 64,
+        }
+    }
+}
+
+impl Default for RuntimeConfig {
+    fn default() -> Self {
+        Self {
+            intra_threads: 1,
+            stats: false,
+        }
+    }
+}
+
+fn invalid(field: &'static str, reason: impl Into<String>) -> ConfigError {
+    ConfigError::Invalid {
+        field,
+        reason: reason.into(),
+    }
+}
+
+impl Config {
+    /// Reads and validates a config file.
+    pub fn load(path: &Path) -> Result<Config, ConfigError> {
+        let text = std::fs::read_to_string(path).map_err(|source| ConfigError::Read {
+            path: path.to_path_buf(),
+            source,
+        })?;
+        let cfg: Config = toml::from_str(&text).map_err(|e| ConfigError::Parse {
+            path: path.to_path_buf(),
+            reason: e.to_string(),
+        })?;
+        cfg.validate()?;
+        Ok(cfg)
+    }
+
+    pub fn validate(&self) -> Result<(), ConfigError> {
+        let a = &self.audio;
+        if !(0.1..=30.0).contains(&a.ring_seconds) {
+            return Err(invalid(
+                "audio.ring_seconds",
+                format!("{} is outside 0.1..=30", a.ring_seconds),
+            ));
+        }
+        if a.max_backlog_ms < 50 || a.max_backlog_ms as f32 > a.ring_seconds * 1000.0 {
+            return Err(invalid(
+                "audio.max_backlog_ms",
+                format!(
+                    "{} must be >= 50 and within audio.ring_seconds",
+                    a.max_backlog_ms
+                ),
+            ));
+        }
+        let s = &self.stream;
+        if s.lookahead_ms % 20 != 0 || s.lookahead_ms > 1000 {
+            return Err(invalid(
+                "stream.lookahead_ms",
+                format!(
+                    "{} must be a multiple of 20 ms (one encoder frame), at most 1000",
+                    s.lookahead_ms
+                ),
+            ));
+        }
+        if !(1..=2).contains(&s.hop_frames) {
+            return Err(invalid(
+                "stream.hop_frames",
+                format!("{} must be 1 or 2", s.hop_frames),
+            ));
+        }
+        if s.encoder_context_frames.is_some_and(|c| c > 500) {
+            return Err(invalid(
+                "stream.encoder_context_frames",
+                "at most 500 (10 s)",
+            ));
+        }
+        if s.expression_context_frames.is_some_and(|c| c > 250) {
+            return Err(invalid(
+                "stream.expression_context_frames",
+                "at most 250 (10 s)",
+            ));
+        }
+        let sc = &self.scheduler;
+        if !(sc.fps.is_finite() && (1.0..=240.0).contains(&sc.fps)) {
+            return Err(invalid(
+                "scheduler.fps",
+                format!("{} is outside 1..=240", sc.fps),
+            ));
+        }
+        if !(sc.playout_delay_ms.is_finite() && (0.0..=2000.0).contains(&sc.playout_delay_ms)) {
+            return Err(invalid(
+                "scheduler.playout_delay_ms",
+                "must be within 0..=2000",
+            ));
+        }
+        if !(sc.hold_ms.is_finite() && sc.hold_ms >= 0.0) {
+            return Err(invalid("scheduler.hold_ms", "must be >= 0"));
+        }
+        if !(sc.decay_ms.is_finite() && sc.decay_ms > 0.0) {
+            return Err(invalid("scheduler.decay_ms", "must be > 0"));
+        }
+        if !(4..=4096).contains(&sc.queue_frames) {
+            return Err(invalid("scheduler.queue_frames", "must be within 4..=4096"));
+        }
+        if !(1..=16).contains(&self.runtime.intra_threads) {
+            return Err(invalid("runtime.intra_threads", "must be within 1..=16"));
+        }
+        Ok(())
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn defaults_are_valid_and_round_trip() {
+        let c = Config::default();
+        c.validate().unwrap();
+        let text = toml::to_string(&c).unwrap();
+        let back: Config = toml::from_str(&text).unwrap();
+        assert_eq!(back, c);
+    }
+
+    #[test]
+    fn errors_name_the_field() {
+        let dir = tempfile::tempdir().unwrap();
+        let p = dir.path().join("c.toml");
+        std::fs::write(&p, "[stream]\nlookahead_ms = 30\n").unwrap();
+        let e = Config::load(&p).unwrap_err();
+        assert!(e.to_string().contains("stream.lookahead_ms"), "{e}");
+        std::fs::write(&p, "[stream]\nlookahed_ms = 40\n").unwrap();
+        let e = Config::load(&p).unwrap_err();
+        assert!(e.to_string().contains("lookahed_ms"), "{e}");
+        std::fs::write(&p, "[scheduler]\nfps = 0\n").unwrap();
+        assert!(Config::load(&p)
+            .unwrap_err()
+            .to_string()
+            .contains("scheduler.fps"));
+        assert!(matches!(
+            Config::load(&dir.path().join("none.toml")),
+            Err(ConfigError::Read { .. })
+        ));
+    }
+}

@@ -1,0 +1,24 @@
+//! AdaMesh Live: a realtime runtime that turns live speech into a 3D talking face.
+//!
+//! Data flow (see ARCHITECTURE.md): audio source -> [`audio::ring`] -> [`pipeline::worker`] running the
+//! [`pipeline::Pipeline`] (resample, speech encoder, expression) -> bounded channel of
+//! [`frame::AnimationFrame`]s -> [`scheduler::FrameScheduler`] -> [`sink`]s.
+
+pub mod arkit;
+pub mod audio;
+pub mod clock;
+pub mod config;
+pub mod error;
+pub mod frame;
+pub mod latency;
+pub mod live;
+pub mod model;
+pub mod pipeline;
+pub mod scheduler;
+pub mod sink;
+
+pub use error::{Error, Result};
+
+#[cfg(test)]
+#[global_allocator]
+static ALLOC_CHECK: assert_no_alloc::AllocDisabler = assert_no_alloc::AllocDisabler;

@@ -1,0 +1,331 @@
+//! Live mode: an audio source feeding the capture ring, the inference worker, and the frame scheduler on the
+//! calling thread driving the sinks at the output rate.
+//!
+//! Sources: a microphone (cpal), a WAV file paced in real time, or raw PCM on stdin. The file and stdin sources
+//! push into the same ring from a feeder thread, so everything after the ring is the microphone path.
+
+use crate::audio::capture::{health, Capture, REOPEN_INTERVAL};
+use crate::audio::raw::{RawFormat, RawPcmReader};
+use crate::audio::ring::{capture_ring, CaptureCounters, CaptureProducer};
+use crate::audio::DecodedAudio;
+use crate::clock::{Clock, MonotonicClock};
+use crate::config::Config;
+use crate::error::Error;
+use crate::frame::OutputFrame;
+use crate::pipeline::worker::{spawn_worker, SourceSwap, WorkerSettings};
+use crate::pipeline::{Models, Pipeline};
+use crate::scheduler::{FrameScheduler, SchedulerSettings, SchedulerStats};
+use crate::sink::FrameSink;
+use std::sync::atomic::{AtomicBool, Ordering};
+use std::sync::Arc;
+use std::time::{Duration, Instant};
+
+pub enum LiveSource {
+    Microphone {
+        device: Option<String>,
+    },
+    /// Decoded audio played into the ring at real-time pace.
+    PacedAudio(DecodedAudio),
+    /// Raw PCM on stdin.
+    Stdin {
+        rate: u32,
+        channels: u16,
+        format: RawFormat,
+    },
+}
+
+/// What a live run measured.
+#[derive(Debug, Clone)]
+pub struct LiveReport {
+    pub scheduler: SchedulerStats,
+    pub display_p50_ms: Option<f64>,
+    pub display_p99_ms: Option<f64>,
+    pub ready_p50_ms: Option<f64>,
+    pub ready_p99_ms: Option<f64>,
+    pub jitter_p99_ms: Option<f64>,
+    pub frames_from_worker: u64,
+    pub frames_dropped_by_worker: u64,
+    pub audio_dropped_full: u64,
+    pub audio_dropped_backlog: u64,
+    pub worker_cpu_share: f64,
+    pub wall_seconds: f64,
+    pub first_frame_seconds: Option<f64>,
+    pub device_reopens: u64,
+}
+
+pub struct LiveOptions {
+    /// Stop after this long (None: until the source ends or Ctrl-C).
+    pub duration: Option<Duration>,
+    /// Set to stop from outside (Ctrl-C handler).
+    pub stop: Arc<AtomicBool>,
+    /// Print stats once a second to stderr.
+    pub stats: bool,
+}
+
+fn spawn_feeder_paced(
+    audio: DecodedAudio,
+    mut producer: CaptureProducer,
+    clock: MonotonicClock,
+    done: Arc<AtomicBool>,
+    stop: Arc<AtomicBool>,
+) -> Result<(), Error> {
+    std::thread::Builder::new()
+        .name("adamesh-file-source".into())
+        .spawn(move || {
+            let ch = audio.channels.max(1) as usize;
+            let block_frames = (audio.sample_rate as usize / 100).max(1);
+            let start = Instant::now();
+            for (k, block) in audio.samples.chunks(block_frames * ch).enumerate() {
+                if stop.load(Ordering::Relaxed) {
+                    break;
+                }
+                // Block k becomes available when its last sample has "been captured".
+                let due = Duration::from_secs_f64(
+                    (k + 1) as f64 * block_frames as f64 / audio.sample_rate as f64,
+                );
+                if let Some(wait) = due.checked_sub(start.elapsed()) {
+                    std::thread::sleep(wait);
+                }
+                producer.push_interleaved(block, ch, clock.now(), |s| s);
+            }
+            done.store(true, Ordering::SeqCst);
+        })
+        .map_err(|e| Error::Pipeline(format!("cannot start the file source: {e}")))?;
+    Ok(())
+}
+
+fn spawn_feeder_stdin(
+    rate: u32,
+    channels: u16,
+    format: RawFormat,
+    mut producer: CaptureProducer,
+    clock: MonotonicClock,
+    done: Arc<AtomicBool>,
+) -> Result<(), Error> {
+    std::thread::Builder::new()
+        .name("adamesh-stdin-source".into())
+        .spawn(move || {
+            let block = (rate as usize / 100).max(1) * channels.max(1) as usize;
+            let mut reader = RawPcmReader::new(std::io::stdin().lock(), format, block);
+            let mut buf = Vec::with_capacity(block);
+            loop {
+                buf.clear();
+                match reader.read_block(&mut buf) {
+                    Ok(more) => {
+                        let whole = buf.len() / channels.max(1) as usize * channels.max(1) as usize;
+                        if whole > 0 {
+                            producer.push_interleaved(
+                                &buf[..whole],
+                                channels as usize,
+                                clock.now(),
+                                |s| s,
+                            );
+                        }
+                        if !more {
+                            break;
+                        }
+                    }
+                    Err(e) => {
+                        log::error!("stdin: {e}");
+                        break;
+                    }
+                }
+            }
+            done.store(true, Ordering::SeqCst);
+        })
+        .map_err(|e| Error::Pipeline(format!("cannot start the stdin source: {e}")))?;
+    Ok(())
+}
+
+/// Runs live until the source ends, `duration` passes or `stop` is set. Frames played out go to `sinks`.
+pub fn run_live(
+    cfg: &Config,
+    source: LiveSource,
+    sinks: &mut [Box<dyn FrameSink + Send>],
+    opts: &LiveOptions,
+) -> Result<LiveReport, Error> {
+    let started = Instant::now();
+    let clock = MonotonicClock::new();
+    let source_done = Arc::new(AtomicBool::new(false));
+    let ring_secs = cfg.audio.ring_seconds;
+    let device = match &source {
+        LiveSource::Microphone { device } => device.clone().or_else(|| cfg.audio.device.clone()),
+        _ => None,
+    };
+    let mut capture: Option<Capture> = None;
+    let (consumer, rate, counters): (_, u32, Arc<CaptureCounters>) = match source {
+        LiveSource::Microphone { .. } => {
+            let mut c = Capture::open(device.as_deref(), ring_secs, clock)?;
+            let cons = std::mem::replace(&mut c.consumer, capture_ring(1, 2).1);
+            let rate = c.sample_rate;
+            let counters = cons.counters().clone();
+            log::info!(
+                "capturing from {} at {} Hz, {} channels",
+                c.device_id,
+                rate,
+                c.channels
+            );
+            capture = Some(c);
+            (cons, rate, counters)
+        }
+        LiveSource::PacedAudio(audio) => {
+            let rate = audio.sample_rate;
+            let (p, c) = capture_ring((rate as f32 * ring_secs) as usize, 1024);
+            let counters = c.counters().clone();
+            spawn_feeder_paced(audio, p, clock, source_done.clone(), opts.stop.clone())?;
+            (c, rate, counters)
+        }
+        LiveSource::Stdin {
+            rate,
+            channels,
+            format,
+        } => {
+            crate::audio::check_rate(rate)?;
+            let (p, c) = capture_ring((rate as f32 * ring_secs) as usize, 1024);
+            let counters = c.counters().clone();
+            spawn_feeder_stdin(rate, channels, format, p, clock, source_done.clone())?;
+            (c, rate, counters)
+        }
+    };
+    let models = Models::load(&cfg.models.dir, cfg.runtime.intra_threads)?;
+    let pipeline = Pipeline::new(models, rate, &cfg.stream)?;
+    let max_backlog = (rate as u64 * cfg.audio.max_backlog_ms as u64 / 1000) as usize;
+    let worker = spawn_worker(
+        pipeline,
+        consumer,
+        clock,
+        WorkerSettings {
+            max_backlog,
+            queue_frames: cfg.scheduler.queue_frames,
+            source_done: source_done.clone(),
+        },
+    )?;
+    let mut sched = FrameScheduler::new(SchedulerSettings::from_config(&cfg.scheduler));
+    let mut first_frame: Option<f64> = None;
+    let mut last_stats = Instant::now();
+    let mut last_health = Instant::now();
+    let mut reopens = 0u64;
+    let mut busy_at_last_stats = 0u64;
+    let mut counters = counters;
+    let result: Result<(), Error> = loop {
+        if opts.stop.load(Ordering::Relaxed)
+            || opts.duration.is_some_and(|d| started.elapsed() >= d)
+        {
+            break Ok(());
+        }
+        while let Ok(f) = worker.frames.try_recv() {
+            sched.push(f);
+        }
+        let now = clock.now();
+        if let Some(out) = sched.tick(now) {
+            if out.latency.is_some() && first_frame.is_none() {
+                first_frame = Some(started.elapsed().as_secs_f64());
+            }
+            if let Err(e) = write_all(sinks, &out) {
+                break Err(e);
+            }
+        }
+        if worker.is_finished() {
+            while let Ok(f) = worker.frames.try_recv() {
+                sched.push(f);
+            }
+            if sched.queued() == 0 {
+                break Ok(());
+            }
+        }
+        // Microphone supervision: reopen a vanished device, keeping the pipeline's state.
+        if capture.is_some() || device.is_some() {
+            if last_health.elapsed() >= REOPEN_INTERVAL {
+                last_health = Instant::now();
+                let gone = capture
+                    .as_ref()
+                    .is_none_or(|c| c.health() == health::DEVICE_GONE);
+                if gone {
+                    if capture.take().is_some() {
+                        log::warn!(
+                            "audio device vanished; holding the face and retrying every 500 ms"
+                        );
+                    }
+                    if let Ok(mut c) = Capture::open(device.as_deref(), ring_secs, clock) {
+                        let cons = std::mem::replace(&mut c.consumer, capture_ring(1, 2).1);
+                        counters = cons.counters().clone();
+                        if worker
+                            .swap
+                            .try_send(SourceSwap {
+                                consumer: cons,
+                                rate: c.sample_rate,
+                            })
+                            .is_ok()
+                        {
+                            reopens += 1;
+                            log::info!("audio device reopened: {}", c.device_id);
+                            capture = Some(c);
+                        }
+                    }
+                }
+            }
+        }
+        if opts.stats && last_stats.elapsed() >= Duration::from_secs(1) {
+            let busy = worker.counters.busy_ns.load(Ordering::Relaxed);
+            let share = (busy - busy_at_last_stats) as f64 / last_stats.elapsed().as_nanos() as f64;
+            busy_at_last_stats = busy;
+            last_stats = Instant::now();
+            eprintln!(
+                "stats: ready {} | shown {} | late {} held {} dropped {} | audio dropped {} | worker cpu {:.1}%",
+                sched.ready_latency.summary_ms(),
+                sched.display_latency.summary_ms(),
+                sched.stats.late,
+                sched.stats.held,
+                sched.stats.dropped + worker.counters.frames_dropped.load(Ordering::Relaxed),
+                counters.dropped_full.load(Ordering::Relaxed) + counters.dropped_backlog.load(Ordering::Relaxed),
+                share * 100.0
+            );
+        }
+        // Sleep until shortly before the next slot, then yield-spin to it (keeps jitter well under 2 ms).
+        let wait = sched
+            .next_due()
+            .map(|d| d - clock.now())
+            .unwrap_or(0.005)
+            .clamp(0.0, 0.005);
+        if wait > 0.0015 {
+            std::thread::sleep(Duration::from_secs_f64(wait - 0.0012));
+        } else {
+            std::thread::yield_now();
+        }
+    };
+    let wall = started.elapsed().as_secs_f64();
+    let busy = worker.counters.busy_ns.load(Ordering::Relaxed) as f64 * 1e-9;
+    let frames_from_worker = worker.counters.frames.load(Ordering::Relaxed);
+    let frames_dropped_by_worker = worker.counters.frames_dropped.load(Ordering::Relaxed);
+    opts.stop.store(true, Ordering::SeqCst);
+    let worker_result = worker.join();
+    for s in sinks.iter_mut() {
+        s.finish()?;
+    }
+    result?;
+    worker_result?;
+    let ms = |v: Option<f64>| v.map(|x| x * 1e3);
+    Ok(LiveReport {
+        scheduler: sched.stats,
+        display_p50_ms: ms(sched.display_latency.quantile(0.5)),
+        display_p99_ms: ms(sched.display_latency.quantile(0.99)),
+        ready_p50_ms: ms(sched.ready_latency.quantile(0.5)),
+        ready_p99_ms: ms(sched.ready_latency.quantile(0.99)),
+        jitter_p99_ms: ms(sched.jitter.quantile(0.99)),
+        frames_from_worker,
+        frames_dropped_by_worker,
+        audio_dropped_full: counters.dropped_full.load(Ordering::Relaxed),
+        audio_dropped_backlog: counters.dropped_backlog.load(Ordering::Relaxed),
+        worker_cpu_share: if wall > 0.0 { busy / wall } else { 0.0 },
+        wall_seconds: wall,
+        first_frame_seconds: first_frame,
+        device_reopens: reopens,
+    })
+}
+
+fn write_all(sinks: &mut [Box<dyn FrameSink + Send>], f: &OutputFrame) -> Result<(), Error> {
+    for s in sinks.iter_mut() {
+        s.write(f)?;
+    }
+    Ok(())
+}

@@ -1,0 +1,391 @@
+//! `adamesh`: the command-line front end of the AdaMesh Live runtime.
+
+use adamesh::audio::raw::RawFormat;
+use adamesh::audio::{capture, wav, MODEL_RATE};
+use adamesh::config::Config;
+use adamesh::live::{run_live, LiveOptions, LiveSource};
+use adamesh::model::{manifest, Manifest, OnnxModel};
+use adamesh::pipeline::{offline, Models, Pipeline};
+use adamesh::sink::{open_file_sink, FrameSink};
+use anyhow::{bail, Context, Result};
+use clap::{Parser, Subcommand};
+use std::path::{Path, PathBuf};
+use std::sync::atomic::{AtomicBool, Ordering};
+use std::sync::Arc;
+use std::time::{Duration, Instant};
+
+#[derive(Parser)]
+#[command(
+    name = "adamesh",
+    version,
+    about = "AdaMesh Live: speech -> personalized 3D talking face, in real time"
+)]
+struct Cli {
+    /// TOML config file with every setting (see config/default.toml).
+    #[arg(long, global = true)]
+    config: Option<PathBuf>,
+    /// Models folder (overrides models.dir).
+    #[arg(long, global = true)]
+    models: Option<PathBuf>,
+    /// Encoder lookahead in ms, multiple of 20 (overrides stream.lookahead_ms).
+    #[arg(long, global = true)]
+    lookahead_ms: Option<u32>,
+    /// More log output (-v info, -vv debug).
+    #[arg(short, long, global = true, action = clap::ArgAction::Count)]
+    verbose: u8,
+    #[command(subcommand)]
+    command: Command,
+}
+
+#[derive(Subcommand)]
+enum Command {
+    /// List audio input devices.
+    Devices,
+    /// Render a speech file to an animation file, as fast as possible.
+    Render {
+        /// Input WAV (8/16/24/32-bit int or 32-bit float, any rate and channel count).
+        speech: PathBuf,
+        /// Output: .jsonl or .csv (LiveLink Face layout).
+        #[arg(short, long)]
+        output: PathBuf,
+        /// No progress bar.
+        #[arg(long)]
+        quiet: bool,
+    },
+    /// Run live from a microphone (or a paced WAV file / raw PCM on stdin).
+    Live {
+        /// Input device (substring of its name); default: the system's default input.
+        #[arg(long)]
+        device: Option<String>,
+        /// Play this WAV file in real time instead of a microphone.
+        #[arg(long, conflicts_with_all = ["device", "stdin"])]
+        wav: Option<PathBuf>,
+        /// Read raw PCM from stdin instead of a microphone.
+        #[arg(long)]
+        stdin: bool,
+        /// Raw PCM sample rate (with --stdin).
+        #[arg(long, default_value_t = 16000)]
+        rate: u32,
+        /// Raw PCM channels (with --stdin).
+        #[arg(long, default_value_t = 1)]
+        channels: u16,
+        /// Raw PCM format: s16le or f32le (with --stdin).
+        #[arg(long, default_value = "s16le")]
+        format: String,
+        /// No window: write frames to --output.
+        #[arg(long)]
+        headless: bool,
+        /// Output file (.jsonl or .csv) for the played-out frames.
+        #[arg(short, long)]
+        output: Option<PathBuf>,
+        /// Stop after this many seconds.
+        #[arg(long)]
+        duration: Option<f64>,
+        /// Print latency p50/p99, late frames and CPU share once a second.
+        #[arg(long)]
+        stats: bool,
+        /// Write the run's measurements as JSON here at the end.
+        #[arg(long)]
+        report: Option<PathBuf>,
+    },
+    /// Check the installation: ONNX Runtime library, models, audio devices, GPU adapter.
+    Doctor,
+    /// List and validate the models in models/manifest.toml.
+    Models,
+}
+
+fn load_config(cli: &Cli) -> Result<Config> {
+    let mut cfg = match &cli.config {
+        Some(p) => Config::load(p)?,
+        None => Config::default(),
+    };
+    if let Some(m) = &cli.models {
+        cfg.models.dir = m.clone();
+    }
+    if let Some(l) = cli.lookahead_ms {
+        cfg.stream.lookahead_ms = l;
+    }
+    cfg.validate()?;
+    Ok(cfg)
+}
+
+fn main() {
+    let cli = Cli::parse();
+    let level = match cli.verbose {
+        0 => "warn",
+        1 => "info",
+        _ => "debug",
+    };
+    env_logger::Builder::from_env(env_logger::Env::default().default_filter_or(level)).init();
+    if let Err(e) = run(cli) {
+        eprintln!("error: {e:#}");
+        std::process::exit(1);
+    }
+}
+
+fn run(cli: Cli) -> Result<()> {
+    let cfg = load_config(&cli)?;
+    match &cli.command {
+        Command::Devices => devices(),
+        Command::Render {
+            speech,
+            output,
+            quiet,
+        } => render(&cfg, speech, output, *quiet),
+        Command::Live {
+            device,
+            wav,
+            stdin,
+            rate,
+            channels,
+            format,
+            headless,
+            output,
+            duration,
+            stats,
+            report,
+        } => {
+            let source = if let Some(w) = wav {
+                let audio = wav::read_wav(w)?;
+                if !audio.report.is_clean() {
+                    eprintln!("warning: {}: {}", w.display(), audio.report.describe());
+                }
+                LiveSource::PacedAudio(audio)
+            } else if *stdin {
+                LiveSource::Stdin {
+                    rate: *rate,
+                    channels: *channels,
+                    format: format.parse::<RawFormat>()?,
+                }
+            } else {
+                LiveSource::Microphone {
+                    device: device.clone(),
+                }
+            };
+            if !headless {
+                bail!("the avatar window is not built into this version yet; run with --headless -o FILE.jsonl");
+            }
+            let out = output
+                .clone()
+                .unwrap_or_else(|| PathBuf::from("out/live.jsonl"));
+            if let Some(dir) = out.parent().filter(|d| !d.as_os_str().is_empty()) {
+                std::fs::create_dir_all(dir)
+                    .with_context(|| format!("creating {}", dir.display()))?;
+            }
+            let mut sinks: Vec<Box<dyn FrameSink + Send>> =
+                vec![open_file_sink(&out, cfg.scheduler.fps)?];
+            let stop = Arc::new(AtomicBool::new(false));
+            let s2 = stop.clone();
+            ctrlc::set_handler(move || s2.store(true, Ordering::SeqCst))
+                .context("installing the Ctrl-C handler")?;
+            let opts = LiveOptions {
+                duration: duration.map(Duration::from_secs_f64),
+                stop,
+                stats: *stats || cfg.runtime.stats,
+            };
+            let r = run_live(&cfg, source, &mut sinks, &opts)?;
+            eprintln!(
+                "live: {} frames shown ({} held, {} late, {} dropped, {} skipped) in {:.1} s; ready latency p50 {} p99 {}; shown latency p99 {}; jitter p99 {}; worker cpu {:.1}%; first frame after {}",
+                r.scheduler.emitted,
+                r.scheduler.held,
+                r.scheduler.late,
+                r.scheduler.dropped + r.frames_dropped_by_worker,
+                r.scheduler.skipped,
+                r.wall_seconds,
+                fmt_ms(r.ready_p50_ms),
+                fmt_ms(r.ready_p99_ms),
+                fmt_ms(r.display_p99_ms),
+                fmt_ms(r.jitter_p99_ms),
+                r.worker_cpu_share * 100.0,
+                r.first_frame_seconds.map_or("-".into(), |s| format!("{s:.2} s")),
+            );
+            eprintln!("wrote {}", out.display());
+            if let Some(p) = report {
+                let j = serde_json::json!({
+                    "frames_shown": r.scheduler.emitted,
+                    "held": r.scheduler.held,
+                    "late": r.scheduler.late,
+                    "dropped": r.scheduler.dropped + r.frames_dropped_by_worker,
+                    "skipped": r.scheduler.skipped,
+                    "frames_from_worker": r.frames_from_worker,
+                    "ready_p50_ms": r.ready_p50_ms,
+                    "ready_p99_ms": r.ready_p99_ms,
+                    "display_p50_ms": r.display_p50_ms,
+                    "display_p99_ms": r.display_p99_ms,
+                    "jitter_p99_ms": r.jitter_p99_ms,
+                    "worker_cpu_share": r.worker_cpu_share,
+                    "audio_dropped_full": r.audio_dropped_full,
+                    "audio_dropped_backlog": r.audio_dropped_backlog,
+                    "first_frame_seconds": r.first_frame_seconds,
+                    "wall_seconds": r.wall_seconds,
+                    "device_reopens": r.device_reopens,
+                });
+                std::fs::write(p, serde_json::to_string_pretty(&j)?)
+                    .with_context(|| format!("writing {}", p.display()))?;
+            }
+            Ok(())
+        }
+        Command::Doctor => doctor(&cfg),
+        Command::Models => models(&cfg),
+    }
+}
+
+fn fmt_ms(v: Option<f64>) -> String {
+    v.map_or("-".into(), |x| format!("{x:.1} ms"))
+}
+
+fn devices() -> Result<()> {
+    let list = capture::list_input_devices()?;
+    if list.is_empty() {
+        println!("no audio input devices");
+    }
+    for d in list {
+        println!(
+            "{} {}  [{}]  {}",
+            if d.is_default { "*" } else { " " },
+            d.id,
+            d.description,
+            d.default_config
+                .unwrap_or_else(|| "no default config".into())
+        );
+    }
+    Ok(())
+}
+
+fn render(cfg: &Config, speech: &Path, output: &Path, quiet: bool) -> Result<()> {
+    let audio = wav::read_wav(speech)?;
+    if !audio.report.is_clean() {
+        eprintln!("warning: {}: {}", speech.display(), audio.report.describe());
+    }
+    let mono = audio.to_mono();
+    let models = Models::load(&cfg.models.dir, cfg.runtime.intra_threads)
+        .with_context(|| format!("loading the models in {}", cfg.models.dir.display()))?;
+    let mut pipeline = Pipeline::new(models, audio.sample_rate, &cfg.stream)?;
+    if let Some(dir) = output.parent().filter(|d| !d.as_os_str().is_empty()) {
+        std::fs::create_dir_all(dir).with_context(|| format!("creating {}", dir.display()))?;
+    }
+    let mut sink = open_file_sink(output, 25.0)?;
+    let bar = if quiet || audio.duration_seconds() < 20.0 {
+        indicatif::ProgressBar::hidden()
+    } else {
+        let b = indicatif::ProgressBar::new(mono.len() as u64);
+        b.set_style(
+            indicatif::ProgressStyle::with_template("{bar:40} {percent}% {elapsed}/{duration}")
+                .unwrap_or_else(|_| indicatif::ProgressStyle::default_bar()),
+        );
+        b
+    };
+    let t = Instant::now();
+    let frames = offline::render_mono(
+        &mut pipeline,
+        &mono,
+        audio.sample_rate as usize,
+        |f| sink.write(f).map_err(Into::into),
+        |done, _| bar.set_position(done as u64),
+    )?;
+    sink.finish()?;
+    bar.finish_and_clear();
+    let wall = t.elapsed().as_secs_f64();
+    let dur = audio.duration_seconds();
+    eprintln!(
+        "rendered {frames} frames ({dur:.2} s of audio at {} Hz, {} ch) in {wall:.2} s ({:.0}x real time) -> {}",
+        audio.sample_rate,
+        audio.channels,
+        dur / wall.max(1e-9),
+        output.display()
+    );
+    if pipeline.non_finite_outputs() > 0 {
+        eprintln!(
+            "warning: the expression model produced {} non-finite values (replaced by 0)",
+            pipeline.non_finite_outputs()
+        );
+    }
+    Ok(())
+}
+
+fn doctor(cfg: &Config) -> Result<()> {
+    let mut problems = 0;
+    match adamesh::model::runtime::environment() {
+        Ok(_) => println!(
+            "ok   ONNX Runtime: {}",
+            adamesh::model::runtime::loaded_library()
+                .map_or("?".into(), |p| p.display().to_string())
+        ),
+        Err(e) => {
+            problems += 1;
+            println!("FAIL ONNX Runtime: {e}");
+        }
+    }
+    match check_models(cfg) {
+        Ok(lines) => lines.iter().for_each(|l| println!("ok   {l}")),
+        Err(e) => {
+            problems += 1;
+            println!("FAIL models: {e:#}");
+        }
+    }
+    match capture::list_input_devices() {
+        Ok(list) if list.is_empty() => {
+            println!("warn audio: no input devices (live mode needs a microphone; render works)")
+        }
+        Ok(list) => {
+            for d in list {
+                println!(
+                    "ok   audio input: {}{}",
+                    d.id,
+                    if d.is_default { " (default)" } else { "" }
+                );
+            }
+        }
+        Err(e) => println!("warn audio: {e}"),
+    }
+    let instance = wgpu::Instance::default();
+    let adapters = pollster::block_on(instance.enumerate_adapters(wgpu::Backends::all()));
+    if adapters.is_empty() {
+        println!("warn GPU adapter: none (install mesa-vulkan-drivers for lavapipe)");
+    }
+    for a in adapters {
+        let i = a.get_info();
+        println!(
+            "ok   GPU adapter: {} ({:?}, {:?})",
+            i.name, i.backend, i.device_type
+        );
+    }
+    if problems > 0 {
+        bail!("{problems} problem(s) found");
+    }
+    Ok(())
+}
+
+fn check_models(cfg: &Config) -> Result<Vec<String>> {
+    let m = Manifest::load(&cfg.models.dir)?;
+    let mut lines = Vec::new();
+    for e in &m.models {
+        let path = m.dir.join(&e.file);
+        manifest::verify_file(&path, e.bytes, &e.sha256)?;
+        let model = OnnxModel::load(&path, Some(e.role), 1)?;
+        let i = &model.info;
+        lines.push(format!(
+            "{} {} ({} bytes, sha256 ok): version {}, {} Hz frames, feature_dim {}, context {}, lookahead {}",
+            e.role, path.display(), e.bytes, i.version, i.frame_rate, i.feature_dim, i.context, i.lookahead
+        ));
+    }
+    if m.models.is_empty() {
+        bail!(
+            "{} lists no models",
+            m.dir.join(manifest::MANIFEST_FILE).display()
+        );
+    }
+    Models::load(&cfg.models.dir, 1)?;
+    lines.push(format!(
+        "models in {} fit together (16 kHz -> {MODEL_RATE} Hz input)",
+        cfg.models.dir.display()
+    ));
+    Ok(lines)
+}
+
+fn models(cfg: &Config) -> Result<()> {
+    for l in check_models(cfg)? {
+        println!("{l}");
+    }
+    Ok(())
+}

@@ -1,0 +1,135 @@
+//! An ONNX session with its validated contract. One intra-op thread, no spinning (2-core target).
+
+use super::contract::{ModelInfo, Role, TensorDecl};
+use super::runtime;
+use crate::error::ModelError;
+use ort::session::builder::GraphOptimizationLevel;
+use ort::session::Session;
+use ort::value::{TensorElementType, TensorRef, ValueType};
+use std::collections::BTreeMap;
+use std::path::{Path, PathBuf};
+
+pub struct OnnxModel {
+    session: Session,
+    pub info: ModelInfo,
+    pub path: PathBuf,
+}
+
+fn dtype_name(t: TensorElementType) -> String {
+    match t {
+        TensorElementType::Float32 => "f32".into(),
+        TensorElementType::Float16 => "f16".into(),
+        TensorElementType::Float64 => "f64".into(),
+        TensorElementType::Int64 => "i64".into(),
+        TensorElementType::Int32 => "i32".into(),
+        TensorElementType::Int8 => "i8".into(),
+        TensorElementType::Uint8 => "u8".into(),
+        TensorElementType::Bool => "bool".into(),
+        other => format!("{other:?}"),
+    }
+}
+
+fn decl(name: &str, ty: &ValueType) -> TensorDecl {
+    match ty {
+        ValueType::Tensor { ty, shape, .. } => TensorDecl {
+            name: name.to_string(),
+            dtype: dtype_name(*ty),
+            shape: shape.iter().copied().collect(),
+        },
+        other => TensorDecl {
+            name: name.to_string(),
+            dtype: format!("{other:?}"),
+            shape: Vec::new(),
+        },
+    }
+}
+
+impl OnnxModel {
+    /// Loads `path`, checks it against the contract (optionally for `role`), with `threads` intra-op threads.
+    pub fn load(path: &Path, role: Option<Role>, threads: usize) -> Result<OnnxModel, ModelError> {
+        let load_err = |reason: String| ModelError::Load {
+            path: path.to_path_buf(),
+            reason,
+        };
+        if !path.is_file() {
+            return Err(load_err("file not found".into()));
+        }
+        let env = runtime::environment()?;
+        let mut builder = Session::builder(env)
+            .map_err(|e| load_err(e.to_string()))?
+            .with_optimization_level(GraphOptimizationLevel::Level3)
+            .map_err(|e| load_err(e.to_string()))?
+            .with_intra_threads(threads.max(1))
+            .map_err(|e| load_err(e.to_string()))?
+            .with_inter_threads(1)
+            .map_err(|e| load_err(e.to_string()))?
+            .with_intra_op_spinning(false)
+            .map_err(|e| load_err(e.to_string()))?;
+        let session = builder
+            .commit_from_file(path)
+            .map_err(|e| load_err(format!("not a loadable ONNX model: {e}")))?;
+        let inputs: Vec<TensorDecl> = session
+            .inputs()
+            .iter()
+            .map(|o| decl(o.name(), o.dtype()))
+            .collect();
+        let outputs: Vec<TensorDecl> = session
+            .outputs()
+            .iter()
+            .map(|o| decl(o.name(), o.dtype()))
+            .collect();
+        let mut meta = BTreeMap::new();
+        {
+            let md = session.metadata().map_err(|e| load_err(e.to_string()))?;
+            for key in md.custom_keys().map_err(|e| load_err(e.to_string()))? {
+                if let Some(v) = md.custom(&key) {
+                    meta.insert(key, v);
+                }
+            }
+        }
+        let info = ModelInfo::validate(path, &meta, &inputs, &outputs, role)?;
+        Ok(OnnxModel {
+            session,
+            info,
+            path: path.to_path_buf(),
+        })
+    }
+
+    fn run_err(&self, e: impl std::fmt::Display) -> ModelError {
+        ModelError::Run {
+            path: self.path.clone(),
+            reason: e.to_string(),
+        }
+    }
+
+    /// Runs with f32 inputs given as (name, shape, data); returns the named output's shape and data.
+    pub fn run(
+        &mut self,
+        inputs: &[(&str, &[usize], &[f32])],
+        output: &str,
+    ) -> Result<(Vec<usize>, Vec<f32>), ModelError> {
+        let mut values = Vec::with_capacity(inputs.len());
+        for (name, shape, data) in inputs {
+            let t =
+                TensorRef::from_array_view((shape.to_vec(), *data)).map_err(|e| self.run_err(e))?;
+            values.push((name.to_string(), t));
+        }
+        let path = self.path.clone();
+        let outs = self.session.run(values).map_err(|e| ModelError::Run {
+            path: path.clone(),
+            reason: e.to_string(),
+        })?;
+        let v = outs.get(output).ok_or_else(|| ModelError::Run {
+            path: path.clone(),
+            reason: format!("no output `{output}`"),
+        })?;
+        let (shape, data) = v.try_extract_tensor::<f32>().map_err(|e| ModelError::Run {
+            path: path.clone(),
+            reason: e.to_string(),
+        })?;
+        Ok((
+            shape.iter().map(|&d| d.max(0) as usize).collect(),
+            data.to_vec(),
+        ))
+    }
+}

@@ -1,0 +1,181 @@
+//! The inference pipeline: source-rate mono audio -> 16 kHz -> speech encoder -> expression -> face frames.
+//!
+//! [`Pipeline`] is the whole chain behind one [`StreamingStage`]; the offline renderer and the live worker
+//! drive the same object, so the same audio gives the same frames in both modes.
+
+pub mod encoder;
+pub mod expression;
+pub mod offline;
+pub mod stage;
+pub mod worker;
+
+use crate::audio::resample::StreamResampler;
+use crate::audio::MODEL_RATE;
+use crate::config::StreamConfig;
+use crate::error::{Error, ModelError};
+use crate::frame::FaceState;
+use crate::model::{Manifest, ModelInfo, OnnxModel, Role};
+pub use encoder::{EncoderStage, EncoderWindow};
+pub use expression::{ExpressionStage, ExpressionWindow};
+pub use stage::{ExpressionFrame, FeatureFrame, StreamingStage};
+use std::path::Path;
+
+/// A frame out of the pipeline, before scheduling.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct PipelineFrame {
+    pub index: u64,
+    pub face: FaceState,
+    /// Source-rate stream position of the newest input sample this frame depends on.
+    pub newest_source_sample: u64,
+}
+
+/// The loaded models of one pipeline.
+pub struct Models {
+    pub encoder: OnnxModel,
+    pub expression: OnnxModel,
+}
+
+impl Models {
+    /// Loads and verifies the models listed in `<dir>/manifest.toml`.
+    pub fn load(dir: &Path, threads: usize) -> Result<Models, ModelError> {
+        let manifest = Manifest::load(dir)?;
+        let enc_path = manifest.verified_path(Role::SpeechEncoder)?;
+        let expr_path = manifest.verified_path(Role::Expression)?;
+        let encoder = OnnxModel::load(&enc_path, Some(Role::SpeechEncoder), threads)?;
+        let expression = OnnxModel::load(&expr_path, Some(Role::Expression), threads)?;
+        ModelInfo::check_pair(&encoder.info, &expression.info, &expr_path)?;
+        Ok(Models {
+            encoder,
+            expression,
+        })
+    }
+}
+
+pub struct Pipeline {
+    resampler: StreamResampler,
+    encoder: EncoderStage,
+    expression: ExpressionStage,
+    source_rate: u32,
+    s16: Vec<f32>,
+    feats: Vec<FeatureFrame>,
+    exprs: Vec<ExpressionFrame>,
+}
+
+impl Pipeline {
+    /// Builds a pipeline for input at `source_rate` Hz.
+    pub fn new(models: Models, source_rate: u32, cfg: &StreamConfig) -> Result<Pipeline, Error> {
+        let enc_info = models.encoder.info.clone();
+        let expr_info = models.expression.info.clone();
+        let frame_ms = 1000 / enc_info.frame_rate.max(1) as u64;
+        let lookahead_enc = (cfg.lookahead_ms as u64).div_ceil(frame_ms) as usize;
+        let enc_win = EncoderWindow {
+            context: cfg.encoder_context_frames.unwrap_or(enc_info.context),
+            step: 2 * cfg.hop_frames,
+            lookahead: lookahead_enc,
+        };
+        let expr_win = ExpressionWindow {
+            context: cfg.expression_context_frames.unwrap_or(expr_info.context),
+            step: cfg.hop_frames,
+            lookahead: expr_info.lookahead,
+        };
+        Ok(Pipeline {
+            resampler: StreamResampler::new(source_rate, MODEL_RATE)?,
+            encoder: EncoderStage::new(models.encoder, enc_win),
+            expression: ExpressionStage::new(models.expression, expr_win),
+            source_rate,
+            s16: Vec::with_capacity(4096),
+            feats: Vec::with_capacity(16),
+            exprs: Vec::with_capacity(8),
+        })
+    }
+
+    /// The same pipeline for another input rate (a reopened device); the stream state is reset.
+    pub fn with_source_rate(mut self, rate: u32) -> Result<Pipeline, Error> {
+        self.resampler = StreamResampler::new(rate, MODEL_RATE)?;
+        self.source_rate = rate;
+        self.reset();
+        Ok(self)
+    }
+
+    pub fn source_rate(&self) -> u32 {
+        self.source_rate
+    }
+
+    /// Total algorithmic lookahead in milliseconds (audio after a frame's end needed before it can be emitted).
+    pub fn lookahead_ms(&self) -> f64 {
+        let enc = self.encoder.window();
+        let expr = self.expression.window();
+        enc.lookahead as f64 * 20.0 + expr.lookahead as f64 * 40.0
+    }
+
+    pub fn encoder_window(&self) -> EncoderWindow {
+        self.encoder.window()
+    }
+
+    pub fn expression_window(&self) -> ExpressionWindow {
+        self.expression.window()
+    }
+
+    /// Expression outputs that were not finite (replaced by 0).
+    pub fn non_finite_outputs(&self) -> u64 {
+        self.expression.non_finite_outputs()
+    }
+
+    fn drain_exprs(&mut self, out: &mut Vec<PipelineFrame>) {
+        for e in self.exprs.drain(..) {
+            let newest = (((e.newest_sample + 1) as u128 * self.source_rate as u128)
+                .div_ceil(MODEL_RATE as u128) as u64)
+                .saturating_sub(1);
+            out.push(PipelineFrame {
+                index: e.index,
+                face: FaceState {
+                    weights: e.weights,
+                    head: Default::default(),
+                },
+                newest_source_sample: newest,
+            });
+        }
+    }
+}
+
+impl StreamingStage for Pipeline {
+    type Input = [f32];
+    type Output = PipelineFrame;
+
+    fn step(&mut self, input: &[f32], out: &mut Vec<PipelineFrame>) -> Result<(), Error> {
+        self.s16.clear();
+        self.resampler.push(input, &mut self.s16)?;
+        if self.s16.is_empty() {
+            return Ok(());
+        }
+        self.feats.clear();
+        self.encoder.step(&self.s16, &mut self.feats)?;
+        if !self.feats.is_empty() {
+            self.expression.step(&self.feats, &mut self.exprs)?;
+            self.drain_exprs(out);
+        }
+        Ok(())
+    }
+
+    fn finish(&mut self, out: &mut Vec<PipelineFrame>) -> Result<(), Error> {
+        self.s16.clear();
+        self.resampler.finish(&mut self.s16)?;
+        self.feats.clear();
+        self.encoder.step(&self.s16, &mut self.feats)?;
+        self.encoder.finish(&mut self.feats)?;
+        self.expression.step(&self.feats, &mut self.exprs)?;
+        self.expression.finish(&mut self.exprs)?;
+        self.drain_exprs(out);
+        Ok(())
+    }
+
+    fn reset(&mut self) {
+        // A rebuilt resampler cannot fail for a rate that built once.
+        let _ = self.resampler.reset();
+        self.encoder.reset();
+        self.expression.reset();
+        self.s16.clear();
+        self.feats.clear();
+        self.exprs.clear();
+    }
+}
