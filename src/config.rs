@@ -49,8 +49,11 @@ pub struct StreamConfig {
 pub struct SchedulerConfig {
     /// Output frame rate.
     pub fps: f64,
-    /// Frames are shown at capture time + this delay, milliseconds.
-    pub playout_delay_ms: f64,
+    /// Frames are shown at capture time + this delay, milliseconds; None (default) = the pipeline's algorithmic
+    /// latency (lookahead + chunking) + `playout_margin_ms`.
+    pub playout_delay_ms: Option<f64>,
+    /// Margin for compute time and callback jitter on top of the algorithmic latency, milliseconds.
+    pub playout_margin_ms: f64,
     /// A missing frame is held this long, then the face decays toward neutral, milliseconds.
     pub hold_ms: f64,
     /// Time constant of the decay toward neutral, milliseconds.
@@ -113,7 +116,8 @@ impl Default for SchedulerConfig {
     fn default() -> Self {
         Self {
             fps: 25.0,
-            playout_delay_ms: 150.0,
+            playout_delay_ms: None,
+            playout_margin_ms: 30.0,
             hold_ms: 200.0,
             decay_ms: 300.0,
             queue_frames: 64,
@@ -204,11 +208,14 @@ impl Config {
                 format!("{} is outside 1..=240", sc.fps),
             ));
         }
-        if !(sc.playout_delay_ms.is_finite() && (0.0..=2000.0).contains(&sc.playout_delay_ms)) {
-            return Err(invalid(
-                "scheduler.playout_delay_ms",
-                "must be within 0..=2000",
-            ));
+        if sc
+            .playout_delay_ms
+            .is_some_and(|d| !(d.is_finite() && (0.0..=2000.0).contains(&d)))
+        {
+            return Err(invalid("scheduler.playout_delay_ms", "must be within 0..=2000"));
+        }
+        if !(sc.playout_margin_ms.is_finite() && (0.0..=1000.0).contains(&sc.playout_margin_ms)) {
+            return Err(invalid("scheduler.playout_margin_ms", "must be within 0..=1000"));
         }
         if !(sc.hold_ms.is_finite() && sc.hold_ms >= 0.0) {
             return Err(invalid("scheduler.hold_ms", "must be >= 0"));

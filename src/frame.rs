@@ -98,8 +98,9 @@ impl FaceState {
 pub struct AnimationFrame {
     /// Frame number since the stream started (frame `n` covers audio time `n / fps`).
     pub index: u64,
-    /// Clock time (seconds) at which the audio at this frame's start was captured; the scheduler shows the frame
-    /// at `audio_time + playout_delay`.
+    /// Clock time (seconds) at which the audio at this frame's time stamp (`index / 25` s into the stream) was
+    /// captured. Latency is measured from here (it includes the lookahead); the scheduler shows the frame at
+    /// `audio_time + playout_delay`.
     pub audio_time: f64,
     /// Audio-clock capture time (seconds since the clock's origin) of the newest sample this frame depends on.
     pub capture_time: f64,
@@ -116,7 +117,7 @@ pub struct OutputFrame {
     /// Stream time of this frame in seconds (`index / fps`).
     pub time: f64,
     pub face: FaceState,
-    /// Latency from capture of the newest sample this frame depends on to emission, seconds; None when held.
+    /// Latency from capture of the audio this frame shows to its emission, seconds; None when held.
     pub latency: Option<f64>,
 }
 

@@ -42,6 +42,9 @@ pub struct LiveReport {
     pub display_p99_ms: Option<f64>,
     pub ready_p50_ms: Option<f64>,
     pub ready_p99_ms: Option<f64>,
+    pub compute_p99_ms: Option<f64>,
+    pub algorithmic_latency_ms: f64,
+    pub playout_delay_ms: f64,
     pub jitter_p99_ms: Option<f64>,
     pub frames_from_worker: u64,
     pub frames_dropped_by_worker: u64,
@@ -188,7 +191,9 @@ pub fn run_live(
         }
     };
     let models = Models::load(&cfg.models.dir, cfg.runtime.intra_threads)?;
-    let pipeline = Pipeline::new(models, rate, &cfg.stream)?;
+    let mut pipeline = Pipeline::new(models, rate, &cfg.stream)?;
+    pipeline.warm_up()?;
+    let algorithmic = pipeline.algorithmic_latency();
     let max_backlog = (rate as u64 * cfg.audio.max_backlog_ms as u64 / 1000) as usize;
     let worker = spawn_worker(
         pipeline,
@@ -200,7 +205,13 @@ pub fn run_live(
             source_done: source_done.clone(),
         },
     )?;
-    let mut sched = FrameScheduler::new(SchedulerSettings::from_config(&cfg.scheduler));
+    let sched_settings = SchedulerSettings::from_config(&cfg.scheduler, algorithmic);
+    log::info!(
+        "algorithmic latency {:.0} ms, playout delay {:.0} ms",
+        algorithmic * 1e3,
+        sched_settings.playout_delay * 1e3
+    );
+    let mut sched = FrameScheduler::new(sched_settings);
     let mut first_frame: Option<f64> = None;
     let mut last_stats = Instant::now();
     let mut last_health = Instant::now();
@@ -271,8 +282,9 @@ pub fn run_live(
             busy_at_last_stats = busy;
             last_stats = Instant::now();
             eprintln!(
-                "stats: ready {} | shown {} | late {} held {} dropped {} | audio dropped {} | worker cpu {:.1}%",
+                "stats: capture->ready {} | compute {} | shown {} | late {} held {} dropped {} | audio dropped {} | worker cpu {:.1}%",
                 sched.ready_latency.summary_ms(),
+                sched.compute_latency.summary_ms(),
                 sched.display_latency.summary_ms(),
                 sched.stats.late,
                 sched.stats.held,
@@ -311,6 +323,9 @@ pub fn run_live(
         display_p99_ms: ms(sched.display_latency.quantile(0.99)),
         ready_p50_ms: ms(sched.ready_latency.quantile(0.5)),
         ready_p99_ms: ms(sched.ready_latency.quantile(0.99)),
+        compute_p99_ms: ms(sched.compute_latency.quantile(0.99)),
+        algorithmic_latency_ms: algorithmic * 1e3,
+        playout_delay_ms: sched.settings().playout_delay * 1e3,
         jitter_p99_ms: ms(sched.jitter.quantile(0.99)),
         frames_from_worker,
         frames_dropped_by_worker,

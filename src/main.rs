@@ -185,7 +185,7 @@ fn run(cli: Cli) -> Result<()> {
             };
             let r = run_live(&cfg, source, &mut sinks, &opts)?;
             eprintln!(
-                "live: {} frames shown ({} held, {} late, {} dropped, {} skipped) in {:.1} s; ready latency p50 {} p99 {}; shown latency p99 {}; jitter p99 {}; worker cpu {:.1}%; first frame after {}",
+                "live: {} frames shown ({} held, {} late, {} dropped, {} skipped) in {:.1} s; capture->ready latency p50 {} p99 {} (algorithmic {:.0} ms, playout delay {:.0} ms); shown latency p99 {}; jitter p99 {}; worker cpu {:.1}%; first frame after {}",
                 r.scheduler.emitted,
                 r.scheduler.held,
                 r.scheduler.late,
@@ -194,6 +194,8 @@ fn run(cli: Cli) -> Result<()> {
                 r.wall_seconds,
                 fmt_ms(r.ready_p50_ms),
                 fmt_ms(r.ready_p99_ms),
+                r.algorithmic_latency_ms,
+                r.playout_delay_ms,
                 fmt_ms(r.display_p99_ms),
                 fmt_ms(r.jitter_p99_ms),
                 r.worker_cpu_share * 100.0,
@@ -210,6 +212,9 @@ fn run(cli: Cli) -> Result<()> {
                     "frames_from_worker": r.frames_from_worker,
                     "ready_p50_ms": r.ready_p50_ms,
                     "ready_p99_ms": r.ready_p99_ms,
+                    "compute_p99_ms": r.compute_p99_ms,
+                    "algorithmic_latency_ms": r.algorithmic_latency_ms,
+                    "playout_delay_ms": r.playout_delay_ms,
                     "display_p50_ms": r.display_p50_ms,
                     "display_p99_ms": r.display_p99_ms,
                     "jitter_p99_ms": r.jitter_p99_ms,

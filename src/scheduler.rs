@@ -29,11 +29,17 @@ pub struct SchedulerSettings {
 }
 
 impl SchedulerSettings {
-    pub fn from_config(c: &crate::config::SchedulerConfig) -> Self {
+    /// Settings from the config; an automatic playout delay is the pipeline's algorithmic latency plus the
+    /// configured margin.
+    pub fn from_config(c: &crate::config::SchedulerConfig, algorithmic_latency: f64) -> Self {
+        let delay = match c.playout_delay_ms {
+            Some(ms) => ms / 1000.0,
+            None => algorithmic_latency + c.playout_margin_ms / 1000.0,
+        };
         Self {
             fps: c.fps,
             model_fps: 25.0,
-            playout_delay: c.playout_delay_ms / 1000.0,
+            playout_delay: delay,
             hold: c.hold_ms / 1000.0,
             decay: c.decay_ms / 1000.0,
             queue_frames: c.queue_frames,
@@ -66,10 +72,13 @@ pub struct FrameScheduler {
     /// Highest model frame index already passed (frames at or below it are late).
     passed: Option<u64>,
     pub stats: SchedulerStats,
-    /// Emission time minus capture time of the newest sample the shown frame depends on.
+    /// Emission time minus capture time of the audio the shown frame represents (what a viewer perceives).
     pub display_latency: LatencyHistogram,
-    /// Worker ready time minus capture time (pipeline latency), per received frame.
+    /// Capture -> frame-ready latency per received frame: worker ready time minus capture time of the audio the
+    /// frame represents (includes the lookahead and the chunking).
     pub ready_latency: LatencyHistogram,
+    /// Worker ready time minus capture time of the newest sample the frame depends on (processing only).
+    pub compute_latency: LatencyHistogram,
     /// Emission time minus due time, per emitted frame.
     pub jitter: LatencyHistogram,
 }
@@ -87,6 +96,7 @@ impl FrameScheduler {
             stats: SchedulerStats::default(),
             display_latency: LatencyHistogram::new(),
             ready_latency: LatencyHistogram::new(),
+            compute_latency: LatencyHistogram::new(),
             jitter: LatencyHistogram::new(),
         }
     }
@@ -98,7 +108,8 @@ impl FrameScheduler {
     /// Accepts a frame from the worker. Never blocks.
     pub fn push(&mut self, f: AnimationFrame) {
         self.stats.received += 1;
-        self.ready_latency.record(f.ready_time - f.capture_time);
+        self.ready_latency.record(f.ready_time - f.audio_time);
+        self.compute_latency.record(f.ready_time - f.capture_time);
         if self.t0.is_none() {
             // Tick 0 shows the stream time of frame f.index's start.
             let t0 = f.audio_time + self.s.playout_delay - f.index as f64 / self.s.model_fps;
@@ -182,7 +193,7 @@ impl FrameScheduler {
                 } else {
                     a.face.interpolate(&b.face, frac)
                 };
-                (face, Some(now - a.capture_time.max(b.capture_time)))
+                (face, Some(now - a.audio_time))
             }
             _ => {
                 self.stats.held += 1;
@@ -277,7 +288,7 @@ mod tests {
                 "passes through unchanged"
             );
             let lat = o.latency.unwrap();
-            assert!((lat - (0.1 - 0.08 + 0.0005)).abs() < 1e-9, "{lat}");
+            assert!((lat - 0.1005).abs() < 1e-9, "{lat}");
             assert!(s.tick(now).is_none(), "one frame per slot");
         }
         assert_eq!(s.stats.held, 0);

@@ -52,6 +52,11 @@ impl EncoderStage {
         self.model.info.feature_dim
     }
 
+    /// (hop, receptive field) in samples.
+    pub fn geometry(&self) -> (usize, usize) {
+        (self.hop, self.rf)
+    }
+
     pub fn window(&self) -> EncoderWindow {
         self.win
     }

@@ -89,6 +89,16 @@ impl Pipeline {
         })
     }
 
+    /// Runs one full step on silence and resets, so the first live frame does not pay for ONNX Runtime's lazy
+    /// initialisation (first-run allocations, kernel selection).
+    pub fn warm_up(&mut self) -> Result<(), Error> {
+        let mut out = Vec::new();
+        let silence = vec![0.0f32; self.source_rate as usize / 2];
+        self.step(&silence, &mut out)?;
+        self.reset();
+        Ok(())
+    }
+
     /// The same pipeline for another input rate (a reopened device); the stream state is reset.
     pub fn with_source_rate(mut self, rate: u32) -> Result<Pipeline, Error> {
         self.resampler = StreamResampler::new(rate, MODEL_RATE)?;
@@ -101,11 +111,19 @@ impl Pipeline {
         self.source_rate
     }
 
-    /// Total algorithmic lookahead in milliseconds (audio after a frame's end needed before it can be emitted).
-    pub fn lookahead_ms(&self) -> f64 {
+    /// Algorithmic latency in seconds: for the first frame of each inference step, the audio after the frame's
+    /// time stamp that must be captured before the frame can be computed (the step, the expression model's
+    /// lookahead, the encoder's lookahead and receptive field). Compute time comes on top.
+    pub fn algorithmic_latency(&self) -> f64 {
         let enc = self.encoder.window();
         let expr = self.expression.window();
-        enc.lookahead as f64 * 20.0 + expr.lookahead as f64 * 40.0
+        let (hop, rf) = self.encoder.geometry();
+        // Frame n (first of a step of s frames) needs output frames up to n+s-1 plus lookahead A, i.e. encoder
+        // frames up to 2(n+s+A)-1, plus the encoder's lookahead L: samples up to (2(n+s+A)-1+L)*hop + rf,
+        // measured from sample 2n*hop (the frame's time stamp).
+        let enc_last = 2 * (expr.step + expr.lookahead) as i64 - 1 + enc.lookahead as i64;
+        let samples = enc_last * hop as i64 + rf as i64;
+        samples as f64 / MODEL_RATE as f64
     }
 
     pub fn encoder_window(&self) -> EncoderWindow {

@@ -1,0 +1,63 @@
+//! Shared helpers of the integration tests.
+#![allow(dead_code)]
+
+use adamesh::audio::wav;
+use adamesh::config::Config;
+use adamesh::pipeline::{offline, Models, Pipeline};
+use adamesh::frame::OutputFrame;
+use std::path::{Path, PathBuf};
+
+pub fn root() -> PathBuf {
+    PathBuf::from(env!("CARGO_MANIFEST_DIR"))
+}
+
+/// The random-weight fixture models (plumbing tests only; never the product's default).
+pub fn fixture_models() -> PathBuf {
+    root().join("tests/fixtures/models")
+}
+
+pub fn demo_wav() -> PathBuf {
+    root().join("assets/demo/demo.wav")
+}
+
+pub fn fixture_config() -> Config {
+    let mut c = Config::default();
+    c.models.dir = fixture_models();
+    c
+}
+
+pub fn load_models() -> Models {
+    Models::load(&fixture_models(), 1).expect("fixture models load")
+}
+
+/// Offline frames of mono audio at `rate`, pushed in `block`-sample pieces.
+pub fn offline_frames(cfg: &Config, mono: &[f32], rate: u32, block: usize) -> Vec<OutputFrame> {
+    let mut p = Pipeline::new(load_models(), rate, &cfg.stream).expect("pipeline");
+    let mut out = Vec::new();
+    offline::render_mono(&mut p, mono, block, |f| {
+        out.push(*f);
+        Ok(())
+    }, |_, _| {})
+    .expect("render");
+    out
+}
+
+pub fn demo_mono() -> (Vec<f32>, u32) {
+    let a = wav::read_wav(&demo_wav()).expect("demo wav");
+    (a.to_mono(), a.sample_rate)
+}
+
+pub fn write_wav(path: &Path, spec: hound::WavSpec, samples: &[f32]) {
+    let mut w = hound::WavWriter::create(path, spec).unwrap();
+    match (spec.sample_format, spec.bits_per_sample) {
+        (hound::SampleFormat::Float, 32) => samples.iter().for_each(|&s| w.write_sample(s).unwrap()),
+        (hound::SampleFormat::Int, bits) => {
+            let full = ((1i64 << (bits - 1)) - 1) as f32;
+            samples
+                .iter()
+                .for_each(|&s| w.write_sample((s.clamp(-1.0, 1.0) * full) as i32).unwrap())
+        }
+        other => panic!("unsupported spec {other:?}"),
+    }
+    w.finalize().unwrap();
+}
