@@ -23,6 +23,7 @@ use std::time::{Duration, Instant};
 pub enum LiveSource {
     Microphone {
         device: Option<String>,
+        request: crate::audio::capture::CaptureRequest,
     },
     /// Decoded audio played into the ring at real-time pace.
     PacedAudio(DecodedAudio),
@@ -152,13 +153,17 @@ pub fn run_live(
     let source_done = Arc::new(AtomicBool::new(false));
     let ring_secs = cfg.audio.ring_seconds;
     let device = match &source {
-        LiveSource::Microphone { device } => device.clone().or_else(|| cfg.audio.device.clone()),
+        LiveSource::Microphone { device, .. } => device.clone().or_else(|| cfg.audio.device.clone()),
         _ => None,
+    };
+    let request = match &source {
+        LiveSource::Microphone { request, .. } => *request,
+        _ => Default::default(),
     };
     let mut capture: Option<Capture> = None;
     let (consumer, rate, counters): (_, u32, Arc<CaptureCounters>) = match source {
         LiveSource::Microphone { .. } => {
-            let mut c = Capture::open(device.as_deref(), ring_secs, clock)?;
+            let mut c = Capture::open(device.as_deref(), request, ring_secs, clock)?;
             let cons = std::mem::replace(&mut c.consumer, capture_ring(1, 2).1);
             let rate = c.sample_rate;
             let counters = cons.counters().clone();
@@ -257,7 +262,7 @@ pub fn run_live(
                             "audio device vanished; holding the face and retrying every 500 ms"
                         );
                     }
-                    if let Ok(mut c) = Capture::open(device.as_deref(), ring_secs, clock) {
+                    if let Ok(mut c) = Capture::open(device.as_deref(), request, ring_secs, clock) {
                         let cons = std::mem::replace(&mut c.consumer, capture_ring(1, 2).1);
                         counters = cons.counters().clone();
                         if worker

@@ -63,15 +63,16 @@ enum Command {
         /// Read raw PCM from stdin instead of a microphone.
         #[arg(long)]
         stdin: bool,
-        /// Raw PCM sample rate (with --stdin).
-        #[arg(long, default_value_t = 16000)]
-        rate: u32,
-        /// Raw PCM channels (with --stdin).
-        #[arg(long, default_value_t = 1)]
-        channels: u16,
-        /// Raw PCM format: s16le or f32le (with --stdin).
-        #[arg(long, default_value = "s16le")]
-        format: String,
+        /// Sample rate: of the raw PCM (--stdin, default 16000) or asked of the microphone (default: its own).
+        #[arg(long)]
+        rate: Option<u32>,
+        /// Channels: of the raw PCM (--stdin, default 1) or asked of the microphone (default: its own).
+        #[arg(long)]
+        channels: Option<u16>,
+        /// Sample format: raw PCM s16le|f32le (--stdin, default s16le) or asked of the microphone
+        /// (i16, f32, ...; default: its own).
+        #[arg(long)]
+        format: Option<String>,
         /// No window: write frames to --output.
         #[arg(long)]
         headless: bool,
@@ -153,13 +154,18 @@ fn run(cli: Cli) -> Result<()> {
                 LiveSource::PacedAudio(audio)
             } else if *stdin {
                 LiveSource::Stdin {
-                    rate: *rate,
-                    channels: *channels,
-                    format: format.parse::<RawFormat>()?,
+                    rate: rate.unwrap_or(16000),
+                    channels: channels.unwrap_or(1),
+                    format: format.as_deref().unwrap_or("s16le").parse::<RawFormat>()?,
                 }
             } else {
                 LiveSource::Microphone {
                     device: device.clone(),
+                    request: capture::CaptureRequest {
+                        sample_rate: *rate,
+                        channels: *channels,
+                        format: format.as_deref().map(capture::parse_sample_format).transpose()?,
+                    },
                 }
             };
             if !headless {

@@ -95,6 +95,83 @@ fn find_device(name: Option<&str>) -> Result<cpal::Device, AudioError> {
     }
 }
 
+/// What to ask of the device; None = the device's default.
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq)]
+pub struct CaptureRequest {
+    pub sample_rate: Option<u32>,
+    pub channels: Option<u16>,
+    pub format: Option<SampleFormat>,
+}
+
+/// Parses a sample format name: i8, i16, i24, i32, u8, u16, f32, f64.
+pub fn parse_sample_format(s: &str) -> Result<SampleFormat, AudioError> {
+    Ok(match s.to_ascii_lowercase().as_str() {
+        "i8" => SampleFormat::I8,
+        "i16" | "s16" => SampleFormat::I16,
+        "i24" => SampleFormat::I24,
+        "i32" => SampleFormat::I32,
+        "u8" => SampleFormat::U8,
+        "u16" => SampleFormat::U16,
+        "f32" => SampleFormat::F32,
+        "f64" => SampleFormat::F64,
+        other => {
+            return Err(AudioError::Device {
+                name: "(config)".into(),
+                reason: format!("unknown sample format {other:?} (i8, i16, i24, i32, u8, u16, f32, f64)"),
+            })
+        }
+    })
+}
+
+fn pick_config(
+    device: &cpal::Device,
+    req: CaptureRequest,
+    dev_err: &dyn Fn(String) -> AudioError,
+) -> Result<cpal::SupportedStreamConfig, AudioError> {
+    let default = device
+        .default_input_config()
+        .map_err(|e| dev_err(format!("no usable input configuration: {e}")))?;
+    if req == CaptureRequest::default() {
+        return Ok(default);
+    }
+    let rate = req.sample_rate.unwrap_or(default.sample_rate());
+    let ranges: Vec<cpal::SupportedStreamConfigRange> = device
+        .supported_input_configs()
+        .map_err(|e| dev_err(format!("cannot list configurations: {e}")))?
+        .collect();
+    let fits = |r: &cpal::SupportedStreamConfigRange| {
+        req.channels.is_none_or(|c| r.channels() == c)
+            && req.format.is_none_or(|f| r.sample_format() == f)
+            && (r.min_sample_rate()..=r.max_sample_rate()).contains(&rate)
+    };
+    // Prefer the default's format and channel count among the fitting ranges.
+    let best = ranges
+        .iter()
+        .filter(|r| fits(r))
+        .max_by_key(|r| {
+            (r.sample_format() == default.sample_format()) as u8 + (r.channels() == default.channels()) as u8
+        });
+    match best {
+        Some(r) => Ok(r.clone().with_sample_rate(rate)),
+        None => Err(dev_err(format!(
+            "does not support {rate} Hz{}{}; supported: {}",
+            req.channels.map_or(String::new(), |c| format!(", {c} channels")),
+            req.format.map_or(String::new(), |f| format!(", {f:?}")),
+            ranges
+                .iter()
+                .map(|r| format!(
+                    "{}-{} Hz {} ch {:?}",
+                    r.min_sample_rate(),
+                    r.max_sample_rate(),
+                    r.channels(),
+                    r.sample_format()
+                ))
+                .collect::<Vec<_>>()
+                .join("; ")
+        ))),
+    }
+}
+
 /// Stream health as seen by the error callback.
 pub mod health {
     pub const OK: u8 = 0;
@@ -113,9 +190,11 @@ pub struct Capture {
 }
 
 impl Capture {
-    /// Opens `name` (or the default input), at its default configuration, with a ring of `ring_seconds`.
+    /// Opens `name` (or the default input) at the requested (or its default) configuration, with a ring of
+    /// `ring_seconds`.
     pub fn open(
         name: Option<&str>,
+        req: CaptureRequest,
         ring_seconds: f32,
         clock: MonotonicClock,
     ) -> Result<Capture, AudioError> {
@@ -125,9 +204,7 @@ impl Capture {
             name: device_id.clone(),
             reason,
         };
-        let supported = device
-            .default_input_config()
-            .map_err(|e| dev_err(format!("no usable input configuration: {e}")))?;
+        let supported = pick_config(&device, req, &dev_err)?;
         let sample_rate = supported.sample_rate();
         super::check_rate(sample_rate)?;
         let channels = supported.channels();
@@ -137,7 +214,12 @@ impl Capture {
         let capacity = ((sample_rate as f32 * ring_seconds.max(0.1)) as usize).max(1024);
         let (producer, consumer) = capture_ring(capacity, 1024);
         let health = Arc::new(AtomicU8::new(health::OK));
-        let config = supported.config();
+        let mut config = supported.config();
+        // Ask for ~10 ms callbacks where the device says it can: the device's buffering is latency too.
+        if let cpal::SupportedBufferSize::Range { min, max } = *supported.buffer_size() {
+            let want = (sample_rate / 100).clamp(min.max(1), max.max(1));
+            config.buffer_size = cpal::BufferSize::Fixed(want);
+        }
         let format = supported.sample_format();
         let stream = match format {
             SampleFormat::I8 => build::<i8>(&device, config, producer, clock, health.clone()),

@@ -108,8 +108,8 @@ fn classify_read_error(
     match e {
         hound::Error::IoError(io) if io.kind() == std::io::ErrorKind::UnexpectedEof => Ok(true),
         hound::Error::UnfinishedSample => Ok(true),
-        // hound reports a data chunk that ends early as a format error.
-        hound::Error::FormatError(msg) if msg.contains("enough bytes") => Ok(true),
+        // hound reports a data chunk that ends early as an I/O error of kind Other.
+        hound::Error::IoError(io) if io.to_string().contains("enough bytes") => Ok(true),
         other => Err(invalid(other.to_string())),
     }
 }

@@ -1,5 +1,7 @@
-//! Shared helpers of the integration tests.
 #![allow(dead_code)]
+//! Shared helpers of the integration tests.
+
+pub mod vmic;
 
 use adamesh::audio::wav;
 use adamesh::config::Config;
