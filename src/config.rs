@@ -3,7 +3,7 @@
 use crate::error::ConfigError;
 use std::path::{Path, PathBuf};
 
-#[derive(Debug, Clone, PartialEq, serde::Deserialize, serde::Serialize)]
+#[derive(Debug, Clone, Default, PartialEq, serde::Deserialize, serde::Serialize)]
 #[serde(default, deny_unknown_fields)]
 pub struct Config {
     pub models: ModelsConfig,
@@ -69,18 +69,6 @@ pub struct RuntimeConfig {
     pub intra_threads: usize,
     /// Print p50/p99 latency, late frames and CPU share once a second.
     pub stats: bool,
-}
-
-impl Default for Config {
-    fn default() -> Self {
-        Self {
-            models: ModelsConfig::default(),
-            audio: AudioConfig::default(),
-            stream: StreamConfig::default(),
-            scheduler: SchedulerConfig::default(),
-            runtime: RuntimeConfig::default(),
-        }
-    }
 }
 
 impl Default for ModelsConfig {
@@ -174,7 +162,7 @@ impl Config {
             ));
         }
         let s = &self.stream;
-        if s.lookahead_ms % 20 != 0 || s.lookahead_ms > 1000 {
+        if !s.lookahead_ms.is_multiple_of(20) || s.lookahead_ms > 1000 {
             return Err(invalid(
                 "stream.lookahead_ms",
                 format!(
@@ -212,10 +200,16 @@ impl Config {
             .playout_delay_ms
             .is_some_and(|d| !(d.is_finite() && (0.0..=2000.0).contains(&d)))
         {
-            return Err(invalid("scheduler.playout_delay_ms", "must be within 0..=2000"));
+            return Err(invalid(
+                "scheduler.playout_delay_ms",
+                "must be within 0..=2000",
+            ));
         }
         if !(sc.playout_margin_ms.is_finite() && (0.0..=1000.0).contains(&sc.playout_margin_ms)) {
-            return Err(invalid("scheduler.playout_margin_ms", "must be within 0..=1000"));
+            return Err(invalid(
+                "scheduler.playout_margin_ms",
+                "must be within 0..=1000",
+            ));
         }
         if !(sc.hold_ms.is_finite() && sc.hold_ms >= 0.0) {
             return Err(invalid("scheduler.hold_ms", "must be >= 0"));
@@ -244,6 +238,12 @@ mod tests {
         let text = toml::to_string(&c).unwrap();
         let back: Config = toml::from_str(&text).unwrap();
         assert_eq!(back, c);
+    }
+
+    #[test]
+    fn shipped_default_file_equals_defaults() {
+        let p = Path::new(env!("CARGO_MANIFEST_DIR")).join("config/default.toml");
+        assert_eq!(Config::load(&p).unwrap(), Config::default());
     }
 
     #[test]

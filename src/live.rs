@@ -4,7 +4,7 @@
 //! Sources: a microphone (cpal), a WAV file paced in real time, or raw PCM on stdin. The file and stdin sources
 //! push into the same ring from a feeder thread, so everything after the ring is the microphone path.
 
-use crate::audio::capture::{health, Capture, REOPEN_INTERVAL};
+use crate::audio::capture::{health, Capture, CaptureRequest, REOPEN_INTERVAL};
 use crate::audio::raw::{RawFormat, RawPcmReader};
 use crate::audio::ring::{capture_ring, CaptureCounters, CaptureProducer};
 use crate::audio::DecodedAudio;
@@ -16,7 +16,9 @@ use crate::pipeline::worker::{spawn_worker, SourceSwap, WorkerSettings};
 use crate::pipeline::{Models, Pipeline};
 use crate::scheduler::{FrameScheduler, SchedulerSettings, SchedulerStats};
 use crate::sink::FrameSink;
-use std::sync::atomic::{AtomicBool, Ordering};
+use crossbeam_channel::Sender;
+use parking_lot::Mutex;
+use std::sync::atomic::{AtomicBool, AtomicU64, Ordering};
 use std::sync::Arc;
 use std::time::{Duration, Instant};
 
@@ -153,27 +155,31 @@ pub fn run_live(
     let source_done = Arc::new(AtomicBool::new(false));
     let ring_secs = cfg.audio.ring_seconds;
     let device = match &source {
-        LiveSource::Microphone { device, .. } => device.clone().or_else(|| cfg.audio.device.clone()),
+        LiveSource::Microphone { device, .. } => {
+            device.clone().or_else(|| cfg.audio.device.clone())
+        }
         _ => None,
     };
     let request = match &source {
         LiveSource::Microphone { request, .. } => *request,
         _ => Default::default(),
     };
-    let mut capture: Option<Capture> = None;
+    let (swap_tx, swap_rx) = crossbeam_channel::bounded::<SourceSwap>(1);
+    let live_counters: Arc<Mutex<Option<Arc<CaptureCounters>>>> = Arc::new(Mutex::new(None));
+    let reopens = Arc::new(AtomicU64::new(0));
     let (consumer, rate, counters): (_, u32, Arc<CaptureCounters>) = match source {
         LiveSource::Microphone { .. } => {
-            let mut c = Capture::open(device.as_deref(), request, ring_secs, clock)?;
-            let cons = std::mem::replace(&mut c.consumer, capture_ring(1, 2).1);
-            let rate = c.sample_rate;
+            let (cons, rate) = spawn_mic_supervisor(
+                device.clone(),
+                request,
+                ring_secs,
+                clock,
+                swap_tx.clone(),
+                live_counters.clone(),
+                reopens.clone(),
+                opts.stop.clone(),
+            )?;
             let counters = cons.counters().clone();
-            log::info!(
-                "capturing from {} at {} Hz, {} channels",
-                c.device_id,
-                rate,
-                c.channels
-            );
-            capture = Some(c);
             (cons, rate, counters)
         }
         LiveSource::PacedAudio(audio) => {
@@ -209,6 +215,7 @@ pub fn run_live(
             queue_frames: cfg.scheduler.queue_frames,
             source_done: source_done.clone(),
         },
+        swap_rx,
     )?;
     let sched_settings = SchedulerSettings::from_config(&cfg.scheduler, algorithmic);
     log::info!(
@@ -219,10 +226,7 @@ pub fn run_live(
     let mut sched = FrameScheduler::new(sched_settings);
     let mut first_frame: Option<f64> = None;
     let mut last_stats = Instant::now();
-    let mut last_health = Instant::now();
-    let mut reopens = 0u64;
     let mut busy_at_last_stats = 0u64;
-    let mut counters = counters;
     let result: Result<(), Error> = loop {
         if opts.stop.load(Ordering::Relaxed)
             || opts.duration.is_some_and(|d| started.elapsed() >= d)
@@ -249,38 +253,6 @@ pub fn run_live(
                 break Ok(());
             }
         }
-        // Microphone supervision: reopen a vanished device, keeping the pipeline's state.
-        if capture.is_some() || device.is_some() {
-            if last_health.elapsed() >= REOPEN_INTERVAL {
-                last_health = Instant::now();
-                let gone = capture
-                    .as_ref()
-                    .is_none_or(|c| c.health() == health::DEVICE_GONE);
-                if gone {
-                    if capture.take().is_some() {
-                        log::warn!(
-                            "audio device vanished; holding the face and retrying every 500 ms"
-                        );
-                    }
-                    if let Ok(mut c) = Capture::open(device.as_deref(), request, ring_secs, clock) {
-                        let cons = std::mem::replace(&mut c.consumer, capture_ring(1, 2).1);
-                        counters = cons.counters().clone();
-                        if worker
-                            .swap
-                            .try_send(SourceSwap {
-                                consumer: cons,
-                                rate: c.sample_rate,
-                            })
-                            .is_ok()
-                        {
-                            reopens += 1;
-                            log::info!("audio device reopened: {}", c.device_id);
-                            capture = Some(c);
-                        }
-                    }
-                }
-            }
-        }
         if opts.stats && last_stats.elapsed() >= Duration::from_secs(1) {
             let busy = worker.counters.busy_ns.load(Ordering::Relaxed);
             let share = (busy - busy_at_last_stats) as f64 / last_stats.elapsed().as_nanos() as f64;
@@ -294,7 +266,7 @@ pub fn run_live(
                 sched.stats.late,
                 sched.stats.held,
                 sched.stats.dropped + worker.counters.frames_dropped.load(Ordering::Relaxed),
-                counters.dropped_full.load(Ordering::Relaxed) + counters.dropped_backlog.load(Ordering::Relaxed),
+                audio_dropped(&counters, &live_counters),
                 share * 100.0
             );
         }
@@ -334,13 +306,99 @@ pub fn run_live(
         jitter_p99_ms: ms(sched.jitter.quantile(0.99)),
         frames_from_worker,
         frames_dropped_by_worker,
-        audio_dropped_full: counters.dropped_full.load(Ordering::Relaxed),
-        audio_dropped_backlog: counters.dropped_backlog.load(Ordering::Relaxed),
+        audio_dropped_full: current(&counters, &live_counters)
+            .dropped_full
+            .load(Ordering::Relaxed),
+        audio_dropped_backlog: current(&counters, &live_counters)
+            .dropped_backlog
+            .load(Ordering::Relaxed),
         worker_cpu_share: if wall > 0.0 { busy / wall } else { 0.0 },
         wall_seconds: wall,
         first_frame_seconds: first_frame,
-        device_reopens: reopens,
+        device_reopens: reopens.load(Ordering::Relaxed),
     })
+}
+
+/// The counters of the capture in use (a reopened device has new ones).
+fn current(
+    first: &Arc<CaptureCounters>,
+    live: &Arc<Mutex<Option<Arc<CaptureCounters>>>>,
+) -> Arc<CaptureCounters> {
+    live.lock().clone().unwrap_or_else(|| first.clone())
+}
+
+fn audio_dropped(
+    first: &Arc<CaptureCounters>,
+    live: &Arc<Mutex<Option<Arc<CaptureCounters>>>>,
+) -> u64 {
+    let c = current(first, live);
+    c.dropped_full.load(Ordering::Relaxed) + c.dropped_backlog.load(Ordering::Relaxed)
+}
+
+/// Opens the microphone on a supervisor thread that owns the cpal stream (streams are not `Send` on every
+/// platform), hands the ring's consumer back, then checks the device every 500 ms and, when it vanished, reopens
+/// it (retrying every 500 ms) and hands the new ring to the worker. Neither the scheduler nor the worker ever
+/// waits for a device.
+#[allow(clippy::too_many_arguments)]
+fn spawn_mic_supervisor(
+    device: Option<String>,
+    request: CaptureRequest,
+    ring_secs: f32,
+    clock: MonotonicClock,
+    swap: Sender<SourceSwap>,
+    live_counters: Arc<Mutex<Option<Arc<CaptureCounters>>>>,
+    reopens: Arc<AtomicU64>,
+    stop: Arc<AtomicBool>,
+) -> Result<(crate::audio::ring::CaptureConsumer, u32), Error> {
+    let (first_tx, first_rx) = crossbeam_channel::bounded(1);
+    std::thread::Builder::new()
+        .name("adamesh-mic-supervisor".into())
+        .spawn(move || {
+            let open = || -> Result<(Capture, crate::audio::ring::CaptureConsumer), crate::error::AudioError> {
+                let mut c = Capture::open(device.as_deref(), request, ring_secs, clock)?;
+                let cons = std::mem::replace(&mut c.consumer, capture_ring(1, 2).1);
+                Ok((c, cons))
+            };
+            let mut capture = match open() {
+                Ok((c, cons)) => {
+                    log::info!("capturing from {} at {} Hz, {} channels", c.device_id, c.sample_rate, c.channels);
+                    let _ = first_tx.send(Ok((cons, c.sample_rate)));
+                    Some(c)
+                }
+                Err(e) => {
+                    let _ = first_tx.send(Err(e));
+                    return;
+                }
+            };
+            while !stop.load(Ordering::Relaxed) {
+                std::thread::sleep(REOPEN_INTERVAL);
+                let gone = capture.as_ref().is_none_or(|c| c.health() == health::DEVICE_GONE);
+                if !gone {
+                    continue;
+                }
+                if capture.take().is_some() {
+                    log::warn!("audio device vanished; holding the face and retrying every 500 ms");
+                }
+                if let Ok((c, cons)) = open() {
+                    *live_counters.lock() = Some(cons.counters().clone());
+                    let rate = c.sample_rate;
+                    if swap.send(SourceSwap { consumer: cons, rate }).is_err() {
+                        return;
+                    }
+                    reopens.fetch_add(1, Ordering::Relaxed);
+                    log::info!("audio device reopened: {}", c.device_id);
+                    capture = Some(c);
+                }
+            }
+        })
+        .map_err(|e| Error::Pipeline(format!("cannot start the microphone supervisor: {e}")))?;
+    match first_rx.recv() {
+        Ok(Ok(v)) => Ok(v),
+        Ok(Err(e)) => Err(e.into()),
+        Err(_) => Err(Error::Pipeline(
+            "the microphone supervisor ended before opening the device".into(),
+        )),
+    }
 }
 
 fn write_all(sinks: &mut [Box<dyn FrameSink + Send>], f: &OutputFrame) -> Result<(), Error> {

@@ -164,7 +164,10 @@ fn run(cli: Cli) -> Result<()> {
                     request: capture::CaptureRequest {
                         sample_rate: *rate,
                         channels: *channels,
-                        format: format.as_deref().map(capture::parse_sample_format).transpose()?,
+                        format: format
+                            .as_deref()
+                            .map(capture::parse_sample_format)
+                            .transpose()?,
                     },
                 }
             };

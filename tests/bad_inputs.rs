@@ -36,7 +36,12 @@ fn stderr(o: &Output) -> String {
 
 fn assert_clean_error(o: &Output, must_contain: &[&str]) {
     let e = stderr(o);
-    assert_eq!(o.status.code(), Some(1), "expected a clean error exit, got {:?}: {e}", o.status);
+    assert_eq!(
+        o.status.code(),
+        Some(1),
+        "expected a clean error exit, got {:?}: {e}",
+        o.status
+    );
     assert!(!e.contains("panicked"), "panic: {e}");
     assert!(e.starts_with("error: "), "{e}");
     for m in must_contain {
@@ -45,7 +50,10 @@ fn assert_clean_error(o: &Output, must_contain: &[&str]) {
 }
 
 fn frames_in(path: &Path) -> usize {
-    adamesh::sink::jsonl::read_jsonl(path).expect("jsonl").1.len()
+    adamesh::sink::jsonl::read_jsonl(path)
+        .expect("jsonl")
+        .1
+        .len()
 }
 
 fn spec(ch: u16, rate: u32, bits: u16, fmt: hound::SampleFormat) -> hound::WavSpec {
@@ -77,15 +85,26 @@ fn corrupt_truncated_and_empty_files() {
     assert_clean_error(&render(&zero, &out), &["zero.wav"]);
 
     let header_only = dir.path().join("header_only.wav");
-    write_wav(&header_only, spec(1, 16000, 16, hound::SampleFormat::Int), &[]);
-    assert_clean_error(&render(&header_only, &out), &["header_only.wav", "no audio"]);
+    write_wav(
+        &header_only,
+        spec(1, 16000, 16, hound::SampleFormat::Int),
+        &[],
+    );
+    assert_clean_error(
+        &render(&header_only, &out),
+        &["header_only.wav", "no audio"],
+    );
 
     let missing = dir.path().join("missing.wav");
     assert_clean_error(&render(&missing, &out), &["missing.wav"]);
 
     // Truncated mid-data: the samples before the cut are rendered, with a warning.
     let full = dir.path().join("full.wav");
-    write_wav(&full, spec(1, 16000, 16, hound::SampleFormat::Int), &speechy(16000, 2.0));
+    write_wav(
+        &full,
+        spec(1, 16000, 16, hound::SampleFormat::Int),
+        &speechy(16000, 2.0),
+    );
     let mut bytes = std::fs::read(&full).unwrap();
     bytes.truncate(bytes.len() / 2 + 1);
     let cut = dir.path().join("cut.wav");
@@ -103,7 +122,10 @@ fn odd_but_valid_audio_renders() {
     // 8 kHz stereo 16-bit, 192 kHz mono float, 24-bit 44.1 kHz with 6 channels, 8-bit.
     let cases: Vec<(&str, hound::WavSpec)> = vec![
         ("stereo8k.wav", spec(2, 8000, 16, hound::SampleFormat::Int)),
-        ("hi192k.wav", spec(1, 192000, 32, hound::SampleFormat::Float)),
+        (
+            "hi192k.wav",
+            spec(1, 192000, 32, hound::SampleFormat::Float),
+        ),
         ("six24.wav", spec(6, 44100, 24, hound::SampleFormat::Int)),
         ("u8.wav", spec(1, 22050, 8, hound::SampleFormat::Int)),
     ];
@@ -157,7 +179,14 @@ fn missing_and_mismatched_models_are_named() {
     let wav = demo_wav();
     let run = |models: &Path| {
         adamesh(
-            &["--models", models.to_str().unwrap(), "render", wav.to_str().unwrap(), "-o", out.to_str().unwrap()],
+            &[
+                "--models",
+                models.to_str().unwrap(),
+                "render",
+                wav.to_str().unwrap(),
+                "-o",
+                out.to_str().unwrap(),
+            ],
             &[],
         )
     };
@@ -204,7 +233,10 @@ fn missing_and_mismatched_models_are_named() {
         }
     }
     std::fs::write(m3.join("manifest.toml"), fixed).unwrap();
-    assert_clean_error(&run(&m3), &["fixture_expression.onnx", "not a loadable ONNX model"]);
+    assert_clean_error(
+        &run(&m3),
+        &["fixture_expression.onnx", "not a loadable ONNX model"],
+    );
 }
 
 #[test]
@@ -250,8 +282,14 @@ fn bad_config_and_output_names() {
 
 #[test]
 fn models_command_validates_fixtures() {
-    let o = adamesh(&["--models", fixture_models().to_str().unwrap(), "models"], &[]);
+    let o = adamesh(
+        &["--models", fixture_models().to_str().unwrap(), "models"],
+        &[],
+    );
     assert!(o.status.success(), "{}", stderr(&o));
     let s = String::from_utf8_lossy(&o.stdout);
-    assert!(s.contains("speech_encoder") && s.contains("expression") && s.contains("sha256 ok"), "{s}");
+    assert!(
+        s.contains("speech_encoder") && s.contains("expression") && s.contains("sha256 ok"),
+        "{s}"
+    );
 }

@@ -1,14 +1,9 @@
-//! The pipeline on the random-weight fixture models: coverage, chunking invariance, live == offline.
+//! The pipeline on the random-weight fixture models: coverage, chunking invariance, rates and settings.
 
 mod common;
 
-use adamesh::frame::OutputFrame;
-use adamesh::live::{run_live, LiveOptions, LiveSource};
-use adamesh::sink::FrameSink;
-use adamesh::audio::{resample, DecodedAudio, DecodeReport};
+use adamesh::audio::resample;
 use common::*;
-use std::sync::atomic::AtomicBool;
-use std::sync::{Arc, Mutex};
 
 #[test]
 fn offline_frames_cover_the_audio_at_25_fps() {
@@ -61,51 +56,4 @@ fn other_rates_and_channels_give_the_same_frame_count() {
         let frames = offline_frames(&cfg, &x, r, 4096);
         assert_eq!(frames.len(), 50, "rate {r}");
     }
-}
-
-struct Collect(Arc<Mutex<Vec<OutputFrame>>>);
-
-impl FrameSink for Collect {
-    fn write(&mut self, f: &OutputFrame) -> Result<(), adamesh::error::SinkError> {
-        self.0.lock().unwrap().push(*f);
-        Ok(())
-    }
-    fn finish(&mut self) -> Result<(), adamesh::error::SinkError> {
-        Ok(())
-    }
-}
-
-#[test]
-fn live_paced_playback_equals_offline_render() {
-    let cfg = fixture_config();
-    let (mono, rate) = demo_mono();
-    let mono: Vec<f32> = mono[..rate as usize * 3].to_vec();
-    let offline = offline_frames(&cfg, &mono, rate, 16000);
-
-    let got = Arc::new(Mutex::new(Vec::new()));
-    let mut sinks: Vec<Box<dyn FrameSink + Send>> = vec![Box::new(Collect(got.clone()))];
-    let audio = DecodedAudio {
-        sample_rate: rate,
-        channels: 1,
-        samples: mono.clone(),
-        report: DecodeReport::default(),
-    };
-    let opts = LiveOptions {
-        duration: Some(std::time::Duration::from_secs(10)),
-        stop: Arc::new(AtomicBool::new(false)),
-        stats: false,
-    };
-    let report = run_live(&cfg, LiveSource::PacedAudio(audio), &mut sinks, &opts).unwrap();
-    let live = got.lock().unwrap().clone();
-    eprintln!("{report:?}");
-    assert_eq!(report.frames_from_worker, offline.len() as u64);
-    let shown: Vec<&OutputFrame> = live.iter().filter(|f| f.latency.is_some()).collect();
-    assert!(shown.len() as f64 >= offline.len() as f64 * 0.9, "shown {} of {}", shown.len(), offline.len());
-    for f in &shown {
-        let o = &offline[f.index as usize];
-        assert_eq!(f.face, o.face, "frame {} differs between live and offline", f.index);
-    }
-    assert_eq!(report.audio_dropped_full + report.audio_dropped_backlog, 0);
-    let p99 = report.ready_p99_ms.unwrap();
-    assert!(p99 > 0.0 && p99 < 2000.0, "ready latency p99 {p99} ms is not plausible");
 }

@@ -24,7 +24,8 @@ fn capture_is_bit_exact_and_live_run_matches_offline() {
         channels: Some(1),
         format: Some(cpal::SampleFormat::I16),
     };
-    let mut cap = Capture::open(Some("wavmic"), req, 10.0, MonotonicClock::new()).expect("open wavmic");
+    let mut cap =
+        Capture::open(Some("wavmic"), req, 10.0, MonotonicClock::new()).expect("open wavmic");
     assert_eq!((cap.sample_rate, cap.channels), (16000, 1));
     let mut got: Vec<f32> = Vec::new();
     let mut buf = vec![0.0f32; 4096];
@@ -36,14 +37,22 @@ fn capture_is_bit_exact_and_live_run_matches_offline() {
     }
     drop(cap);
     let got_i16: Vec<i16> = got.iter().map(|&s| (s * 32768.0).round() as i16).collect();
-    let first = got_i16.iter().position(|&s| s != 0).expect("captured only silence");
+    let first = got_i16
+        .iter()
+        .position(|&s| s != 0)
+        .expect("captured only silence");
     let ref_first = mic.samples.iter().position(|&s| s != 0).unwrap();
     assert!(first >= ref_first, "capture starts before the file?");
     let lead = first - ref_first;
     let n = (got_i16.len() - first).min(mic.samples.len() - ref_first);
     assert!(n > 16000 * 3, "only {n} samples captured");
-    let same = (0..n).filter(|&i| got_i16[first + i] == mic.samples[ref_first + i]).count();
-    assert_eq!(same, n, "captured samples differ from the WAV ({same} of {n} equal, lead {lead})");
+    let same = (0..n)
+        .filter(|&i| got_i16[first + i] == mic.samples[ref_first + i])
+        .count();
+    assert_eq!(
+        same, n,
+        "captured samples differ from the WAV ({same} of {n} equal, lead {lead})"
+    );
     eprintln!("capture: {n} samples bit-exact after {lead} leading samples");
 
     // 2. `adamesh live` from the virtual mic to JSONL, compared with an offline render.
@@ -52,14 +61,40 @@ fn capture_is_bit_exact_and_live_run_matches_offline() {
     let report = dir.path().join("report.json");
     let mic2 = VirtualMic::start(&wav);
     let o = Command::new(env!("CARGO_BIN_EXE_adamesh"))
-        .args(["--models", fixture_models().to_str().unwrap(), "live", "--device", "wavmic"])
-        .args(["--rate", "16000", "--channels", "1", "--format", "i16", "--headless"])
-        .args(["-o", out.to_str().unwrap(), "--duration", "9", "--report", report.to_str().unwrap()])
+        .args([
+            "--models",
+            fixture_models().to_str().unwrap(),
+            "live",
+            "--device",
+            "wavmic",
+        ])
+        .args([
+            "--rate",
+            "16000",
+            "--channels",
+            "1",
+            "--format",
+            "i16",
+            "--headless",
+        ])
+        .args([
+            "-o",
+            out.to_str().unwrap(),
+            "--duration",
+            "9",
+            "--report",
+            report.to_str().unwrap(),
+        ])
         .envs(mic2.env())
         .output()
         .unwrap();
-    assert!(o.status.success(), "live failed: {}", String::from_utf8_lossy(&o.stderr));
-    let r: serde_json::Value = serde_json::from_str(&std::fs::read_to_string(&report).unwrap()).unwrap();
+    assert!(
+        o.status.success(),
+        "live failed: {}",
+        String::from_utf8_lossy(&o.stderr)
+    );
+    let r: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(&report).unwrap()).unwrap();
     eprintln!("live report: {r}");
     assert_eq!(r["audio_dropped_full"], 0);
     assert_eq!(r["audio_dropped_backlog"], 0);
@@ -67,8 +102,15 @@ fn capture_is_bit_exact_and_live_run_matches_offline() {
     let shown: Vec<_> = live.iter().filter(|f| f.latency.is_some()).collect();
     let from_worker = r["frames_from_worker"].as_u64().unwrap() as usize;
     // The first callback can come up to ~2 s after the stream starts (PulseAudio): expect >= 5 s of frames.
-    assert!(from_worker > 125, "only {from_worker} frames computed in 9 s");
-    assert!(shown.len() * 10 >= from_worker * 9, "only {} of {from_worker} frames shown on time", shown.len());
+    assert!(
+        from_worker > 125,
+        "only {from_worker} frames computed in 9 s"
+    );
+    assert!(
+        shown.len() * 10 >= from_worker * 9,
+        "only {} of {from_worker} frames shown on time",
+        shown.len()
+    );
     // Offline render of exactly what the mic delivered: `lead` samples of silence, then the file.
     let mut audio = vec![0.0f32; lead];
     audio.extend(mic.samples.iter().map(|&s| s as f32 / 32768.0));
@@ -77,7 +119,11 @@ fn capture_is_bit_exact_and_live_run_matches_offline() {
     for f in &shown {
         if let Some(o) = offline.get(f.index as usize) {
             if (f.index as usize) < offline.len() - 2 {
-                assert_eq!(f.face, o.face, "frame {} differs between live capture and offline render", f.index);
+                assert_eq!(
+                    f.face, o.face,
+                    "frame {} differs between live capture and offline render",
+                    f.index
+                );
                 compared += 1;
             }
         }

@@ -117,7 +117,9 @@ pub fn parse_sample_format(s: &str) -> Result<SampleFormat, AudioError> {
         other => {
             return Err(AudioError::Device {
                 name: "(config)".into(),
-                reason: format!("unknown sample format {other:?} (i8, i16, i24, i32, u8, u16, f32, f64)"),
+                reason: format!(
+                    "unknown sample format {other:?} (i8, i16, i24, i32, u8, u16, f32, f64)"
+                ),
             })
         }
     })
@@ -145,17 +147,16 @@ fn pick_config(
             && (r.min_sample_rate()..=r.max_sample_rate()).contains(&rate)
     };
     // Prefer the default's format and channel count among the fitting ranges.
-    let best = ranges
-        .iter()
-        .filter(|r| fits(r))
-        .max_by_key(|r| {
-            (r.sample_format() == default.sample_format()) as u8 + (r.channels() == default.channels()) as u8
-        });
+    let best = ranges.iter().filter(|r| fits(r)).max_by_key(|r| {
+        (r.sample_format() == default.sample_format()) as u8
+            + (r.channels() == default.channels()) as u8
+    });
     match best {
-        Some(r) => Ok(r.clone().with_sample_rate(rate)),
+        Some(r) => Ok((*r).with_sample_rate(rate)),
         None => Err(dev_err(format!(
             "does not support {rate} Hz{}{}; supported: {}",
-            req.channels.map_or(String::new(), |c| format!(", {c} channels")),
+            req.channels
+                .map_or(String::new(), |c| format!(", {c} channels")),
             req.format.map_or(String::new(), |f| format!(", {f:?}")),
             ranges
                 .iter()

@@ -40,8 +40,31 @@ fn gcd(a: u64, b: u64) -> u64 {
 }
 
 impl StreamResampler {
-    /// A resampler from `in_rate` to `out_rate` for mono audio.
+    /// A resampler from `in_rate` to `out_rate` for mono audio, aligned so that output sample `n` is at input
+    /// time `n / out_rate`.
     pub fn new(in_rate: u32, out_rate: u32) -> Result<Self, AudioError> {
+        let mut probe = Self::build(in_rate, out_rate)?;
+        if matches!(probe.engine, Engine::Passthrough) {
+            return Ok(probe);
+        }
+        // Measure the delay with a pulse rather than trusting the reported one (rubato's sinc resampler
+        // reports its delay in a way that is off by half its filter at some ratios).
+        probe.delay_left = 0;
+        let at = in_rate as usize / 10;
+        let mut pulse = vec![0.0f32; in_rate as usize / 4];
+        pulse[at] = 1.0;
+        let mut out = Vec::with_capacity(out_rate as usize / 2);
+        probe.push(&pulse, &mut out)?;
+        let peak = (0..out.len())
+            .max_by(|&a, &b| out[a].total_cmp(&out[b]))
+            .unwrap_or(0);
+        let expected = (at as u64 * out_rate as u64 / in_rate as u64) as usize;
+        let mut r = Self::build(in_rate, out_rate)?;
+        r.delay_left = peak.saturating_sub(expected);
+        Ok(r)
+    }
+
+    fn build(in_rate: u32, out_rate: u32) -> Result<Self, AudioError> {
         super::check_rate(in_rate)?;
         let err = |e: rubato::ResamplerConstructionError| AudioError::Resample(e.to_string());
         let g = gcd(in_rate as u64, out_rate as u64);
@@ -207,7 +230,10 @@ mod tests {
             let err: f32 = (2000..14000)
                 .map(|i| (y[i] - ideal[i]).abs())
                 .fold(0.0, f32::max);
-            assert!(err < 0.02, "rate {rate}: max error {err}");
+            // The resampler's delay is compensated to a whole output sample; the fraction left (under one
+            // sample, 62 us) shows as a phase error on a 440 Hz tone of amplitude 0.5: at most
+            // 0.5 * 2 pi * 440 / 16000 = 0.086. Frames are 40 ms, so this alignment is far finer than needed.
+            assert!(err < 0.086, "rate {rate}: max error {err}");
         }
     }
 

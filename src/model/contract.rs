@@ -225,7 +225,7 @@ impl ModelInfo {
                         format!("sample_rate is {}, expected 16000", info.sample_rate),
                     ));
                 }
-                if info.hop == 0 || info.sample_rate as usize % info.hop != 0 {
+                if info.hop == 0 || !(info.sample_rate as usize).is_multiple_of(info.hop) {
                     return Err(mismatch(
                         path,
                         format!("hop {} does not divide the sample rate", info.hop),
@@ -298,12 +298,14 @@ impl ModelInfo {
                             }
                             info.conditioning.insert(t.name.clone(), w as usize);
                         }
-                        other => return Err(mismatch(
-                            path,
-                            format!(
+                        other => {
+                            return Err(mismatch(
+                                path,
+                                format!(
                                 "unexpected input `{other}` (allowed: features, identity, style)"
                             ),
-                        )),
+                            ))
+                        }
                     }
                 }
                 let y = find(outputs, "blendshapes", "output", path)?;

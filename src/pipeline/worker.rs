@@ -9,7 +9,7 @@ use crate::audio::ring::CaptureConsumer;
 use crate::clock::Clock;
 use crate::error::Error;
 use crate::frame::AnimationFrame;
-use crossbeam_channel::{Receiver, Sender, TrySendError};
+use crossbeam_channel::{Receiver, TrySendError};
 use std::sync::atomic::{AtomicBool, AtomicU64, Ordering};
 use std::sync::Arc;
 use std::time::{Duration, Instant};
@@ -34,7 +34,6 @@ pub struct WorkerHandle {
     pub counters: Arc<WorkerCounters>,
     pub stop: Arc<AtomicBool>,
     pub frames: Receiver<AnimationFrame>,
-    pub swap: Sender<SourceSwap>,
     thread: Option<std::thread::JoinHandle<Result<(), Error>>>,
 }
 
@@ -67,9 +66,9 @@ pub fn spawn_worker<C: Clock + Clone + 'static>(
     mut consumer: CaptureConsumer,
     clock: C,
     settings: WorkerSettings,
+    swap_rx: Receiver<SourceSwap>,
 ) -> Result<WorkerHandle, Error> {
     let (tx, rx) = crossbeam_channel::bounded::<AnimationFrame>(settings.queue_frames.max(4));
-    let (swap_tx, swap_rx) = crossbeam_channel::bounded::<SourceSwap>(1);
     let counters = Arc::new(WorkerCounters::default());
     let stop = Arc::new(AtomicBool::new(false));
     let (c2, s2) = (counters.clone(), stop.clone());
@@ -170,7 +169,6 @@ pub fn spawn_worker<C: Clock + Clone + 'static>(
         counters,
         stop,
         frames: rx,
-        swap: swap_tx,
         thread: Some(thread),
     })
 }

@@ -5,8 +5,8 @@ pub mod vmic;
 
 use adamesh::audio::wav;
 use adamesh::config::Config;
-use adamesh::pipeline::{offline, Models, Pipeline};
 use adamesh::frame::OutputFrame;
+use adamesh::pipeline::{offline, Models, Pipeline};
 use std::path::{Path, PathBuf};
 
 pub fn root() -> PathBuf {
@@ -36,10 +36,16 @@ pub fn load_models() -> Models {
 pub fn offline_frames(cfg: &Config, mono: &[f32], rate: u32, block: usize) -> Vec<OutputFrame> {
     let mut p = Pipeline::new(load_models(), rate, &cfg.stream).expect("pipeline");
     let mut out = Vec::new();
-    offline::render_mono(&mut p, mono, block, |f| {
-        out.push(*f);
-        Ok(())
-    }, |_, _| {})
+    offline::render_mono(
+        &mut p,
+        mono,
+        block,
+        |f| {
+            out.push(*f);
+            Ok(())
+        },
+        |_, _| {},
+    )
     .expect("render");
     out
 }
@@ -52,7 +58,9 @@ pub fn demo_mono() -> (Vec<f32>, u32) {
 pub fn write_wav(path: &Path, spec: hound::WavSpec, samples: &[f32]) {
     let mut w = hound::WavWriter::create(path, spec).unwrap();
     match (spec.sample_format, spec.bits_per_sample) {
-        (hound::SampleFormat::Float, 32) => samples.iter().for_each(|&s| w.write_sample(s).unwrap()),
+        (hound::SampleFormat::Float, 32) => {
+            samples.iter().for_each(|&s| w.write_sample(s).unwrap())
+        }
         (hound::SampleFormat::Int, bits) => {
             let full = ((1i64 << (bits - 1)) - 1) as f32;
             samples

@@ -18,8 +18,12 @@ impl VirtualMic {
         let dir = tempfile::tempdir().expect("tempdir");
         let raw = dir.path().join("mic.raw");
         let a = adamesh::audio::wav::read_wav(wav).expect("read wav");
-        let mono = adamesh::audio::resample::resample_all(&a.to_mono(), a.sample_rate, 16000).unwrap();
-        let samples: Vec<i16> = mono.iter().map(|&s| (s.clamp(-1.0, 1.0) * 32767.0).round() as i16).collect();
+        let mono =
+            adamesh::audio::resample::resample_all(&a.to_mono(), a.sample_rate, 16000).unwrap();
+        let samples: Vec<i16> = mono
+            .iter()
+            .map(|&s| (s.clamp(-1.0, 1.0) * 32767.0).round() as i16)
+            .collect();
         let bytes: Vec<u8> = samples.iter().flat_map(|s| s.to_le_bytes()).collect();
         std::fs::write(&raw, bytes).unwrap();
         let script = super::root().join("scripts/vmic/start.sh");
@@ -42,12 +46,19 @@ impl VirtualMic {
         let d = self.dir.path().display();
         vec![
             ("PULSE_SERVER".into(), format!("unix:{d}/run/native")),
-            ("ALSA_CONFIG_PATH".into(), format!("/usr/share/alsa/alsa.conf:{d}/vmic.conf")),
+            (
+                "ALSA_CONFIG_PATH".into(),
+                format!("/usr/share/alsa/alsa.conf:{d}/vmic.conf"),
+            ),
         ]
     }
 
     fn pid(&self) -> Option<i32> {
-        std::fs::read_to_string(self.dir.path().join("run/pulse/pid")).ok()?.trim().parse().ok()
+        std::fs::read_to_string(self.dir.path().join("run/pulse/pid"))
+            .ok()?
+            .trim()
+            .parse()
+            .ok()
     }
 }
 
