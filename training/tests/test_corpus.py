@@ -276,3 +276,19 @@ def test_allison_transcripts_from_file_names():
 
 def test_sizes_documented():
     assert set(SIZES) == {"tiny", "small", "full"}
+
+
+def test_dataset_reader(tiny):
+    from adamesh_train.corpus.dataset import frame_labels, load_manifest, load_personas, load_utterance
+    out, _, rows, _ = tiny
+    assert len(load_manifest(out)) == len(rows)
+    train = load_manifest(out, "train")
+    assert train and all(r["split"] == "train" for r in train)
+    personas = load_personas(out)
+    r = train[0]
+    u = load_utterance(out, r)
+    assert len(u["audio"]) == r["n_samples"]
+    assert np.array_equal(frame_labels(u, r["n_samples"], 25), u["frame_phone"])
+    lab50 = frame_labels(u, r["n_samples"], 50)
+    assert len(lab50) == int(np.ceil(r["n_samples"] / 320))
+    assert np.allclose(personas[r["persona"]].identity, u["identity"], atol=1e-5)
