@@ -72,7 +72,8 @@ def _speech(spec: UttSpec):
         phones = _closed(phones, len(x))
         x = normalize_level(x, spec.rms_db, rng)
         facts = dict(voice="allison", speaker="allison", backend="recorded", sex="F", accent="en-us",
-                     alignment="pocketsphinx", residual_ms=0.0, tempo=1.0, pitch=1.0, transcript_source=source)
+                     alignment="pocketsphinx", residual_ms=0.0, end_offset_ms=0.0, tempo=1.0, pitch=1.0,
+                     transcript_source=source)
         return x, phones, wsegs, text, facts
     voice = get_voice(spec.voice)
     text = " ".join(spec.text.split())
@@ -90,13 +91,14 @@ def _speech(spec: UttSpec):
     x = normalize_level(x, spec.rms_db, rng)
     facts = dict(voice=voice.id, speaker=voice.speaker, backend=voice.backend, sex=voice.sex,
                  accent=voice.accent, alignment=syn.alignment, residual_ms=round(syn.residual_ms, 3),
+                 end_offset_ms=round(syn.end_offset_ms, 3),
                  tempo=syn.tempo_applied, pitch=spec.pitch)
     return x, phones, wsegs, text, facts
 
 
 def _closed(phones: list[Segment], n: int) -> list[Segment]:
     from .tts import _close
-    segs, _ = _close(phones, n)
+    segs, _, _ = _close(phones, n)
     return segs
 
 
@@ -282,6 +284,14 @@ def _phoneset_json() -> dict:
             "frame_convention": "frame i covers samples [640 i, 640 (i+1)); n_frames = ceil(n_samples / 640)"}
 
 
+def _offsets(rows: list[dict]) -> dict[str, list[float]]:
+    out = defaultdict(list)
+    for r in rows:
+        if r["split"] != "real":
+            out[r["backend"]].append(r["end_offset_ms"])
+    return out
+
+
 def _report(plan: Plan, rows: list[dict], fails: list[dict]) -> dict:
     def agg(key):
         c, h = Counter(), Counter()
@@ -302,4 +312,5 @@ def _report(plan: Plan, rows: list[dict], fails: list[dict]) -> dict:
         "pose_personas_in_train": len({r["persona"] for r in rows if r["split"] == "train"}),
         "speakers": sorted({r["speaker"] for r in rows}),
         "max_timing_residual_ms": max((r["residual_ms"] for r in rows), default=0.0),
+        "end_offset_ms_by_backend": {b: [round(min(o), 2), round(max(o), 2)] for b, o in sorted(_offsets(rows).items())},
     }

@@ -15,7 +15,7 @@ import os
 import shutil
 import subprocess
 import tempfile
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from functools import lru_cache
 from pathlib import Path
 
@@ -111,14 +111,14 @@ class Synthesis:
     residual_ms: float  # |audio length - end of the synthesizer's last phone| before closing the tiling
     alignment: str  # "native" or "pocketsphinx"
     tempo_applied: float = 1.0
-    extra: dict = field(default_factory=dict)
+    end_offset_ms: float = 0.0  # audio end minus the synthesizer's last phone end, before closing (signed)
 
 
 MAX_RESIDUAL_MS = 10.0
 TAIL_SLACK = SAMPLE_RATE // 10  # festival diphone voices add 20-25 ms of tail after the last pause
 
 
-def _close(segs: list[Segment], n: int) -> tuple[list[Segment], float]:
+def _close(segs: list[Segment], n: int) -> tuple[list[Segment], float, float]:
     """Fills gaps with pauses and makes the segments end exactly at n. Returns the timing residual in ms: how
     far the synthesizer's phones end from the audio end. Diphone voices cut the second half of the final pause
     (flite kal16) or add a short tail after it (festival diphones): when the audio ends inside the trailing
@@ -150,7 +150,7 @@ def _close(segs: list[Segment], n: int) -> tuple[list[Segment], float]:
             out[-1] = Segment(SIL, out[-1].start, n)
         else:
             out.append(Segment(SIL, pos, n))
-    return out, residual
+    return out, residual, (n - end) / SAMPLE_RATE * 1000.0
 
 
 def _run(cmd: list[str], **kw) -> subprocess.CompletedProcess:
@@ -198,8 +198,8 @@ def synth_mbrola(voice: Voice, text: str, tempo: float, pitch: float) -> Synthes
     if sr != SAMPLE_RATE:
         raw = [(p, to_target_samples(s, sr), to_target_samples(e, sr)) for p, s, e in raw]
         x = resample(x, sr)
-    segs, residual = _close(normalize_segments(raw, table, voice.rhotic), len(x))
-    return Synthesis(x, segs, None, residual, "native", tempo)
+    segs, residual, offset = _close(normalize_segments(raw, table, voice.rhotic), len(x))
+    return Synthesis(x, segs, None, residual, "native", tempo, offset)
 
 
 # --- flite --------------------------------------------------------------------------------------------------
@@ -218,18 +218,19 @@ def _flite_once(voice: Voice, text: str, tempo: float, tmp: str) -> tuple[np.nda
         e = int(round(float(end) * sr))
         raw.append((ph, prev, e))
         prev = e
-    segs, residual = _close(normalize_segments(raw, "radio", voice.rhotic), len(x))
+    segs, residual, offset = _close(normalize_segments(raw, "radio", voice.rhotic), len(x))
     if residual > MAX_RESIDUAL_MS:
         raise TTSError(f"{voice.id}: phone timings end {residual:.1f} ms away from the audio end")
-    return x, sr, segs
+    return x, sr, segs, offset
 
 
 def synth_flite(voice: Voice, text: str, tempo: float, pitch: float) -> Synthesis:
     """One flite call per sentence (flite restarts its clock at every utterance), concatenated exactly."""
-    parts, segs, pos, sr = [], [], 0, SAMPLE_RATE
+    parts, segs, pos, sr, offsets = [], [], 0, SAMPLE_RATE, []
     with tempfile.TemporaryDirectory() as tmp:
         for sent in _sentences(text):
-            x, sr, s = _flite_once(voice, sent, tempo, tmp)
+            x, sr, s, off = _flite_once(voice, sent, tempo, tmp)
+            offsets.append(off)
             parts.append(x)
             segs.extend(Segment(p.label, p.start + pos, p.end + pos) for p in s)
             pos += len(x)
@@ -237,8 +238,8 @@ def synth_flite(voice: Voice, text: str, tempo: float, pitch: float) -> Synthesi
     if sr != SAMPLE_RATE:
         segs = [Segment(p.label, to_target_samples(p.start, sr), to_target_samples(p.end, sr)) for p in segs]
         x = resample(x, sr)
-    segs, residual = _close(normalize_segments([(p.label, p.start, p.end) for p in segs], "sphinx"), len(x))
-    return Synthesis(x, segs, None, residual, "native", tempo)
+    segs, residual, _ = _close(normalize_segments([(p.label, p.start, p.end) for p in segs], "sphinx"), len(x))
+    return Synthesis(x, segs, None, residual, "native", tempo, max(offsets, key=abs))
 
 
 def _sentences(text: str) -> list[str]:
@@ -290,8 +291,8 @@ def synth_festival(voice: Voice, text: str, tempo: float, pitch: float) -> Synth
         raw = [(p, to_target_samples(s, sr), to_target_samples(e, sr)) for p, s, e in raw]
         x = resample(x, sr)
     table = "mrpa" if voice.param("voice") == "rab_diphone" else "radio"
-    segs, residual = _close(normalize_segments(raw, table, voice.rhotic), len(x))
-    return Synthesis(x, segs, words or None, residual, "native", 1.0 if hts else tempo)
+    segs, residual, offset = _close(normalize_segments(raw, table, voice.rhotic), len(x))
+    return Synthesis(x, segs, words or None, residual, "native", 1.0 if hts else tempo, offset)
 
 
 # --- espeak-ng library --------------------------------------------------------------------------------------
@@ -410,8 +411,8 @@ def synth_espeak(voice: Voice, text: str, tempo: float, pitch: float) -> Synthes
     if first > 0:
         raw.insert(0, ("_", 0, first))
     x = resample(x, sr)
-    segs, residual = _close(normalize_segments(raw, "espeak", voice.rhotic), len(x))
-    return Synthesis(x, segs, None, residual, "native", tempo)
+    segs, residual, offset = _close(normalize_segments(raw, "espeak", voice.rhotic), len(x))
+    return Synthesis(x, segs, None, residual, "native", tempo, offset)
 
 
 # --- piper (+ pocketsphinx) ---------------------------------------------------------------------------------
@@ -461,8 +462,8 @@ def synth_piper(voice: Voice, text: str, tempo: float, pitch: float, words: list
         segs, wsegs = _piper.aligner.align(x, words)
     except AlignmentError as e:
         raise TTSError(f"piper audio could not be aligned: {e}") from e
-    segs, residual = _close(segs, len(x))
-    return Synthesis(x, segs, wsegs, residual, "pocketsphinx", tempo)
+    segs, residual, offset = _close(segs, len(x))
+    return Synthesis(x, segs, wsegs, residual, "pocketsphinx", tempo, offset)
 
 
 def synthesize(voice: Voice, text: str, words: list[str], tempo: float = 1.0, pitch: float = 1.0) -> Synthesis:
