@@ -1,0 +1,136 @@
+"""Speech encoder: streaming HuBERT trained here (frame phone classification), exported to the runtime's ONNX
+contract.
+
+    python -m adamesh_train.encoder train  --corpus data/corpus [--corpus data/corpus-extra] --out data/checkpoints/encoder
+    python -m adamesh_train.encoder export --ckpt data/checkpoints/encoder/best.pt --corpus data/corpus --out models
+    python -m adamesh_train.encoder export-hubert --model facebook/hubert-base-ls960 --out models/hubert_base.onnx
+    python -m adamesh_train.encoder bench  --onnx models/speech_encoder.onnx
+
+`export` writes speech_encoder.onnx (fp32), speech_encoder.int8.onnx (MatMul int8), speech_encoder.kmeans512.npy,
+the evaluation JSON and the posterior plot, and prints sha256 and sizes.
+"""
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+from pathlib import Path
+
+from .model import EncoderConfig
+
+
+def _ints(s: str) -> tuple:
+    return tuple(int(v) for v in s.split(","))
+
+
+def cmd_train(a) -> int:
+    from .data import AugConfig
+    from .train import train
+
+    cfg = EncoderConfig(hidden=a.hidden, heads=a.heads, ffn=a.ffn, conv_dim=_ints(a.conv_dim),
+                        pos_kernel=a.pos_kernel, left=_ints(a.left), right=_ints(a.right), dropout=a.dropout)
+    print(f"encoder config: {cfg.to_json()} -> context {cfg.context} frames, lookahead {cfg.lookahead} frames")
+    aug = None if not a.no_aug else AugConfig(p_speed=0, p_reverb=0, p_band=0, p_noise=0, level_db=(-20, -20))
+    train([Path(c) for c in a.corpus], Path(a.out), a.steps, a.batch, a.crop, a.lr, a.seed, a.threads, cfg,
+          ckpt_minutes=a.ckpt_minutes, eval_every=a.eval_every, max_minutes=a.max_minutes, aug=aug,
+          reload_minutes=a.reload_minutes)
+    return 0
+
+
+def cmd_export(a) -> int:
+    from .release import release
+
+    rep = release(Path(a.ckpt), [Path(c) for c in a.corpus], Path(a.out), a.name, a.version, a.seed,
+                  threads=a.threads, kmeans_frames=a.kmeans_frames, bench_repeats=a.bench_repeats)
+    if a.card:
+        from .card import write_card
+
+        cmd = " ".join(["python -m adamesh_train.encoder export"] + sys.argv[2:])
+        write_card(Path(a.out) / f"{a.name}.eval.json", Path(a.out) / f"{a.name}.md", a.train_cmd, cmd,
+                   a.card_notes)
+    print(json.dumps(rep["files"], indent=1))
+    return 0
+
+
+def cmd_export_hubert(a) -> int:
+    from .hubert_export import export_pretrained
+
+    p = export_pretrained(a.model, Path(a.out), context=a.context, lookahead=a.lookahead, random_init=a.random_init)
+    print(p)
+    return 0
+
+
+def cmd_bench(a) -> int:
+    from .onnx_io import bench_window, read_metadata
+
+    meta = read_metadata(Path(a.onnx))
+    ctx = a.context if a.context is not None else int(meta["context"])
+    print(json.dumps(bench_window(Path(a.onnx), ctx, a.step, a.lookahead, a.repeats, a.threads)))
+    return 0
+
+
+def main(argv=None) -> int:
+    ap = argparse.ArgumentParser(prog="python -m adamesh_train.encoder", description=__doc__,
+                                 formatter_class=argparse.RawDescriptionHelpFormatter)
+    sub = ap.add_subparsers(dest="cmd", required=True)
+    d = EncoderConfig()
+    t = sub.add_parser("train", help="train (or resume) the streaming HuBERT")
+    t.add_argument("--corpus", action="append", required=True, help="corpus dir (repeatable)")
+    t.add_argument("--out", default="data/checkpoints/encoder")
+    t.add_argument("--steps", type=int, default=6000)
+    t.add_argument("--batch", type=int, default=8)
+    t.add_argument("--crop", type=float, default=3.0, help="crop length, seconds")
+    t.add_argument("--lr", type=float, default=1e-3)
+    t.add_argument("--seed", type=int, default=0)
+    t.add_argument("--threads", type=int, default=2)
+    t.add_argument("--hidden", type=int, default=d.hidden)
+    t.add_argument("--heads", type=int, default=d.heads)
+    t.add_argument("--ffn", type=int, default=d.ffn)
+    t.add_argument("--conv-dim", default=",".join(map(str, d.conv_dim)))
+    t.add_argument("--pos-kernel", type=int, default=d.pos_kernel)
+    t.add_argument("--left", default=",".join(map(str, d.left)), help="attention left context per layer")
+    t.add_argument("--right", default=",".join(map(str, d.right)), help="attention lookahead per layer")
+    t.add_argument("--dropout", type=float, default=d.dropout)
+    t.add_argument("--ckpt-minutes", type=float, default=4.0)
+    t.add_argument("--eval-every", type=int, default=250)
+    t.add_argument("--max-minutes", type=float, default=0.0, help="stop (and checkpoint) after this wall time")
+    t.add_argument("--no-aug", action="store_true")
+    t.add_argument("--reload-minutes", type=float, default=0.0,
+                   help="re-scan the corpora for new utterances (a corpus still being generated) this often")
+    t.set_defaults(func=cmd_train)
+    e = sub.add_parser("export", help="ONNX fp32 + int8, k-means, evaluation, plot")
+    e.add_argument("--ckpt", default="data/checkpoints/encoder/best.pt")
+    e.add_argument("--corpus", action="append", required=True, help="corpus dir(s) for evaluation and k-means")
+    e.add_argument("--out", default="models")
+    e.add_argument("--name", default="speech_encoder")
+    e.add_argument("--version", default="1.0.0")
+    e.add_argument("--seed", type=int, default=0)
+    e.add_argument("--threads", type=int, default=1)
+    e.add_argument("--kmeans-frames", type=int, default=60000)
+    e.add_argument("--bench-repeats", type=int, default=300)
+    e.add_argument("--card", action="store_true", help="also write <out>/<name>.md, the model card")
+    e.add_argument("--train-cmd", default="python -m adamesh_train.encoder train --corpus data/corpus",
+                   help="the training command, for the card")
+    e.add_argument("--card-notes", default="", help="a paragraph for the card (e.g. what the data was)")
+    e.set_defaults(func=cmd_export)
+    h = sub.add_parser("export-hubert", help="export a real HuBERT (hub id or local dir) to the same contract")
+    h.add_argument("--model", default="facebook/hubert-base-ls960")
+    h.add_argument("--out", default="models/hubert_base.onnx")
+    h.add_argument("--context", type=int, default=100)
+    h.add_argument("--lookahead", type=int, default=4)
+    h.add_argument("--random-init", action="store_true", help="random weights from the model's config (tests)")
+    h.set_defaults(func=cmd_export_hubert)
+    b = sub.add_parser("bench", help="cost of the runtime window on N threads")
+    b.add_argument("--onnx", required=True)
+    b.add_argument("--context", type=int)
+    b.add_argument("--step", type=int, default=2)
+    b.add_argument("--lookahead", type=int, default=4)
+    b.add_argument("--repeats", type=int, default=300)
+    b.add_argument("--threads", type=int, default=1)
+    b.set_defaults(func=cmd_bench)
+    a = ap.parse_args(argv)
+    return a.func(a)
+
+
+if __name__ == "__main__":
+    sys.exit(main())
