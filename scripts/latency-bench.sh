@@ -12,8 +12,8 @@ cd "$root"
 models=${1:-models}
 speech=${2:-assets/demo/demo.wav}
 if [ ! -f "$models/manifest.toml" ]; then
+  echo "NOTE: no $models/manifest.toml: measuring with the RANDOM-WEIGHT TEST FIXTURES in tests/fixtures/models"
   models=tests/fixtures/models
-  echo "NOTE: no $1/manifest.toml: measuring with the RANDOM-WEIGHT TEST FIXTURES in $models"
 fi
 cargo build --release --locked -q
 bin=$root/target/release/adamesh
