@@ -69,6 +69,8 @@ pub struct RuntimeConfig {
     pub intra_threads: usize,
     /// Print p50/p99 latency, late frames and CPU share once a second.
     pub stats: bool,
+    /// Run the frame scheduler at this SCHED_FIFO priority where the OS allows it (0 = normal priority).
+    pub scheduler_rt_priority: i32,
 }
 
 impl Default for ModelsConfig {
@@ -118,6 +120,7 @@ impl Default for RuntimeConfig {
         Self {
             intra_threads: 1,
             stats: false,
+            scheduler_rt_priority: 20,
         }
     }
 }
@@ -219,6 +222,12 @@ impl Config {
         }
         if !(4..=4096).contains(&sc.queue_frames) {
             return Err(invalid("scheduler.queue_frames", "must be within 4..=4096"));
+        }
+        if !(0..=99).contains(&self.runtime.scheduler_rt_priority) {
+            return Err(invalid(
+                "runtime.scheduler_rt_priority",
+                "must be within 0..=99",
+            ));
         }
         if !(1..=16).contains(&self.runtime.intra_threads) {
             return Err(invalid("runtime.intra_threads", "must be within 1..=16"));

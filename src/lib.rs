@@ -14,6 +14,7 @@ pub mod latency;
 pub mod live;
 pub mod model;
 pub mod pipeline;
+pub mod rt;
 pub mod scheduler;
 pub mod sink;
 

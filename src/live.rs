@@ -57,6 +57,8 @@ pub struct LiveReport {
     pub wall_seconds: f64,
     pub first_frame_seconds: Option<f64>,
     pub device_reopens: u64,
+    /// Frames the sink writer could not take (its queue was full).
+    pub sink_dropped: u64,
 }
 
 pub struct LiveOptions {
@@ -147,10 +149,11 @@ fn spawn_feeder_stdin(
 pub fn run_live(
     cfg: &Config,
     source: LiveSource,
-    sinks: &mut [Box<dyn FrameSink + Send>],
+    sinks: Vec<Box<dyn FrameSink + Send>>,
     opts: &LiveOptions,
 ) -> Result<LiveReport, Error> {
     let started = Instant::now();
+    let writer = SinkWriter::spawn(sinks)?;
     let clock = MonotonicClock::new();
     let source_done = Arc::new(AtomicBool::new(false));
     let ring_secs = cfg.audio.ring_seconds;
@@ -224,6 +227,13 @@ pub fn run_live(
         sched_settings.playout_delay * 1e3
     );
     let mut sched = FrameScheduler::new(sched_settings);
+    let rt = cfg.runtime.scheduler_rt_priority > 0
+        && crate::rt::try_realtime(cfg.runtime.scheduler_rt_priority);
+    if cfg.runtime.scheduler_rt_priority > 0 && !rt {
+        log::warn!(
+            "realtime priority for the frame scheduler was refused; running at normal priority"
+        );
+    }
     let mut first_frame: Option<f64> = None;
     let mut last_stats = Instant::now();
     let mut busy_at_last_stats = 0u64;
@@ -241,9 +251,7 @@ pub fn run_live(
             if out.latency.is_some() && first_frame.is_none() {
                 first_frame = Some(started.elapsed().as_secs_f64());
             }
-            if let Err(e) = write_all(sinks, &out) {
-                break Err(e);
-            }
+            writer.send(out);
         }
         if worker.is_finished() {
             while let Ok(f) = worker.frames.try_recv() {
@@ -270,27 +278,31 @@ pub fn run_live(
                 share * 100.0
             );
         }
-        // Sleep until shortly before the next slot, then yield-spin to it (keeps jitter well under 2 ms).
+        // Sleep until shortly before the next slot (at most 5 ms, to collect frames), then spin the last
+        // fraction of a millisecond: wake-up latency would otherwise show as jitter.
         let wait = sched
             .next_due()
             .map(|d| d - clock.now())
             .unwrap_or(0.005)
             .clamp(0.0, 0.005);
-        if wait > 0.0015 {
-            std::thread::sleep(Duration::from_secs_f64(wait - 0.0012));
+        let spin = if rt { 0.0003 } else { 0.0012 };
+        if wait > spin {
+            std::thread::sleep(Duration::from_secs_f64(wait - spin));
         } else {
-            std::thread::yield_now();
+            std::hint::spin_loop();
         }
     };
+    if rt {
+        crate::rt::normal();
+    }
     let wall = started.elapsed().as_secs_f64();
     let busy = worker.counters.busy_ns.load(Ordering::Relaxed) as f64 * 1e-9;
     let frames_from_worker = worker.counters.frames.load(Ordering::Relaxed);
     let frames_dropped_by_worker = worker.counters.frames_dropped.load(Ordering::Relaxed);
     opts.stop.store(true, Ordering::SeqCst);
     let worker_result = worker.join();
-    for s in sinks.iter_mut() {
-        s.finish()?;
-    }
+    let sink_dropped = writer.dropped();
+    writer.finish()?;
     result?;
     worker_result?;
     let ms = |v: Option<f64>| v.map(|x| x * 1e3);
@@ -316,6 +328,7 @@ pub fn run_live(
         wall_seconds: wall,
         first_frame_seconds: first_frame,
         device_reopens: reopens.load(Ordering::Relaxed),
+        sink_dropped,
     })
 }
 
@@ -401,9 +414,68 @@ fn spawn_mic_supervisor(
     }
 }
 
-fn write_all(sinks: &mut [Box<dyn FrameSink + Send>], f: &OutputFrame) -> Result<(), Error> {
-    for s in sinks.iter_mut() {
-        s.write(f)?;
+/// File sinks run on their own thread so that disk I/O (which can stall for tens of milliseconds when the
+/// kernel throttles dirty pages) never delays the scheduler. Queue: 4096 frames (160 s at 25 fps); when full the
+/// frame is dropped and counted.
+struct SinkWriter {
+    tx: Option<Sender<OutputFrame>>,
+    dropped: AtomicU64,
+    thread: Option<std::thread::JoinHandle<Result<(), Error>>>,
+}
+
+impl SinkWriter {
+    fn spawn(mut sinks: Vec<Box<dyn FrameSink + Send>>) -> Result<SinkWriter, Error> {
+        let (tx, rx) = crossbeam_channel::bounded::<OutputFrame>(4096);
+        let thread = std::thread::Builder::new()
+            .name("adamesh-sink-writer".into())
+            .spawn(move || -> Result<(), Error> {
+                let mut first_err: Option<Error> = None;
+                for f in rx.iter() {
+                    if first_err.is_some() {
+                        continue;
+                    }
+                    for s in sinks.iter_mut() {
+                        if let Err(e) = s.write(&f) {
+                            first_err = Some(e.into());
+                            break;
+                        }
+                    }
+                }
+                for s in sinks.iter_mut() {
+                    let r = s.finish();
+                    if first_err.is_none() {
+                        r?;
+                    }
+                }
+                first_err.map_or(Ok(()), Err)
+            })
+            .map_err(|e| Error::Pipeline(format!("cannot start the sink writer: {e}")))?;
+        Ok(SinkWriter {
+            tx: Some(tx),
+            dropped: AtomicU64::new(0),
+            thread: Some(thread),
+        })
     }
-    Ok(())
+
+    fn send(&self, f: OutputFrame) {
+        if let Some(tx) = &self.tx {
+            if tx.try_send(f).is_err() {
+                self.dropped.fetch_add(1, Ordering::Relaxed);
+            }
+        }
+    }
+
+    fn dropped(&self) -> u64 {
+        self.dropped.load(Ordering::Relaxed)
+    }
+
+    /// Closes the queue, waits for the writer to drain it and finish every sink.
+    fn finish(mut self) -> Result<(), Error> {
+        self.tx.take();
+        match self.thread.take().map(|t| t.join()) {
+            Some(Ok(r)) => r,
+            Some(Err(_)) => Err(Error::Pipeline("the sink writer panicked".into())),
+            None => Ok(()),
+        }
+    }
 }

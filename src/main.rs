@@ -181,7 +181,7 @@ fn run(cli: Cli) -> Result<()> {
                 std::fs::create_dir_all(dir)
                     .with_context(|| format!("creating {}", dir.display()))?;
             }
-            let mut sinks: Vec<Box<dyn FrameSink + Send>> =
+            let sinks: Vec<Box<dyn FrameSink + Send>> =
                 vec![open_file_sink(&out, cfg.scheduler.fps)?];
             let stop = Arc::new(AtomicBool::new(false));
             let s2 = stop.clone();
@@ -192,7 +192,7 @@ fn run(cli: Cli) -> Result<()> {
                 stop,
                 stats: *stats || cfg.runtime.stats,
             };
-            let r = run_live(&cfg, source, &mut sinks, &opts)?;
+            let r = run_live(&cfg, source, sinks, &opts)?;
             eprintln!(
                 "live: {} frames shown ({} held, {} late, {} dropped, {} skipped) in {:.1} s; capture->ready latency p50 {} p99 {} (algorithmic {:.0} ms, playout delay {:.0} ms); shown latency p99 {}; jitter p99 {}; worker cpu {:.1}%; first frame after {}",
                 r.scheduler.emitted,
@@ -233,6 +233,7 @@ fn run(cli: Cli) -> Result<()> {
                     "first_frame_seconds": r.first_frame_seconds,
                     "wall_seconds": r.wall_seconds,
                     "device_reopens": r.device_reopens,
+                    "sink_dropped": r.sink_dropped,
                 });
                 std::fs::write(p, serde_json::to_string_pretty(&j)?)
                     .with_context(|| format!("writing {}", p.display()))?;

@@ -33,7 +33,7 @@ fn live_paced_playback_equals_offline_render() {
     let offline = offline_frames(&cfg, &mono, rate, 16000);
 
     let got = Arc::new(Mutex::new(Vec::new()));
-    let mut sinks: Vec<Box<dyn FrameSink + Send>> = vec![Box::new(Collect(got.clone()))];
+    let sinks: Vec<Box<dyn FrameSink + Send>> = vec![Box::new(Collect(got.clone()))];
     let audio = DecodedAudio {
         sample_rate: rate,
         channels: 1,
@@ -45,7 +45,7 @@ fn live_paced_playback_equals_offline_render() {
         stop: Arc::new(AtomicBool::new(false)),
         stats: false,
     };
-    let report = run_live(&cfg, LiveSource::PacedAudio(audio), &mut sinks, &opts).unwrap();
+    let report = run_live(&cfg, LiveSource::PacedAudio(audio), sinks, &opts).unwrap();
     let live = got.lock().unwrap().clone();
     eprintln!("{report:?}");
     assert_eq!(report.frames_from_worker, offline.len() as u64);
