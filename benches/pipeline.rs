@@ -27,12 +27,15 @@ fn bench_offline(c: &mut Criterion) {
     let cfg = Config::default();
     let mut g = c.benchmark_group("offline_render");
     g.sample_size(10);
-    g.throughput(Throughput::Elements((mono.len() as f64 / rate as f64 * 25.0) as u64));
+    g.throughput(Throughput::Elements(
+        (mono.len() as f64 / rate as f64 * 25.0) as u64,
+    ));
     g.bench_function("demo_10.7s_fixture_models", |b| {
         b.iter(|| {
             let models = Models::load(&fixtures(), 1).expect("models");
             let mut p = Pipeline::new(models, rate, &cfg.stream).expect("pipeline");
-            offline::render_mono(&mut p, &mono, rate as usize, |_| Ok(()), |_, _| {}).expect("render")
+            offline::render_mono(&mut p, &mono, rate as usize, |_| Ok(()), |_, _| {})
+                .expect("render")
         })
     });
     g.finish();
