@@ -109,10 +109,15 @@ class SphinxAligner:
     def __init__(self):
         from pocketsphinx import Decoder
         self._Decoder = Decoder
-        # batch cepstral mean normalization: each utterance on its own, so results do not depend on what the
-        # decoder processed before (live CMN carries over between utterances)
-        self._align = Decoder(samprate=16000, loglevel="FATAL", cmn="batch")
+        self._align = self._new_aligner()
         self._asr = None
+
+    def _new_aligner(self):
+        # batch cepstral mean normalization: each utterance on its own, so results do not depend on what the
+        # decoder processed before (live CMN carries over between utterances). Wide beams: with the default
+        # ones the forced-alignment search often prunes the only path (telephone speech, fast TTS endings).
+        return self._Decoder(samprate=16000, loglevel="FATAL", cmn="batch", beam=1e-80, wbeam=1e-60,
+                             pbeam=1e-80)
 
     @staticmethod
     def _pcm(audio: np.ndarray) -> bytes:
@@ -146,6 +151,7 @@ class SphinxAligner:
             d.end_utt()
             alignment = d.get_alignment()
         except RuntimeError as e:
+            self._align = self._new_aligner()  # a failed search can leave the decoder mid-utterance
             raise AlignmentError(f"pocketsphinx alignment failed: {e}") from e
         if alignment is None:
             raise AlignmentError("pocketsphinx found no alignment")

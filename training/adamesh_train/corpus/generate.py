@@ -312,5 +312,6 @@ def _report(plan: Plan, rows: list[dict], fails: list[dict]) -> dict:
         "pose_personas_in_train": len({r["persona"] for r in rows if r["split"] == "train"}),
         "speakers": sorted({r["speaker"] for r in rows}),
         "max_timing_residual_ms": max((r["residual_ms"] for r in rows), default=0.0),
-        "end_offset_ms_by_backend": {b: [round(min(o), 2), round(max(o), 2)] for b, o in sorted(_offsets(rows).items())},
+        "end_offset_ms_by_backend": {b: [round(min(o), 2), round(max(o), 2)]
+                                     for b, o in sorted(_offsets(rows).items())},
     }

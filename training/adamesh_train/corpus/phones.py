@@ -46,14 +46,16 @@ ESPEAK = {
 MBROLA_US = {
     "_": SIL, "@": "AH", "r=": "ER", "I": "IH", "i": "IY", "E": "EH", "{": "AE", "V": "AH", "u": "UW", "U": "UH",
     "A": "AA", "O": "AO", "O2": "AO", "EI": "EY", "AI": "AY", "@U": "OW", "aU": "AW", "OI": "OY",
-    "t_h": "T", "p_h": "P", "k_h": "K", "4": "T", "l=": ("AH", "L"), "D": "DH", "T": "TH", "S": "SH", "Z": "ZH",
+    "t_h": "T", "p_h": "P", "k_h": "K", "4": "T", "l=": ("AH", "L"), "n=": "N", "m=": "M", "n-": "N",
+    "D": "DH", "T": "TH", "S": "SH", "Z": "ZH",
     "tS": "CH", "dZ": "JH", "N": "NG", "j": "Y", "h": "HH",
 }
 # mbrola en1 (British) SAMPA
 MBROLA_EN1 = {
     "_": SIL, "I": "IH", "@": "AH", "u:": "UW", "e": "EH", "5": "L", "{": "AE", "O:": "AO", "Q": "AA", "eI": "EY",
     "V": "AH", "i:": "IY", "aI": "AY", "@U": "OW", "A:": "AA", "3:": "ER", "U": "UH", "aU": "AW", "I@": "IH",
-    "e@": "EH", "OI": "OY", "U@": "UH", "D": "DH", "T": "TH", "S": "SH", "Z": "ZH", "tS": "CH", "dZ": "JH",
+    "e@": "EH", "OI": "OY", "U@": "UH", "n-": "N", "m-": "M", "l-": "L", "D": "DH", "T": "TH", "S": "SH",
+    "Z": "ZH", "tS": "CH", "dZ": "JH",
     "N": "NG", "j": "Y", "h": "HH",
 }
 # CMU "radio" phone set: flite voices, festival kal/ked/slt
