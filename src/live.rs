@@ -383,9 +383,21 @@ fn spawn_mic_supervisor(
                     return;
                 }
             };
+            // A stream whose callbacks stop for 2 s, or that delivers nothing for 4 s after opening (the first
+            // callback can take ~2 s), is treated as gone too: some backends never report a lost server.
+            const STALL: Duration = Duration::from_secs(2);
+            const FIRST: Duration = Duration::from_secs(4);
+            let mut seen = (0u64, Instant::now());
             while !stop.load(Ordering::Relaxed) {
                 std::thread::sleep(REOPEN_INTERVAL);
-                let gone = capture.as_ref().is_none_or(|c| c.health() == health::DEVICE_GONE);
+                let stalled = capture.as_ref().is_some_and(|c| {
+                    let n = c.callbacks();
+                    if n != seen.0 {
+                        seen = (n, Instant::now());
+                    }
+                    seen.1.elapsed() > if n > 0 { STALL } else { FIRST }
+                });
+                let gone = stalled || capture.as_ref().is_none_or(|c| c.health() == health::DEVICE_GONE);
                 if !gone {
                     continue;
                 }
@@ -393,6 +405,7 @@ fn spawn_mic_supervisor(
                     log::warn!("audio device vanished; holding the face and retrying every 500 ms");
                 }
                 if let Ok((c, cons)) = open() {
+                    seen = (0, Instant::now());
                     *live_counters.lock() = Some(cons.counters().clone());
                     let rate = c.sample_rate;
                     if swap.send(SourceSwap { consumer: cons, rate }).is_err() {

@@ -293,3 +293,44 @@ fn models_command_validates_fixtures() {
         "{s}"
     );
 }
+
+#[test]
+fn raw_pcm_on_stdin_runs_live_until_eof() {
+    use std::io::Write;
+    let dir = tempfile::tempdir().unwrap();
+    let out = dir.path().join("stdin.jsonl");
+    let mono = speechy(16000, 2.0);
+    let bytes: Vec<u8> = mono
+        .iter()
+        .flat_map(|&s| ((s * 32767.0) as i16).to_le_bytes())
+        .collect();
+    let mut child = Command::new(env!("CARGO_BIN_EXE_adamesh"))
+        .args([
+            "--models",
+            fixture_models().to_str().unwrap(),
+            "live",
+            "--stdin",
+            "--rate",
+            "16000",
+        ])
+        .args([
+            "--headless",
+            "-o",
+            out.to_str().unwrap(),
+            "--duration",
+            "20",
+        ])
+        .stdin(std::process::Stdio::piped())
+        .stderr(std::process::Stdio::piped())
+        .spawn()
+        .unwrap();
+    child.stdin.take().unwrap().write_all(&bytes).unwrap();
+    let o = child.wait_with_output().unwrap();
+    assert!(o.status.success(), "{}", stderr(&o));
+    // Fed faster than real time: the backlog policy may drop the oldest audio, but the run ends at EOF with frames.
+    let n = frames_in(&out);
+    assert!(n > 0, "no frames from stdin");
+    // A bad raw format name is a clean error.
+    let o = adamesh(&["live", "--stdin", "--format", "mp3", "--headless"], &[]);
+    assert_clean_error(&o, &["mp3"]);
+}

@@ -57,3 +57,31 @@ fn other_rates_and_channels_give_the_same_frame_count() {
         assert_eq!(frames.len(), 50, "rate {r}");
     }
 }
+
+#[test]
+fn reset_pipeline_equals_a_fresh_one() {
+    use adamesh::pipeline::{offline, Pipeline, StreamingStage};
+    let cfg = fixture_config();
+    let (mono, rate) = demo_mono();
+    let a = &mono[..rate as usize * 2];
+    let b = &mono[rate as usize * 3..rate as usize * 5];
+    let fresh_b = offline_frames(&cfg, b, rate, 4000);
+    let mut p = Pipeline::new(load_models(), rate, &cfg.stream).unwrap();
+    // Leave it mid-stream (no finish), reset, then render b: must equal a fresh pipeline's frames.
+    let mut sink = Vec::new();
+    p.step(&a[..a.len() - 1234], &mut sink).unwrap();
+    p.reset();
+    let mut got = Vec::new();
+    offline::render_mono(
+        &mut p,
+        b,
+        4000,
+        |f| {
+            got.push(*f);
+            Ok(())
+        },
+        |_, _| {},
+    )
+    .unwrap();
+    assert_eq!(got, fresh_b);
+}

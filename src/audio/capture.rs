@@ -188,6 +188,7 @@ pub struct Capture {
     pub channels: u16,
     pub device_id: String,
     health: Arc<AtomicU8>,
+    counters: Arc<crate::audio::ring::CaptureCounters>,
 }
 
 impl Capture {
@@ -214,6 +215,7 @@ impl Capture {
         }
         let capacity = ((sample_rate as f32 * ring_seconds.max(0.1)) as usize).max(1024);
         let (producer, consumer) = capture_ring(capacity, 1024);
+        let counters = consumer.counters().clone();
         let health = Arc::new(AtomicU8::new(health::OK));
         let mut config = supported.config();
         // Ask for ~10 ms callbacks where the device says it can: the device's buffering is latency too.
@@ -252,7 +254,13 @@ impl Capture {
             channels,
             device_id,
             health,
+            counters,
         })
+    }
+
+    /// Callbacks delivered so far.
+    pub fn callbacks(&self) -> u64 {
+        self.counters.callbacks.load(Ordering::Relaxed)
     }
 
     /// OK, DEVICE_GONE or OTHER_ERROR (see [`health`]).
@@ -283,13 +291,19 @@ where
             });
         },
         move |err: cpal::Error| {
+            // Not the data callback, but kept as light: classify and store.
             let code = match err.kind() {
-                cpal::ErrorKind::DeviceNotAvailable | cpal::ErrorKind::HostUnavailable => {
-                    health::DEVICE_GONE
-                }
+                cpal::ErrorKind::DeviceNotAvailable
+                | cpal::ErrorKind::HostUnavailable
+                | cpal::ErrorKind::StreamInvalidated
+                | cpal::ErrorKind::BackendError
+                | cpal::ErrorKind::Other => health::DEVICE_GONE,
+                // Xruns, route changes, refused RT promotion: the stream goes on.
                 _ => health::OTHER_ERROR,
             };
-            health_flag.store(code, Ordering::Relaxed);
+            if code == health::DEVICE_GONE || health_flag.load(Ordering::Relaxed) == health::OK {
+                health_flag.store(code, Ordering::Relaxed);
+            }
         },
         Some(Duration::from_secs(3)),
     )

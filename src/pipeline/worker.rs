@@ -112,12 +112,8 @@ pub fn spawn_worker<C: Clock + Clone + 'static>(
                     return Ok(());
                 }
                 if let Ok(new) = swap_rx.try_recv() {
-                    // Flush what the old source determined, then continue the frame count on the new one.
-                    pipeline.finish(&mut frames)?;
-                    let o = origin.unwrap_or_default();
-                    for f in frames.drain(..) {
-                        next_index = send(&f, &mut consumer, o, index_offset, rate);
-                    }
+                    // The old source's last frames (waiting for lookahead that will never come) would be seconds
+                    // late: drop them, reset, and continue the frame count on the new source.
                     pipeline.reset();
                     if new.rate != rate {
                         pipeline = pipeline.with_source_rate(new.rate)?;
@@ -127,6 +123,7 @@ pub fn spawn_worker<C: Clock + Clone + 'static>(
                     consumer = new.consumer;
                     origin = None;
                     index_offset = next_index;
+                    log::info!("inference worker: new audio source at {rate} Hz, frames continue at {index_offset}");
                 }
                 consumer.enforce_backlog(settings.max_backlog);
                 let (n, start) = consumer.pop(&mut buf);

@@ -41,6 +41,29 @@ impl VirtualMic {
         VirtualMic { dir, raw, samples }
     }
 
+    /// Stops the daemon (the device vanishes for its clients).
+    pub fn stop(&self) {
+        let _ = Command::new("bash")
+            .arg(super::root().join("scripts/vmic/stop.sh"))
+            .env("VMIC_DIR", self.dir.path())
+            .status();
+    }
+
+    /// Starts the daemon again on the same socket (the device comes back).
+    pub fn restart(&self) {
+        let out = Command::new("bash")
+            .arg(super::root().join("scripts/vmic/start.sh"))
+            .env("VMIC_DIR", self.dir.path())
+            .env("VMIC_RAW", &self.raw)
+            .output()
+            .expect("restart virtual mic");
+        assert!(
+            out.status.success(),
+            "{}",
+            String::from_utf8_lossy(&out.stderr)
+        );
+    }
+
     /// Environment a client needs to see the `wavmic` device.
     pub fn env(&self) -> Vec<(String, String)> {
         let d = self.dir.path().display();
