@@ -14,7 +14,7 @@ fn live_survives_device_loss_and_reopens() {
     let dir = tempfile::tempdir().unwrap();
     let out = dir.path().join("live.jsonl");
     let report = dir.path().join("report.json");
-    let mut child = Command::new(env!("CARGO_BIN_EXE_adamesh"))
+    let child = Command::new(env!("CARGO_BIN_EXE_adamesh"))
         .args([
             "--models",
             fixture_models().to_str().unwrap(),
