@@ -1,0 +1,232 @@
+"""Expression adapter (AdaMesh Sec. 3.1) with MoLoRA personalization.
+
+    python -m adamesh_train.expression pretrain --corpus data/corpus --encoder models/speech_encoder.onnx \
+        --out data/checkpoints/expression [--steps 3000 --time-limit 1800]
+    python -m adamesh_train.expression adapt --model data/checkpoints/expression/best.pt \
+        --encoder ENC.onnx --audio ref.wav --track ref.csv|ref.jsonl --out me.profile [--mode molora|lora|full]
+    python -m adamesh_train.expression adapt --model ... --encoder ... --corpus data/corpus --persona ps003 --out ps003.profile
+    python -m adamesh_train.expression export --model best.pt --out models/expression.onnx [--profile me.profile]
+    python -m adamesh_train.expression evaluate --model best.pt --encoder ENC.onnx --corpus data/corpus \
+        --persona ps003 [--modes molora,lora,full] [--json out.json]
+"""
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+import torch
+
+from ..arkit import SAMPLE_RATE
+from . import data as D
+from . import molora
+from .evaluate import evaluate_condition, metrics, predict
+from .export import check_onnx, export_onnx, time_window
+from .model import ExpressionConfig
+from .personalize import apply_profile, make_profile, weights_sha256
+from .train import adapt, load_checkpoint, pretrain
+
+
+def log(msg):
+    print(f"{time.strftime('%H:%M:%S')} {msg}", flush=True)
+
+
+def _encoder(a):
+    return D.Encoder(a.encoder)
+
+
+def cmd_pretrain(a):
+    enc = _encoder(a)
+    rows = D.corpus_rows(a.corpus, ("train", "val"))
+    if a.limit:
+        rows = rows[: a.limit]
+    log(f"{len(rows)} rows; features from {enc.path} (sha {enc.sha256[:16]}, dim {enc.feature_dim})")
+    items = D.load_items(a.corpus, rows, enc, a.features, log=log)
+    train = [it for it in items if it["split"] == "train"]
+    val = [it for it in items if it["split"] == "val"][: a.val_limit]
+    cfg = ExpressionConfig(feature_dim=enc.feature_dim, width=a.width, heads=a.heads, audio_layers=a.audio_layers,
+                           decoder_layers=a.decoder_layers, style_layers=a.style_layers, band=a.band)
+    pretrain(train, val, Path(a.out), cfg, steps=a.steps, batch=a.batch, crop=a.crop, lr=a.lr, seed=a.seed,
+             ckpt_every_s=a.ckpt_every, time_limit_s=a.time_limit, log=log,
+             extra={"encoder": str(enc.path), "encoder_sha256": enc.sha256, "corpus": str(a.corpus),
+                    "train_utterances": len(train), "val_utterances": len(val)})
+
+
+def _load_wav16k(path):
+    from ..corpus.audio import read_wav
+
+    x, sr = read_wav(path)
+    if sr != SAMPLE_RATE:
+        from math import gcd
+
+        from scipy.signal import resample_poly
+
+        g = gcd(sr, SAMPLE_RATE)
+        x = resample_poly(x, SAMPLE_RATE // g, sr // g).astype(np.float32)
+    return x
+
+
+def _persona_items(a, enc, split):
+    rows = [r for r in D.corpus_rows(a.corpus, (split,)) if r["persona"] == a.persona]
+    if not rows:
+        sys.exit(f"no {split} utterances of persona {a.persona} in {a.corpus}")
+    return D.load_items(a.corpus, rows, enc, a.features)
+
+
+def cmd_adapt(a):
+    enc = _encoder(a)
+    base, _ = load_checkpoint(a.model)
+    if base.cfg.feature_dim != enc.feature_dim:
+        sys.exit(f"model expects {base.cfg.feature_dim}-wide features, encoder gives {enc.feature_dim}")
+    base_sha = weights_sha256(base)
+    if a.audio:
+        if not a.track:
+            sys.exit("--audio needs --track (LiveLink Face CSV or JSONL)")
+        f = enc(_load_wav16k(a.audio))
+        tr = D.read_track(a.track, csv_fps=a.csv_fps)
+        f, tr = D.align(f, tr)
+        clips = [(f, tr)]
+    else:
+        clips = [(it["features"], it["expression"]) for it in _persona_items(a, enc, "adapt")]
+    ranks = tuple(int(r) for r in a.ranks.split(","))
+    model, ref, report = adapt(base, clips, mode=a.mode, ranks=ranks, rank=a.rank, steps=a.steps,
+                               time_limit_s=a.time_limit, seed=a.seed, log=log)
+    meta = make_profile(a.out, model, ref, base_sha, report, encoder_sha=enc.sha256, name=a.name or Path(a.out).stem)
+    log(f"wrote {a.out} ({Path(a.out).stat().st_size} B): {json.dumps(meta['adaptation'])}")
+
+
+def cmd_export(a):
+    model, obj = load_checkpoint(a.model)
+    extra = json.loads(obj["extra"])
+    desc = a.description or "AdaMesh expression adapter (streaming)"
+    meta_extra = {"description": desc, "encoder_sha256": extra.get("encoder_sha256", ""),
+                  "training_step": obj["step"]}
+    if a.profile:
+        i, s, pmeta, _ = apply_profile(model, a.profile, merge=True)
+        with torch.no_grad():  # the profile becomes the zero point: the runtime's default inputs give this face
+            model.identity_ref.copy_(i[0]); model.style_ref.copy_(s[0])
+        meta_extra["profile"] = pmeta.get("name", "")
+    meta = export_onnx(model, a.out, a.version, meta_extra)
+    chk = check_onnx(model, a.out)
+    out = {"file": str(a.out), "bytes": Path(a.out).stat().st_size, "sha256": D.file_sha256(a.out), "meta": meta,
+           "check": chk}
+    if a.time:
+        out["timing"] = time_window(a.out, window_frames=a.window)
+    print(json.dumps(out, indent=1))
+
+
+def cmd_evaluate(a):
+    enc = _encoder(a)
+    bil, vow = D.phone_sets(a.corpus)
+    base, obj = load_checkpoint(a.model)
+    test = _persona_items(a, enc, "adapt_test")
+    ref_clips = [(it["features"], it["expression"]) for it in _persona_items(a, enc, "adapt")]
+    ref = np.concatenate([c[1] for c in ref_clips])
+    res = {"persona": a.persona, "test_utterances": len(test), "reference_s": len(ref) / 25,
+           "model_step": obj["step"]}
+    res["pretrained_neutral"] = evaluate_condition(base, test, bil, vow)
+    res["pretrained_with_reference"] = evaluate_condition(base, test, bil, vow, reference=ref)
+    res["pretrained_oracle_own_track"] = evaluate_condition(base, test, bil, vow, own_reference=True)
+    for mode in [m for m in a.modes.split(",") if m]:
+        m, _ = load_checkpoint(a.model)
+        ranks = tuple(int(r) for r in a.ranks.split(","))
+        m, ref2, rep = adapt(m, ref_clips, mode=mode, ranks=ranks, rank=a.rank, steps=a.steps,
+                             time_limit_s=a.time_limit, seed=a.seed, log=log)
+        if mode != "full":
+            molora.merge_all(m)
+        r = evaluate_condition(m, test, bil, vow, reference=ref2)
+        r["adaptation"] = rep
+        res[f"adapted_{mode}"] = r
+        log(f"{mode}: {json.dumps({k: r[k] for k in ('l1', 'l2', 'closure_rate', 'vowel_jaw_ratio')})}")
+    if a.profile:
+        m, _ = load_checkpoint(a.model)
+        i, s, pmeta, _ = apply_profile(m, a.profile)
+        preds = [predict(m, it["features"], i, s) for it in test]
+        res["profile"] = dict(metrics(preds, test, bil, vow), file=str(a.profile))
+    txt = json.dumps(res, indent=1)
+    print(txt)
+    if a.json:
+        Path(a.json).write_text(txt)
+
+
+def main(argv=None):
+    torch.set_num_threads(1)
+    ap = argparse.ArgumentParser(prog="python -m adamesh_train.expression", description=__doc__,
+                                 formatter_class=argparse.RawDescriptionHelpFormatter)
+    sub = ap.add_subparsers(dest="cmd", required=True)
+
+    def common(p, corpus=True):
+        p.add_argument("--encoder", type=Path, default=Path("tests/fixtures/models/fixture_speech_encoder.onnx"),
+                       help="ONNX speech encoder (runtime contract); its features are cached per utterance")
+        p.add_argument("--features", type=Path, default=Path("data/features"))
+        if corpus:
+            p.add_argument("--corpus", type=Path, default=Path("data/corpus"))
+        p.add_argument("--seed", type=int, default=0)
+
+    p = sub.add_parser("pretrain", help="pre-train on the neutral personas (train split; val for selection)")
+    common(p)
+    p.add_argument("--out", type=Path, default=Path("data/checkpoints/expression"))
+    p.add_argument("--steps", type=int, default=3000)
+    p.add_argument("--batch", type=int, default=16)
+    p.add_argument("--crop", type=int, default=64)
+    p.add_argument("--lr", type=float, default=1e-3)
+    p.add_argument("--width", type=int, default=128)
+    p.add_argument("--heads", type=int, default=4)
+    p.add_argument("--audio-layers", type=int, default=2)
+    p.add_argument("--decoder-layers", type=int, default=2)
+    p.add_argument("--style-layers", type=int, default=2)
+    p.add_argument("--band", type=int, default=4)
+    p.add_argument("--limit", type=int, default=0, help="use only the first N rows")
+    p.add_argument("--val-limit", type=int, default=40)
+    p.add_argument("--ckpt-every", type=float, default=180.0, help="seconds between checkpoints")
+    p.add_argument("--time-limit", type=float, default=None, help="stop (with a checkpoint) after N seconds")
+    p.set_defaults(fn=cmd_pretrain)
+
+    def adapt_opts(p):
+        p.add_argument("--mode", default="molora", choices=["molora", "lora", "full"])
+        p.add_argument("--ranks", default="4,8,16,32")
+        p.add_argument("--rank", type=int, default=8, help="rank of single-rank LoRA (--mode lora)")
+        p.add_argument("--steps", type=int, default=200)
+        p.add_argument("--time-limit", type=float, default=110.0)
+
+    p = sub.add_parser("adapt", help="MoLoRA adaptation on a ~10 s reference -> profile file")
+    common(p)
+    p.add_argument("--model", type=Path, required=True)
+    p.add_argument("--audio", type=Path, help="reference speech (WAV)")
+    p.add_argument("--track", type=Path, help="reference face track: LiveLink Face .csv or the runtime's .jsonl")
+    p.add_argument("--csv-fps", type=float, default=None)
+    p.add_argument("--persona", help="corpus persona (its `adapt` split) instead of --audio/--track")
+    p.add_argument("--name", default="")
+    p.add_argument("--out", type=Path, required=True)
+    adapt_opts(p)
+    p.set_defaults(fn=cmd_adapt)
+
+    p = sub.add_parser("export", help="ONNX in the runtime's streaming form (+ onnxruntime checks)")
+    p.add_argument("--model", type=Path, required=True)
+    p.add_argument("--out", type=Path, default=Path("models/expression.onnx"))
+    p.add_argument("--profile", type=Path, help="merge this profile's MoLoRA weights and make it the default")
+    p.add_argument("--version", default="expression-0.1")
+    p.add_argument("--description", default="")
+    p.add_argument("--time", action="store_true", help="time one runtime window (1 thread)")
+    p.add_argument("--window", type=int, default=34)
+    p.set_defaults(fn=cmd_export)
+
+    p = sub.add_parser("evaluate", help="held-out sentences of a stylized persona: pre-trained vs adapted")
+    common(p)
+    p.add_argument("--model", type=Path, required=True)
+    p.add_argument("--persona", required=True)
+    p.add_argument("--modes", default="molora", help="comma list of adaptation modes to run (molora,lora,full)")
+    p.add_argument("--profile", type=Path)
+    p.add_argument("--json", type=Path)
+    adapt_opts(p)
+    p.set_defaults(fn=cmd_evaluate)
+
+    a = ap.parse_args(argv)
+    a.fn(a)
+
+
+if __name__ == "__main__":
+    main()

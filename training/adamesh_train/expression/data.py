@@ -1,0 +1,212 @@
+"""Data for the expression adapter: corpus rows, cached encoder features, reference tracks (LiveLink CSV / JSONL).
+
+Features: the speech encoder is a parameter (any ONNX file of the runtime's `speech_encoder` contract). Its
+features for each utterance are computed once with onnxruntime (1 thread) and cached as float32 .npy under
+data/features/<first 16 hex of the encoder's sha256>/<utterance id>.npy.
+"""
+from __future__ import annotations
+
+import csv
+import hashlib
+import json
+from pathlib import Path
+
+import numpy as np
+
+from ..arkit import ARKIT_NAMES, FPS, SAMPLE_RATE
+from ..corpus.audio import read_wav
+
+VOWELS = ("AA", "AE", "AH", "AO", "AW", "AY", "EH", "ER", "EY", "IH", "IY", "OW", "OY", "UH", "UW")
+BILABIALS = ("P", "B", "M")
+
+
+def corpus_rows(corpus: Path | str, splits=None) -> list[dict]:
+    """Manifest rows (manifest.jsonl, or meta/*.json while a generation is still running), sorted by id."""
+    corpus = Path(corpus)
+    man = corpus / "manifest.jsonl"
+    if man.exists():
+        rows = [json.loads(l) for l in man.read_text(encoding="utf-8").splitlines() if l.strip()]
+    else:
+        rows = []
+        for p in sorted((corpus / "meta").glob("*.json")):
+            try:
+                rows.append(json.loads(p.read_text(encoding="utf-8")))
+            except (json.JSONDecodeError, OSError):
+                continue  # being written
+        rows = [r for r in rows if (corpus / r["npz"]).exists() and (corpus / r["wav"]).exists()]
+    if splits is not None:
+        rows = [r for r in rows if r["split"] in set(splits)]
+    return sorted(rows, key=lambda r: r["id"])
+
+
+def phone_sets(corpus: Path | str) -> tuple[np.ndarray, np.ndarray]:
+    phones = json.loads((Path(corpus) / "phoneset.json").read_text())["phones"]
+    return (np.array([p in BILABIALS for p in phones]), np.array([p in VOWELS for p in phones]))
+
+
+def file_sha256(path: Path | str) -> str:
+    h = hashlib.sha256()
+    with open(path, "rb") as f:
+        for chunk in iter(lambda: f.read(1 << 20), b""):
+            h.update(chunk)
+    return h.hexdigest()
+
+
+class Encoder:
+    """An ONNX speech encoder of the runtime contract, run with onnxruntime on one thread."""
+
+    def __init__(self, path: Path | str):
+        import onnxruntime as ort
+
+        self.path = Path(path)
+        so = ort.SessionOptions()
+        so.intra_op_num_threads = 1
+        so.inter_op_num_threads = 1
+        self.sess = ort.InferenceSession(str(self.path), so, providers=["CPUExecutionProvider"])
+        meta = self.sess.get_modelmeta().custom_metadata_map
+        if meta.get("role") != "speech_encoder":
+            raise ValueError(f"{self.path}: role is {meta.get('role')!r}, expected speech_encoder")
+        self.meta = meta
+        self.feature_dim = int(meta["feature_dim"])
+        self.sha256 = file_sha256(self.path)
+
+    def __call__(self, audio: np.ndarray) -> np.ndarray:
+        y = self.sess.run(None, {"input_values": audio.astype(np.float32)[None]})[0][0]
+        return y.astype(np.float32)
+
+
+def feature_dir(root: Path | str, enc: Encoder) -> Path:
+    return Path(root) / enc.sha256[:16]
+
+
+def cached_features(corpus: Path, row: dict, enc: Encoder, root: Path) -> np.ndarray:
+    d = feature_dir(root, enc)
+    p = d / f"{row['id']}.npy"
+    if p.exists():
+        return np.load(p, allow_pickle=False)
+    x, sr = read_wav(corpus / row["wav"])
+    assert sr == SAMPLE_RATE
+    f = enc(x)
+    d.mkdir(parents=True, exist_ok=True)
+    tmp = p.with_suffix(".tmp.npy")
+    np.save(tmp, f)
+    tmp.replace(p)
+    (d / "encoder.json").write_text(json.dumps({"encoder": str(enc.path), "sha256": enc.sha256,
+                                                 "feature_dim": enc.feature_dim}))
+    return f
+
+
+def align(features: np.ndarray, expression: np.ndarray):
+    """50 Hz features [F, D] and 25 fps targets [T, 52] -> (features [2n, D], targets [n, 52]), n = min(F//2, T)."""
+    n = min(features.shape[0] // 2, expression.shape[0])
+    return features[: 2 * n], expression[:n]
+
+
+def load_items(corpus: Path | str, rows: list[dict], enc: Encoder, feature_root: Path | str, log=None) -> list[dict]:
+    """Per utterance: features, expression, frame_phone, persona, identity (8-d corpus vector), id."""
+    corpus, feature_root = Path(corpus), Path(feature_root)
+    items = []
+    for k, r in enumerate(rows):
+        f = cached_features(corpus, r, enc, feature_root)
+        with np.load(corpus / r["npz"], allow_pickle=False) as z:
+            e, fp = z["expression"].astype(np.float32), z["frame_phone"]
+        f, e = align(f, e)
+        if e.shape[0] < 8:
+            continue
+        items.append({"id": r["id"], "persona": r["persona"], "split": r["split"], "features": f,
+                      "expression": e, "frame_phone": fp[: e.shape[0]].astype(np.int64)})
+        if log and (k + 1) % 250 == 0:
+            log(f"features: {k + 1}/{len(rows)}")
+    return items
+
+
+# ---- reference tracks ---------------------------------------------------------------------------------------
+
+def _livelink_name(name: str) -> str:
+    return name[0].upper() + name[1:]
+
+
+def _timecode_seconds(tc: str, fps: float) -> float:
+    hh, mm, ss, rest = tc.split(":")
+    ff = float(rest)
+    return int(hh) * 3600 + int(mm) * 60 + int(ss) + ff / fps
+
+
+def resample(track: np.ndarray, times: np.ndarray, fps: float = FPS) -> np.ndarray:
+    """Linear resampling of [N, C] samples at `times` (s) onto frame centres of a 25 fps grid from time 0."""
+    t0 = times[0]
+    n = max(1, int(np.floor((times[-1] - t0) * fps + 1e-6)) + 1)
+    grid = t0 + np.arange(n) / fps
+    return np.stack([np.interp(grid, times, track[:, c]) for c in range(track.shape[1])], 1).astype(np.float32)
+
+
+def read_track(path: Path | str, csv_fps: float | None = None) -> np.ndarray:
+    """A reference face track -> [T, 52] ARKit weights at 25 fps.
+
+    - `.jsonl`: the runtime's JSON Lines (src/sink/jsonl.rs): header with fps and blendshape_names, then frames.
+    - `.csv`: LiveLink Face layout (Timecode, BlendShapeCount, UpperCamelCase ARKit columns, ...). The frame rate is
+      `csv_fps`, else inferred from the largest timecode frame field + 1 rounded to 24/25/30/50/60.
+    """
+    path = Path(path)
+    if path.suffix in (".jsonl", ".json"):
+        lines = [json.loads(l) for l in path.read_text(encoding="utf-8").splitlines() if l.strip()]
+        head, frames = lines[0], lines[1:]
+        names = head.get("blendshape_names")
+        if head.get("format") != "adamesh-animation" or names is None or len(names) != 52:
+            raise ValueError(f"{path}: not an adamesh-animation JSONL (header {head})")
+        fps = float(head["fps"])
+        col = [names.index(n) for n in ARKIT_NAMES]
+        w = np.array([[fr["blendshapes"][c] for c in col] for fr in frames], np.float32)
+        times = np.array([fr.get("time", i / fps) for i, fr in enumerate(frames)], np.float64)
+    elif path.suffix == ".csv":
+        with open(path, newline="", encoding="utf-8") as f:
+            rows = list(csv.reader(f))
+        header, data = rows[0], [r for r in rows[1:] if r]
+        idx = {h.strip(): i for i, h in enumerate(header)}
+        missing = [n for n in ARKIT_NAMES if _livelink_name(n) not in idx]
+        if missing:
+            raise ValueError(f"{path}: LiveLink CSV lacks columns {missing[:5]}...")
+        w = np.array([[float(r[idx[_livelink_name(n)]]) for n in ARKIT_NAMES] for r in data], np.float32)
+        tcs = [r[idx["Timecode"]] for r in data] if "Timecode" in idx else None
+        if csv_fps is None:
+            if tcs:
+                top = max(int(float(t.split(":")[3])) for t in tcs) + 1
+                csv_fps = min((24, 25, 30, 50, 60), key=lambda c: abs(c - top))
+            else:
+                csv_fps = 60.0
+        if tcs:
+            times = np.array([_timecode_seconds(t, csv_fps) for t in tcs])
+            if np.any(np.diff(times) <= 0):
+                times = np.arange(len(data)) / csv_fps
+        else:
+            times = np.arange(len(data)) / csv_fps
+    else:
+        raise ValueError(f"{path}: unknown track format (use .csv LiveLink Face or .jsonl)")
+    if len(w) < 2:
+        raise ValueError(f"{path}: fewer than 2 frames")
+    return np.clip(resample(w, times), 0.0, 1.0)
+
+
+def write_jsonl_track(path: Path | str, track: np.ndarray, fps: float = FPS) -> None:
+    """Writes [T, 52] in the runtime's JSONL layout (tests, tools)."""
+    with open(path, "w", encoding="utf-8") as f:
+        f.write(json.dumps({"format": "adamesh-animation", "version": 1, "fps": fps,
+                            "blendshape_names": list(ARKIT_NAMES), "head_units": "degrees"}) + "\n")
+        for i, row in enumerate(track):
+            f.write(json.dumps({"frame": i, "time": i / fps, "blendshapes": [float(v) for v in row],
+                                "head": {"pitch": 0.0, "yaw": 0.0, "roll": 0.0}, "latency_ms": None}) + "\n")
+
+
+def write_livelink_csv(path: Path | str, track: np.ndarray, fps: float = FPS) -> None:
+    cols = ["Timecode", "BlendShapeCount"] + [_livelink_name(n) for n in ARKIT_NAMES] + [
+        "HeadYaw", "HeadPitch", "HeadRoll", "LeftEyeYaw", "LeftEyePitch", "LeftEyeRoll", "RightEyeYaw",
+        "RightEyePitch", "RightEyeRoll"]
+    with open(path, "w", newline="", encoding="utf-8") as f:
+        w = csv.writer(f)
+        w.writerow(cols)
+        for i, row in enumerate(track):
+            s = i / fps
+            whole = int(s)
+            ff = int(round((s - whole) * fps * 1000)) / 1000
+            tc = f"{whole // 3600:02d}:{(whole // 60) % 60:02d}:{whole % 60:02d}:{ff:06.3f}"
+            w.writerow([tc, 52] + [f"{v:.6f}" for v in row] + ["0"] * 9)

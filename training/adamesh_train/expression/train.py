@@ -1,0 +1,229 @@
+"""Pre-training on neutral personas (Alg. 1, step 1) and MoLoRA adaptation on a reference clip (step 2)."""
+from __future__ import annotations
+
+import json
+import math
+import time
+from pathlib import Path
+
+import numpy as np
+import torch
+import torch.nn.functional as F
+
+from . import molora
+from .model import ExpressionAdapter, ExpressionConfig, count_params
+
+
+def expression_loss(pred, target, vel_weight=1.0):
+    """L1 + L2 on the weights plus L1 + L2 on their frame-to-frame velocity."""
+    l1 = F.l1_loss(pred, target)
+    l2 = F.mse_loss(pred, target)
+    dp, dt = pred[:, 1:] - pred[:, :-1], target[:, 1:] - target[:, :-1]
+    vel = F.l1_loss(dp, dt) + F.mse_loss(dp, dt)
+    return l1 + l2 + vel_weight * vel, {"l1": l1.item(), "l2": l2.item(), "vel": vel.item()}
+
+
+# ---- checkpoints (tensors + JSON-able dicts only: loadable with weights_only=True) ----------------------------
+
+def save_checkpoint(path: Path, model, opt=None, step=0, extra=None) -> None:
+    path.parent.mkdir(parents=True, exist_ok=True)
+    obj = {"config": model.cfg.to_json(), "model": model.state_dict(), "step": step,
+           "extra": json.dumps(extra or {})}
+    if opt is not None:
+        obj["opt"] = opt.state_dict()
+    tmp = path.with_suffix(".tmp")
+    torch.save(obj, tmp)
+    tmp.replace(path)
+
+
+def load_checkpoint(path: Path | str):
+    obj = torch.load(path, map_location="cpu", weights_only=True)
+    model = ExpressionAdapter(ExpressionConfig.from_json(obj["config"]))
+    model.load_state_dict(obj["model"])
+    return model, obj
+
+
+# ---- batches ----------------------------------------------------------------------------------------------------
+
+class Sampler:
+    """Random crops of `crop` output frames; the style/identity reference is the target crop itself (Alg. 1) with
+    probability 1 - p_other, else a random crop of another utterance of the same persona."""
+
+    def __init__(self, items, crop, rng, p_other=0.5, ref_frames=(50, 150)):
+        self.items = [it for it in items if len(it["expression"]) >= crop]
+        if not self.items:
+            raise ValueError(f"no utterance has >= {crop} frames")
+        self.crop, self.rng, self.p_other, self.ref_frames = crop, rng, p_other, ref_frames
+        self.by_persona: dict[str, list[int]] = {}
+        for i, it in enumerate(items):
+            self.by_persona.setdefault(it["persona"], []).append(i)
+        self.all = items
+
+    def batch(self, n):
+        rng, c = self.rng, self.crop
+        feats, tgts, refs = [], [], []
+        lref = int(rng.integers(self.ref_frames[0], self.ref_frames[1] + 1))
+        for _ in range(n):
+            it = self.items[int(rng.integers(len(self.items)))]
+            s = int(rng.integers(0, len(it["expression"]) - c + 1))
+            feats.append(it["features"][2 * s: 2 * (s + c)])
+            tgts.append(it["expression"][s: s + c])
+            if rng.random() < self.p_other:
+                cand = self.by_persona[it["persona"]]
+                other = self.all[cand[int(rng.integers(len(cand)))]]["expression"]
+            else:
+                other = it["expression"][s: s + c]
+            refs.append(crop_or_tile(other, lref, rng))
+        return (torch.from_numpy(np.stack(feats)), torch.from_numpy(np.stack(tgts)),
+                torch.from_numpy(np.stack(refs)))
+
+
+def crop_or_tile(x, n, rng):
+    if len(x) >= n:
+        s = int(rng.integers(0, len(x) - n + 1))
+        return x[s: s + n]
+    reps = int(math.ceil(n / len(x)))
+    return np.concatenate([x] * reps)[:n]
+
+
+@torch.no_grad()
+def evaluate_items(model, items, reference=None):
+    """Mean L1 over utterances (full sequences). reference: None = each utterance's own track."""
+    model.eval()
+    tot, n = 0.0, 0
+    for it in items:
+        f = torch.from_numpy(it["features"])[None]
+        ref = torch.from_numpy(it["expression"] if reference is None else reference)[None]
+        y = model(f, ref, ref)[0].numpy()
+        tot += float(np.abs(y - it["expression"]).sum())
+        n += y.size
+    model.train()
+    return tot / max(n, 1)
+
+
+@torch.no_grad()
+def set_reference_points(model, items, log=print):
+    """identity_ref / style_ref := the mean vectors over the training utterances (the exported inputs' zeros)."""
+    model.eval()
+    ids, sts = [], []
+    for it in items[:400]:
+        t = torch.from_numpy(it["expression"])[None]
+        i, s = model.encode_reference(t, t)
+        ids.append(i[0]); sts.append(s[0])
+    model.identity_ref.copy_(torch.stack(ids).mean(0))
+    model.style_ref.copy_(torch.stack(sts).mean(0))
+    model.train()
+    log(f"reference points from {len(ids)} utterances")
+
+
+def pretrain(train_items, val_items, out_dir: Path, cfg: ExpressionConfig, steps=3000, batch=16, crop=64,
+             lr=1e-3, seed=0, ckpt_every_s=180.0, time_limit_s=None, log=print, extra=None):
+    out_dir.mkdir(parents=True, exist_ok=True)
+    torch.manual_seed(seed)
+    rng = np.random.default_rng(seed)
+    model = ExpressionAdapter(cfg)
+    opt = torch.optim.AdamW(model.parameters(), lr=lr, weight_decay=0.01)
+    step, best = 0, float("inf")
+    last = out_dir / "last.pt"
+    elapsed0 = 0.0
+    if last.exists():
+        model, obj = load_checkpoint(last)
+        opt = torch.optim.AdamW(model.parameters(), lr=lr, weight_decay=0.01)
+        opt.load_state_dict(obj["opt"])
+        step = int(obj["step"])
+        ex = json.loads(obj["extra"])
+        best = ex.get("best_val_l1", best)
+        elapsed0 = ex.get("train_seconds", 0.0)
+        rng = np.random.default_rng(seed + step)
+        log(f"resumed from {last} at step {step}")
+    log(f"model: {count_params(model)} parameters, receptive field {cfg.receptive_field()} frames; "
+        f"{len(train_items)} train / {len(val_items)} val utterances")
+    sampler = Sampler(train_items, crop, rng)
+    warm = min(200, steps // 10 + 1)
+    sched = lambda s: min(1.0, (s + 1) / warm) * 0.5 * (1 + math.cos(math.pi * min(s, steps) / steps))
+    t0, t_ck = time.time(), time.time()
+    hist = []
+    model.train()
+
+    def ckpt(tag_best=False):
+        ex = dict(extra or {}, best_val_l1=best, train_seconds=elapsed0 + time.time() - t0,
+                  steps=steps, batch=batch, crop=crop, lr=lr, seed=seed)
+        save_checkpoint(last, model, opt, step, ex)
+        if tag_best:
+            save_checkpoint(out_dir / "best.pt", model, None, step, ex)
+
+    while step < steps:
+        for g in opt.param_groups:
+            g["lr"] = lr * sched(step)
+        f, y, r = sampler.batch(batch)
+        pred = model(f, r, r)
+        loss, parts = expression_loss(pred, y)
+        opt.zero_grad(set_to_none=True)
+        loss.backward()
+        torch.nn.utils.clip_grad_norm_(model.parameters(), 1.0)
+        opt.step()
+        step += 1
+        hist.append(parts)
+        if step % 25 == 0:
+            m = {k: float(np.mean([h[k] for h in hist])) for k in hist[0]}
+            hist = []
+            el = elapsed0 + time.time() - t0
+            log(f"step {step}/{steps} l1 {m['l1']:.4f} l2 {m['l2']:.4f} vel {m['vel']:.4f} "
+                f"lr {lr * sched(step):.2e} {el:.0f} s")
+        done = step >= steps or (time_limit_s is not None and time.time() - t0 > time_limit_s)
+        if step % 200 == 0 or done or time.time() - t_ck > ckpt_every_s:
+            v = evaluate_items(model, val_items) if val_items else float("nan")
+            is_best = v < best
+            best = min(best, v)
+            set_reference_points(model, train_items, log=lambda *_: None)
+            ckpt(is_best)
+            log(f"eval step {step}: val l1 {v:.4f}{' (best)' if is_best else ''}; checkpoint")
+            t_ck = time.time()
+        if done:
+            break
+    return model
+
+
+def adapt(base: ExpressionAdapter, clips, mode="molora", ranks=molora.DEFAULT_RANKS, rank=8, steps=200,
+          lr=None, crop=48, batch=8, seed=0, time_limit_s=110.0, log=print):
+    """Alg. 1 step 2: trains only the low-rank branches (or every weight: mode=full) on the reference clips
+    [(features [2T, D], track [T, 52]), ...]. The style and identity references are the whole reference track.
+    Returns (model with branches, reference track, report)."""
+    torch.manual_seed(seed)
+    rng = np.random.default_rng(seed)
+    model = base
+    params = molora.setup_adaptation(model, mode, ranks=ranks, rank=rank)
+    lr = lr if lr is not None else (1e-4 if mode == "full" else 2e-3)
+    opt = torch.optim.Adam(params, lr=lr)
+    ref = np.concatenate([c[1] for c in clips])
+    ref_t = torch.from_numpy(ref)[None]
+    crop = min(crop, min(len(c[1]) for c in clips))
+    n_train = sum(p.numel() for p in params)
+    log(f"adapt ({mode}): {n_train} trainable parameters, reference {len(ref)} frames ({len(ref) / 25:.1f} s)")
+    t0 = time.time()
+    model.train()
+    losses = []
+    step = 0
+    for step in range(1, steps + 1):
+        fs, ys = [], []
+        for _ in range(batch):
+            f, y = clips[int(rng.integers(len(clips)))]
+            s = int(rng.integers(0, len(y) - crop + 1))
+            fs.append(f[2 * s: 2 * (s + crop)]); ys.append(y[s: s + crop])
+        f, y = torch.from_numpy(np.stack(fs)), torch.from_numpy(np.stack(ys))
+        r = ref_t.expand(batch, -1, -1)
+        loss, parts = expression_loss(model(f, r, r), y)
+        opt.zero_grad(set_to_none=True)
+        loss.backward()
+        opt.step()
+        losses.append(parts["l1"])
+        if step % 25 == 0:
+            log(f"adapt step {step}/{steps} l1 {np.mean(losses[-25:]):.4f} {time.time() - t0:.1f} s")
+        if time.time() - t0 > time_limit_s:
+            log(f"adapt: time limit {time_limit_s:.0f} s reached at step {step}")
+            break
+    model.eval()
+    report = {"mode": mode, "ranks": list(ranks) if mode == "molora" else ([rank] if mode == "lora" else []),
+              "trainable_parameters": n_train, "steps": step, "seconds": round(time.time() - t0, 1),
+              "final_l1": float(np.mean(losses[-25:])), "reference_frames": len(ref), "lr": lr}
+    return model, ref, report

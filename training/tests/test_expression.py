@@ -1,0 +1,188 @@
+"""Expression adapter: MoLoRA, streaming equivalence, ONNX export, profiles, track readers, tiny training.
+Random init / synthetic data; fast (< 1 min)."""
+from __future__ import annotations
+
+import json
+
+import numpy as np
+import pytest
+import torch
+
+from adamesh_train.arkit import ARKIT_NAMES
+from adamesh_train.expression import data as D
+from adamesh_train.expression import molora
+from adamesh_train.expression.export import check_onnx, export_onnx, ort_session, streaming_windows
+from adamesh_train.expression.model import ExpressionAdapter, ExpressionConfig, StreamingExport
+from adamesh_train.expression.personalize import apply_profile, make_profile, weights_sha256
+from adamesh_train.expression.profile import ProfileError, read_profile, write_profile
+from adamesh_train.expression.train import adapt, load_checkpoint, pretrain
+
+torch.set_num_threads(1)
+TINY = dict(feature_dim=16, width=32, heads=2, audio_layers=1, decoder_layers=1, style_layers=1, band=3,
+            identity_dim=8, style_dim=8, dropout=0.0)
+
+
+def tiny(seed=0, **kw):
+    torch.manual_seed(seed)
+    return ExpressionAdapter(ExpressionConfig(**{**TINY, **kw})).eval()
+
+
+def synthetic_items(n=6, frames=60, dim=16, seed=0):
+    rng = np.random.default_rng(seed)
+    items = []
+    for k in range(n):
+        f = rng.standard_normal((2 * frames, dim)).astype(np.float32)
+        e = (1 / (1 + np.exp(-f[::2, :1] @ rng.standard_normal((1, 52))))).astype(np.float32)
+        items.append({"id": f"u{k}", "persona": f"p{k % 2}", "split": "train", "features": f, "expression": e,
+                      "frame_phone": rng.integers(0, 40, frames)})
+    return items
+
+
+def test_receptive_field_window_equals_full_sequence():
+    m = tiny()
+    cfg = m.cfg
+    R = cfg.receptive_field()
+    f = torch.randn(1, 2 * 50, cfg.feature_dim)
+    i, s = torch.randn(1, 8), torch.randn(1, 8)
+    with torch.no_grad():
+        full = m.decode(f, i, s)
+        for t in (R, R + 3, 49):
+            w = m.decode(f[:, 2 * (t - R): 2 * (t + 1)], i, s)
+            assert torch.allclose(w[0, -1], full[0, t], atol=1e-6)
+        # causality: changing the future does not change the past
+        g = f.clone(); g[:, 60:] += 1.0
+        assert torch.allclose(m.decode(g, i, s)[0, :30], full[0, :30], atol=1e-6)
+        # and the receptive field is not larger than claimed: one frame too little context differs
+        w = m.decode(f[:, 2 * (40 - R + 1): 2 * 41], i, s)
+        assert not torch.allclose(w[0, -1], full[0, 40], atol=1e-6)
+
+
+@pytest.mark.parametrize("mode", ["molora", "lora"])
+def test_lora_starts_at_identity_and_merges_exactly(mode):
+    m = tiny()
+    f, r = torch.randn(2, 40, 16), torch.rand(2, 30, 52)
+    with torch.no_grad():
+        y0 = m(f, r, r)
+    params = molora.setup_adaptation(m, mode, rank=4)
+    with torch.no_grad():
+        assert torch.allclose(m(f, r, r), y0, atol=1e-6)  # B = 0
+        for p in params:
+            if p.dim() == 2 and p.shape[1] <= 32 and p.abs().sum() == 0:
+                p.normal_(0, 0.05)  # non-zero B
+        y1 = m(f, r, r)
+        assert (y1 - y0).abs().max() > 1e-4
+        molora.merge_all(m)
+        assert not any(l.has_lora() for _, l in molora.adaptable_layers(m))
+        assert torch.allclose(m(f, r, r), y1, atol=1e-5)
+    n_lin = sum(1 for _, l in molora.adaptable_layers(m) if isinstance(l, torch.nn.Linear))
+    n_conv = sum(1 for _, l in molora.adaptable_layers(m) if isinstance(l, torch.nn.Conv1d))
+    assert n_lin > 10 and n_conv >= 4  # every linear and conv1d layer of all four modules
+
+
+def test_molora_ranks_and_trainable_sets():
+    m = tiny()
+    params = molora.setup_adaptation(m, "molora")
+    layer = m.decoder[0].ff1.l1
+    assert layer.lora_ranks == [4, 8, 16, 32]
+    assert [a.shape[0] for a in layer.lora_A] == [4, 8, 16, 32]
+    assert m.decoder[0].conv.dw.lora_ranks == [4, 5, 5, 5]  # depthwise conv: rank <= k = 5
+    ids = {id(p) for p in params}
+    assert all(p.requires_grad == (id(p) in ids) for p in m.parameters())
+    assert all(".lora_" in n for n, p in m.named_parameters() if p.requires_grad)
+    m2 = tiny()
+    full = molora.setup_adaptation(m2, "full")
+    assert len(full) == len(list(m2.parameters()))
+
+
+def test_onnx_export_contract_and_agreement(tmp_path):
+    m = tiny()
+    p = tmp_path / "e.onnx"
+    meta = export_onnx(m, p, "test-0")
+    sess = ort_session(p)
+    md = sess.get_modelmeta().custom_metadata_map
+    assert md["role"] == "expression" and md["frame_rate"] == "25" and md["input_rate"] == "50"
+    assert md["lookahead"] == "0" and int(md["context"]) == m.cfg.receptive_field()
+    assert md["output_names"].split(",") == list(ARKIT_NAMES) and md["feature_dim"] == "16"
+    ins = {i.name: i.shape for i in sess.get_inputs()}
+    assert ins["identity"] == [1, 8] and ins["style"] == [1, 8] and ins["features"][2] == 16
+    chk = check_onnx(m, p, frames=60)
+    assert chk["ort_vs_torch"] < 1e-4 and chk["window_vs_full"] < 1e-4
+    for t in (2, 18, 64):  # odd/short windows: [1, T/2, 52]
+        y = sess.run(None, {"features": np.zeros((1, t, 16), np.float32), "identity": np.zeros((1, 8), np.float32),
+                            "style": np.zeros((1, 8), np.float32)})[0]
+        assert y.shape == (1, t // 2, 52) and (y >= 0).all() and (y <= 1).all()
+    rng = np.random.default_rng(1)
+    f = rng.standard_normal((1, 80, 16)).astype(np.float32)
+    z = np.zeros((1, 8), np.float32)
+    full = sess.run(None, {"features": f, "identity": z, "style": z})[0][0]
+    win = streaming_windows(sess, f, z, z, int(md["context"]), step=1)
+    assert np.abs(win - full).max() < 1e-5
+
+
+def test_profile_roundtrip_and_corruption(tmp_path):
+    t = {"identity": np.arange(4, dtype=np.float32), "x.lora.A0": np.ones((2, 3), np.float32),
+         "n": np.array([1, 2], np.int64)}
+    p = tmp_path / "a.profile"
+    write_profile(p, t, {"name": "me"})
+    back, meta = read_profile(p)
+    assert meta["name"] == "me" and set(back) == set(t)
+    for k in t:
+        assert np.array_equal(back[k], t[k]) and back[k].dtype == t[k].dtype
+    raw = bytearray(p.read_bytes())
+    raw[-3] ^= 0xFF
+    (tmp_path / "b.profile").write_bytes(bytes(raw))
+    with pytest.raises(ProfileError, match="checksum"):
+        read_profile(tmp_path / "b.profile")
+    (tmp_path / "c.profile").write_bytes(b"PK\x03\x04" + bytes(raw[4:]))
+    with pytest.raises(ProfileError, match="magic"):
+        read_profile(tmp_path / "c.profile")
+
+
+def test_track_readers_roundtrip(tmp_path):
+    rng = np.random.default_rng(0)
+    tr = rng.random((40, 52)).astype(np.float32)
+    D.write_jsonl_track(tmp_path / "t.jsonl", tr)
+    assert np.allclose(D.read_track(tmp_path / "t.jsonl"), tr, atol=1e-6)
+    D.write_livelink_csv(tmp_path / "t.csv", tr)
+    assert np.allclose(D.read_track(tmp_path / "t.csv", csv_fps=25), tr, atol=1e-5)
+    # 60 fps LiveLink recording resampled to 25 fps
+    t60 = np.arange(120) / 60.0
+    ramp = np.repeat(t60[:, None], 52, 1).astype(np.float32) / 2
+    D.write_livelink_csv(tmp_path / "r.csv", ramp, fps=60)
+    got = D.read_track(tmp_path / "r.csv")
+    assert got.shape[0] == 50 and np.allclose(got[:, 0], np.arange(50) / 25 / 2, atol=2e-3)
+
+
+def test_tiny_pretrain_resume_adapt_profile(tmp_path):
+    items = synthetic_items()
+    cfg = ExpressionConfig(**TINY)
+    pretrain(items, items[:2], tmp_path / "ck", cfg, steps=4, batch=2, crop=20, seed=0, log=lambda *_: None)
+    m, obj = load_checkpoint(tmp_path / "ck" / "last.pt")
+    assert obj["step"] == 4
+    pretrain(items, items[:2], tmp_path / "ck", cfg, steps=6, batch=2, crop=20, seed=0, log=lambda *_: None)
+    m, obj = load_checkpoint(tmp_path / "ck" / "last.pt")
+    assert obj["step"] == 6 and abs(m.identity_ref).sum() > 0
+    base_sha = weights_sha256(m)
+    before = {k: v.clone() for k, v in m.state_dict().items()}
+    clips = [(it["features"], it["expression"]) for it in items[:2]]
+    ad, ref, rep = adapt(m, clips, mode="molora", steps=3, batch=2, crop=20, log=lambda *_: None)
+    for k, v in ad.state_dict().items():
+        if ".lora_" not in k:
+            assert torch.equal(v, before[k]), k  # only the MoLoRA parameters are trained
+    prof = tmp_path / "me.profile"
+    make_profile(prof, ad, ref, base_sha, rep)
+    with torch.no_grad():
+        i = ad.encode_reference(torch.from_numpy(ref)[None], torch.from_numpy(ref)[None])
+        f = torch.from_numpy(items[3]["features"])[None]
+        y_adapted = ad.decode(f, *i)
+    base, _ = load_checkpoint(tmp_path / "ck" / "last.pt")
+    ii, ss, meta, _ = apply_profile(base, prof)
+    with torch.no_grad():
+        assert torch.allclose(base.decode(f, ii, ss), y_adapted, atol=1e-5)  # merged == unmerged
+    # exported with the profile's vectors as inputs (offsets from the zero points)
+    with torch.no_grad():
+        y = StreamingExport(base)(f, ii - base.identity_ref, ss - base.style_ref)
+    assert torch.allclose(y, y_adapted, atol=1e-5)
+    other = tiny(seed=5)
+    with pytest.raises(ValueError, match="base weights"):
+        apply_profile(other, prof)
