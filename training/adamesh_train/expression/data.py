@@ -40,7 +40,11 @@ def corpus_rows(corpus: Path | str, splits=None) -> list[dict]:
 
 
 def phone_sets(corpus: Path | str) -> tuple[np.ndarray, np.ndarray]:
-    phones = json.loads((Path(corpus) / "phoneset.json").read_text())["phones"]
+    ps = Path(corpus) / "phoneset.json"
+    if ps.exists():
+        phones = json.loads(ps.read_text())["phones"]
+    else:  # written at the end of a generation run; the phone set is the same for every corpus
+        from ..corpus.phones import PHONES as phones
     return (np.array([p in BILABIALS for p in phones]), np.array([p in VOWELS for p in phones]))
 
 
