@@ -16,6 +16,7 @@ pub mod model;
 pub mod pipeline;
 pub mod scheduler;
 pub mod sink;
+pub mod viewer;
 
 pub use error::{Error, Result};
 

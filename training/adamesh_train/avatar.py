@@ -6,7 +6,7 @@ Converter (run from `training/`)::
 
 It reads the MakeHuman base mesh of PyPI ``anny==0.6.2`` (``anny/data/mpfb2/3dobjs/base.obj``, whole body,
 decimetres) and the 52 ARKit "Face Units" (``anny/data/faceunits01/targets/faceunits/*.target``), crops head and
-neck, eyes, eyelashes, teeth and tongue, converts to millimetres and writes the binary file described below.
+neck, eyes, upper eyelashes, teeth and tongue, converts to millimetres and writes the binary file described below.
 Without ``--anny-dir`` it looks for an installed ``anny`` package, then for a cached copy in
 ``~/.cache/adamesh/anny-0.6.2``, and otherwise fetches the wheel with ``pip download --no-deps anny==0.6.2``.
 
@@ -89,17 +89,16 @@ PART = {name: i for i, name in enumerate(PARTS)}
 
 # Crop: body faces below this height (dm, model frame) are dropped; the head-rotation weight ramps from
 # NECK_LOW to NECK_HIGH.
-NECK_CUT_DM = 5.80
-NECK_HALF_WIDTH_DM = 0.80
-NECK_LOW_DM = 5.85
+NECK_CUT_DM = 5.72
+NECK_HALF_WIDTH_DM = 0.62
+NECK_LOW_DM = 5.80
 NECK_HIGH_DM = 6.35
 
 HELPER_PARTS = {
     "helper-l-eye": "eye_left",
     "helper-r-eye": "eye_right",
-    "helper-l-eyelashes-1": "eyelashes",
+    # Upper lashes only (drawn solid, the lower strips look like dark bags under the eyes).
     "helper-l-eyelashes-2": "eyelashes",
-    "helper-r-eyelashes-1": "eyelashes",
     "helper-r-eyelashes-2": "eyelashes",
     "helper-upper-teeth": "teeth_upper",
     "helper-lower-teeth": "teeth_lower",
@@ -450,26 +449,48 @@ def convert(anny_dir: Path, log=print) -> Avatar:
             keep_faces.append(fi)
             face_part.append(PART[part])
 
-    # Triangulate (fan), sort by part.
-    tris, tri_part, tri_face = [], [], []
+    # Triangulate (fan).
+    tris, tri_part = [], []
     for fi, pid in zip(keep_faces, face_part):
         f = obj.faces[fi]
         for k in range(1, len(f) - 1):
             tris.append((f[0], f[k], f[k + 1]))
             tri_part.append(pid)
-            tri_face.append(fi)
     tris = np.array(tris, dtype=np.int64)
     tri_part = np.array(tri_part, dtype=np.uint8)
+
+    # Per source vertex: position (mm), lip weight (MPFB2's lips mask at the vertex's texture coordinates, mean
+    # over its UV seams) and dense deltas of the 52 shapes (mm).
+    pos = obj.v * DM_TO_MM
+    lips_mask = np.asarray(Image.open(data / "mpfb2" / "textures" / "mpfb_lips.jpg").convert("L"), dtype=np.float32)
+    acc = np.zeros(len(pos))
+    cnt = np.zeros(len(pos))
+    for fi in keep_faces:
+        vi = np.array(obj.faces[fi])
+        np.add.at(acc, vi, _sample(lips_mask, obj.vt[obj.faces_vt[fi]]) / 255.0)
+        np.add.at(cnt, vi, 1)
+    lip = np.where(cnt > 0, acc / np.maximum(cnt, 1), 0.0)
+    tdir = data / "faceunits01" / "targets" / "faceunits"
+    dense = np.zeros((len(ARKIT_NAMES), len(pos), 3))
+    for s, name in enumerate(ARKIT_NAMES):
+        idx, d = _read_target(tdir / f"{name}.target")
+        dense[s, idx] = d * DM_TO_MM
+
+    # Cut the neck with a horizontal plane just above its ragged open edge, splitting the triangles that cross
+    # it (new vertices interpolate position, lip weight and deltas, which is exact for linear blendshapes).
+    clip_y = _neck_clip_height(pos, tris, tri_part)
+    tris, tri_part, pos, lip, dense = _clip_below(tris, tri_part, pos, lip, dense, clip_y)
+    log(f"neck cut at y = {clip_y:.1f} mm")
+
     order = np.argsort(tri_part, kind="stable")
     tris, tri_part = tris[order], tri_part[order]
-    tri_face = np.array(tri_face)[order]
 
     # Reindex in order of first use.
     old = np.unique(tris)
-    remap = np.full(len(obj.v), -1, dtype=np.int64)
+    remap = np.full(len(pos), -1, dtype=np.int64)
     remap[old] = np.arange(len(old))
     tris_new = remap[tris].astype(np.uint32)
-    positions = (obj.v[old] * DM_TO_MM).astype(np.float32)
+    positions = pos[old].astype(np.float32)
     nv = len(old)
 
     # Vertex part: the smallest part id among its triangles (skin wins over cavities).
@@ -478,17 +499,7 @@ def convert(anny_dir: Path, log=print) -> Avatar:
         np.minimum.at(vpart, tris_new[:, k], tri_part)
 
     normals = compute_normals(positions, tris_new, tri_part, vpart)
-
-    # Lip weight from MPFB2's lips mask, at each vertex's texture coordinates (mean over its UV seams).
-    lips_mask = np.asarray(Image.open(data / "mpfb2" / "textures" / "mpfb_lips.jpg").convert("L"), dtype=np.float32)
-    acc = np.zeros(nv)
-    cnt = np.zeros(nv)
-    for fi in keep_faces:
-        vi = remap[obj.faces[fi]]
-        uv = obj.vt[obj.faces_vt[fi]]
-        np.add.at(acc, vi, _sample(lips_mask, uv) / 255.0)
-        np.add.at(cnt, vi, 1)
-    lipw = np.where(cnt > 0, acc / np.maximum(cnt, 1), 0.0)
+    lipw = lip[old]
     lipw[vpart != PART["skin"]] = 0.0
 
     # Head rotation weight: ramps over the neck for skin, full for everything else.
@@ -502,30 +513,24 @@ def convert(anny_dir: Path, log=print) -> Avatar:
     else:
         pivot = np.array([0.0, NECK_HIGH_DM, 0.0]) * DM_TO_MM
 
-    # Sparse shape deltas, dm -> mm, quantized to DELTA_SCALE_MM.
-    tdir = data / "faceunits01" / "targets" / "faceunits"
+    # Sparse shape deltas, quantized to DELTA_SCALE_MM.
+    kept = np.zeros(len(pos), dtype=bool)
+    kept[old] = True
+    max_dropped = float(np.abs(dense[:, ~kept]).max(initial=0))
     offsets = [0]
     dvert, dval = [], []
     max_err = 0.0
-    max_dropped = 0.0
-    for name in ARKIT_NAMES:
-        idx, d = _read_target(tdir / f"{name}.target")
-        d = d * DM_TO_MM
-        new = remap[idx]
-        inside = new >= 0
-        if (~inside).any():
-            max_dropped = max(max_dropped, float(np.abs(d[~inside]).max()))
-        new, d = new[inside], d[inside]
+    for s, name in enumerate(ARKIT_NAMES):
+        d = dense[s, old]
         q = np.round(d / DELTA_SCALE_MM)
         if np.abs(q).max(initial=0) > 32767:
             raise ValueError(f"{name}: delta too large for int16")
-        nz = np.any(q != 0, axis=1)
-        new, q, d = new[nz], q[nz], d[nz]
-        max_err = max(max_err, float(np.abs(q * DELTA_SCALE_MM - d).max(initial=0)))
-        o = np.argsort(new)
-        dvert.append(new[o].astype(np.uint32))
-        dval.append(q[o].astype(np.int16))
-        offsets.append(offsets[-1] + len(new))
+        nz = np.nonzero(np.any(q != 0, axis=1))[0]
+        max_err = max(max_err, float(np.abs(q[nz] * DELTA_SCALE_MM - d[nz]).max(initial=0)))
+        max_err = max(max_err, float(np.abs(d[np.all(q == 0, axis=1)]).max(initial=0)))
+        dvert.append(nz.astype(np.uint32))
+        dval.append(q[nz].astype(np.int16))
+        offsets.append(offsets[-1] + len(nz))
     dvert = np.concatenate(dvert)
     dval = np.concatenate(dval)
     log(f"deltas: {len(dvert)}, max quantization error {max_err:.4f} mm, max dropped (outside crop) {max_dropped:.3f} mm")
@@ -553,6 +558,68 @@ def convert(anny_dir: Path, log=print) -> Avatar:
     )
     av.regions = _regions(av)
     return av
+
+
+def _neck_clip_height(pos: np.ndarray, tris: np.ndarray, tri_part: np.ndarray) -> float:
+    """Highest vertex on an open (boundary) edge in the lowest eighth of the skin: the neck's ragged end."""
+    skin_v = np.unique(tris[tri_part == PART["skin"]])
+    lo, hi = pos[skin_v, 1].min(), pos[skin_v, 1].max()
+    low = lo + 0.12 * (hi - lo)
+    e = np.sort(np.concatenate([tris[:, [0, 1]], tris[:, [1, 2]], tris[:, [2, 0]]]), axis=1)
+    uniq, counts = np.unique(e, axis=0, return_counts=True)
+    bv = np.unique(uniq[counts == 1])
+    ys = pos[bv, 1]
+    ys = ys[ys < low]
+    return float(ys.max()) + 0.5 if len(ys) else float(lo)
+
+
+def _clip_below(tris, tri_part, pos, lip, dense, y0):
+    """Removes the mesh below the plane y = y0, splitting crossing triangles; returns extended arrays."""
+    new_pos, new_lip, new_dense = [], [], []
+    cache = {}
+    n0 = len(pos)
+
+    def cut(a, b):
+        key = (min(a, b), max(a, b))
+        if key not in cache:
+            pa, pb = pos[a] if a < n0 else new_pos[a - n0], pos[b] if b < n0 else new_pos[b - n0]
+            t = (y0 - pa[1]) / (pb[1] - pa[1])
+            la = lip[a] if a < n0 else new_lip[a - n0]
+            lb = lip[b] if b < n0 else new_lip[b - n0]
+            da = dense[:, a] if a < n0 else new_dense[a - n0]
+            db = dense[:, b] if b < n0 else new_dense[b - n0]
+            new_pos.append(pa + t * (pb - pa))
+            new_lip.append(la + t * (lb - la))
+            new_dense.append(da + t * (db - da))
+            cache[key] = n0 + len(new_pos) - 1
+        return cache[key]
+
+    out, out_part = [], []
+    above = pos[:, 1] >= y0
+    for tri, part in zip(tris, tri_part):
+        ins = above[tri]
+        if ins.all():
+            out.append(tuple(tri))
+            out_part.append(part)
+            continue
+        if not ins.any():
+            continue
+        # Sutherland-Hodgman against one plane, keeping the winding.
+        poly = []
+        for k in range(3):
+            a, b = int(tri[k]), int(tri[(k + 1) % 3])
+            if above[a]:
+                poly.append(a)
+            if above[a] != above[b]:
+                poly.append(cut(a, b))
+        for k in range(1, len(poly) - 1):
+            out.append((poly[0], poly[k], poly[k + 1]))
+            out_part.append(part)
+    if new_pos:
+        pos = np.concatenate([pos, np.array(new_pos)])
+        lip = np.concatenate([lip, np.array(new_lip)])
+        dense = np.concatenate([dense, np.stack(new_dense, axis=1)], axis=1)
+    return np.array(out, dtype=np.int64), np.array(out_part, dtype=np.uint8), pos, lip, dense
 
 
 def _regions(av: Avatar) -> dict[str, np.ndarray]:

@@ -1,0 +1,26 @@
+//! Avatar viewer: loads the `.amav` head (see `training/adamesh_train/avatar.py`), applies the 52 ARKit
+//! blendshapes on the CPU and the head pose in the vertex shader, and renders with wgpu into a window, an
+//! offscreen texture (with readback to RGBA/PNG) or a PNG sequence.
+//!
+//! - [`avatar`]: the file loader ([`Avatar`]).
+//! - [`blend`]: CPU blendshapes and normals ([`Deformer`]).
+//! - [`camera`]: the head framing.
+//! - [`render`]: [`AvatarRenderer`], which draws into any `wgpu::TextureView`.
+//! - [`offscreen`]: headless device, render-to-texture and readback ([`OffscreenRenderer`], [`RgbaImage`]).
+//! - [`headless`]: PNG sequences.
+//! - [`window`]: a winit window (normal, overlay, chroma key).
+
+pub mod avatar;
+pub mod blend;
+pub mod camera;
+pub mod headless;
+pub mod offscreen;
+pub mod render;
+pub mod window;
+
+pub use avatar::{Avatar, AvatarError, Material};
+pub use blend::Deformer;
+pub use camera::Camera;
+pub use offscreen::{Gpu, OffscreenError, OffscreenRenderer, RgbaImage};
+pub use render::{AvatarRenderer, Background, RenderError, RenderOptions};
+pub use window::{WindowError, WindowHandle, WindowMode, WindowOptions, WindowStats};
