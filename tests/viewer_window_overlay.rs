@@ -1,0 +1,103 @@
+//! The overlay window (transparent, undecorated, always on top) under Xvfb. Xvfb has no compositor, so this
+//! checks that the window opens with a transparent-capable surface, renders and is screenshot (by window name)
+//! with the face on a dark (alpha 0) background. Needs `Xvfb`, `import` and a wgpu adapter; fails clearly
+//! without them.
+//!
+//! It uses wgpu's GL backend (llvmpipe through EGL): with lavapipe's Vulkan X11 swapchain, a window with the
+//! 32-bit ARGB visual that transparency needs stays black under Xvfb (seen with Mesa 22/LLVM 15), while
+//! opaque windows work on both backends.
+
+use adamesh::frame::FaceState;
+use adamesh::viewer::window::{self, WindowMode, WindowOptions};
+use adamesh::viewer::{Avatar, RgbaImage};
+use std::path::Path;
+use std::process::{Command, Stdio};
+use std::time::{Duration, Instant};
+
+#[test]
+fn overlay_window_renders() {
+    let _ = env_logger::builder().is_test(true).try_init();
+    let n = (140..190)
+        .find(|n| {
+            !Path::new(&format!("/tmp/.X11-unix/X{n}")).exists()
+                && !Path::new(&format!("/tmp/.X{n}-lock")).exists()
+        })
+        .expect("no free X display number");
+    let display = format!(":{n}");
+    let mut xvfb = Command::new("Xvfb")
+        .args([
+            display.as_str(),
+            "-screen",
+            "0",
+            "640x480x24",
+            "-nolisten",
+            "tcp",
+        ])
+        .stdout(Stdio::null())
+        .stderr(Stdio::null())
+        .spawn()
+        .unwrap_or_else(|e| panic!("cannot start Xvfb (apt-get install xvfb): {e}"));
+    let t = Instant::now();
+    while !Path::new(&format!("/tmp/.X11-unix/X{n}")).exists() {
+        assert!(t.elapsed() < Duration::from_secs(10), "Xvfb did not start");
+        std::thread::sleep(Duration::from_millis(50));
+    }
+    let runtime = tempfile::tempdir().expect("tempdir");
+    std::fs::set_permissions(
+        runtime.path(),
+        std::os::unix::fs::PermissionsExt::from_mode(0o700),
+    )
+    .ok();
+    // This test binary holds this one test, so changing the environment races with nothing.
+    std::env::set_var("DISPLAY", &display);
+    std::env::remove_var("WAYLAND_DISPLAY");
+    std::env::set_var("XDG_RUNTIME_DIR", runtime.path());
+    std::env::set_var("WGPU_BACKEND", "gl");
+    let shot = Path::new(env!("CARGO_MANIFEST_DIR")).join("target/viewer-window/overlay.png");
+    std::fs::create_dir_all(shot.parent().expect("parent")).expect("out dir");
+    let _ = std::fs::remove_file(&shot);
+
+    let avatar = Avatar::load(Avatar::default_path()).expect("avatar asset");
+    let options = WindowOptions {
+        title: "overlay test".into(),
+        width: 300,
+        height: 300,
+        mode: WindowMode::Overlay,
+        sample_count: 4,
+    };
+    let (shot2, display2) = (shot.clone(), display.clone());
+    let result = window::run(
+        avatar,
+        options,
+        Box::new(|_| FaceState::NEUTRAL),
+        move |h| {
+            std::thread::spawn(move || {
+                let t = Instant::now();
+                while h.frames() < 10 && t.elapsed() < Duration::from_secs(60) {
+                    std::thread::sleep(Duration::from_millis(20));
+                }
+                let _ = Command::new("import")
+                    .args(["-window", "overlay test"])
+                    .arg(format!("PNG32:{}", shot2.display()))
+                    .env("DISPLAY", &display2)
+                    .status();
+                h.stop();
+            });
+        },
+    );
+    let _ = xvfb.kill();
+    let _ = xvfb.wait();
+    let stats = result.unwrap_or_else(|e| panic!("overlay window failed: {e}"));
+    assert!(stats.frames >= 10, "{stats:?}");
+    let img = RgbaImage::read_png(&shot).expect("screenshot (is imagemagick installed?)");
+    let corner = img.pixel(3, 3);
+    assert!(
+        corner[0] < 40 && corner[1] < 40 && corner[2] < 40,
+        "transparent background expected: {corner:?}"
+    );
+    let centre = img.pixel(150, 110);
+    assert!(
+        centre[0] > 90 && centre[0] > centre[2],
+        "face expected at the centre: {centre:?}"
+    );
+}
