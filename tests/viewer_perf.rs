@@ -1,5 +1,7 @@
-//! Render time per frame at 640x480 offscreen (prints the numbers; run with `--nocapture` to see them).
-//! Fails only on gross slowness (lavapipe on 2 shared CPU cores is the reference machine).
+//! Render time per frame at 640x480 offscreen, MSAA 4x and 1x (run with `--nocapture` to see the numbers;
+//! `--release` for representative ones). Reports wall time and the process's CPU time per frame (lavapipe
+//! renders on the CPU, so on a shared machine the CPU time is the steadier number). Fails only on gross
+//! slowness.
 
 use adamesh::arkit::idx;
 use adamesh::frame::FaceState;
@@ -20,40 +22,64 @@ fn animated(i: usize) -> FaceState {
     f
 }
 
-#[test]
-fn render_time_640x480() {
-    let avatar = Avatar::load(Avatar::default_path()).expect("avatar asset");
-
-    // CPU blendshapes alone.
-    let mut d = Deformer::new(&avatar);
-    let n_cpu = 200;
-    let t = Instant::now();
-    for i in 0..n_cpu {
-        d.apply(&avatar, &animated(i).weights);
+/// User + system CPU time of this process (all threads, lavapipe's included), seconds.
+fn cpu_seconds() -> f64 {
+    let stat = std::fs::read_to_string("/proc/self/stat").unwrap_or_default();
+    let after = stat.rsplit(')').next().unwrap_or("");
+    let f: Vec<f64> = after
+        .split_whitespace()
+        .filter_map(|x| x.parse().ok())
+        .collect();
+    // Fields after the command: state(skipped, not a number), ppid, ... utime is the 12th, stime the 13th.
+    match (f.get(10), f.get(11)) {
+        (Some(u), Some(s)) => (u + s) / 100.0,
+        _ => f64::NAN,
     }
-    let cpu_ms = t.elapsed().as_secs_f64() * 1000.0 / n_cpu as f64;
+}
 
-    let mut r = match OffscreenRenderer::new(avatar, 640, 480, RenderOptions::default()) {
+fn measure(avatar: &Avatar, sample_count: u32) -> (u32, f64, f64, f64) {
+    let options = RenderOptions {
+        sample_count,
+        ..Default::default()
+    };
+    let mut r = match OffscreenRenderer::new(avatar.clone(), 640, 480, options) {
         Ok(r) => r,
         Err(e) => panic!("needs a wgpu adapter (Mesa lavapipe): {e}"),
     };
     r.render(&animated(0)).expect("warm-up frame");
-    let n = 60;
-    let t = Instant::now();
+    let n = 50;
+    let (t, c) = (Instant::now(), cpu_seconds());
     for i in 0..n {
         r.render_only(&animated(i)).expect("frame");
     }
-    let render_ms = t.elapsed().as_secs_f64() * 1000.0 / n as f64;
+    let wall = t.elapsed().as_secs_f64() * 1000.0 / n as f64;
+    let cpu = (cpu_seconds() - c) * 1000.0 / n as f64;
     let t = Instant::now();
     for i in 0..n {
         r.render(&animated(i)).expect("frame");
     }
-    let readback_ms = t.elapsed().as_secs_f64() * 1000.0 / n as f64;
-    println!(
-        "viewer perf on {}: 640x480 MSAA {}x: blendshapes+normals {cpu_ms:.3} ms, frame {render_ms:.2} ms, \
-         frame with RGBA readback {readback_ms:.2} ms",
-        r.gpu().describe(),
-        r.renderer().options().sample_count
-    );
-    assert!(render_ms < 250.0, "frame too slow: {render_ms:.1} ms");
+    let readback = t.elapsed().as_secs_f64() * 1000.0 / n as f64;
+    eprintln!("adapter: {}", r.gpu().describe());
+    (r.renderer().options().sample_count, wall, cpu, readback)
+}
+
+#[test]
+fn render_time_640x480() {
+    let avatar = Avatar::load(Avatar::default_path()).expect("avatar asset");
+    let mut d = Deformer::new(&avatar);
+    let n_cpu = 500;
+    let t = Instant::now();
+    for i in 0..n_cpu {
+        d.apply(&avatar, &animated(i).weights);
+    }
+    let blend_ms = t.elapsed().as_secs_f64() * 1000.0 / n_cpu as f64;
+    println!("viewer perf: blendshapes + normals on the CPU {blend_ms:.3} ms/frame");
+    for wanted in [4, 1] {
+        let (msaa, wall, cpu, readback) = measure(&avatar, wanted);
+        println!(
+            "viewer perf: 640x480 MSAA {msaa}x: {wall:.2} ms/frame wall, {cpu:.2} ms/frame process CPU, \
+             {readback:.2} ms/frame wall with RGBA readback"
+        );
+        assert!(wall < 500.0, "frame too slow: {wall:.1} ms");
+    }
 }

@@ -80,6 +80,14 @@ impl Material {
             _ => Material::Skin,
         }
     }
+
+    /// Whether the parts of this material are open sheets, drawn from both sides.
+    pub fn two_sided(self) -> bool {
+        matches!(
+            self,
+            Material::Eyelashes | Material::MouthCavity | Material::Teeth | Material::Tongue
+        )
+    }
 }
 
 /// A contiguous range of triangles sharing one part (and material).

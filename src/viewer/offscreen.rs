@@ -171,7 +171,8 @@ pub struct OffscreenRenderer {
 }
 
 impl OffscreenRenderer {
-    /// Creates a headless device and a `width` x `height` target. MSAA falls back to what the adapter supports.
+    /// Creates a headless device and a `width` x `height` target. MSAA falls back to what the adapter supports
+    /// (see [`supported_sample_count`]).
     pub fn new(
         avatar: Avatar,
         width: u32,

@@ -49,7 +49,7 @@ impl Background {
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct RenderOptions {
     pub background: Background,
-    /// MSAA samples (1 or 4); use [`supported_sample_count`] to pick one the adapter supports.
+    /// MSAA samples: 1 or 4 (0 = automatic where the adapter is known, see [`supported_sample_count`]).
     pub sample_count: u32,
     /// Linear exposure multiplier before tone mapping.
     pub exposure: f32,
@@ -76,18 +76,26 @@ pub enum RenderError {
     Gpu(String),
 }
 
-/// The highest of `wanted`, 4 and 1 that the adapter supports for multisampled rendering to `format`.
+/// The MSAA sample count to use: `wanted` (1 or 4) if the adapter supports it for `format` and depth, else 1.
+/// `wanted == 0` means automatic: 4 on GPUs, 1 on CPU rasterizers (lavapipe shades every sample, so 4x costs
+/// about three times as much there).
 pub fn supported_sample_count(
     adapter: &wgpu::Adapter,
     format: wgpu::TextureFormat,
     wanted: u32,
 ) -> u32 {
+    let wanted = match wanted {
+        0 if adapter.get_info().device_type == wgpu::DeviceType::Cpu => 1,
+        0 => 4,
+        n => n,
+    };
     let color = adapter.get_texture_format_features(format).flags;
     let depth = adapter.get_texture_format_features(DEPTH_FORMAT).flags;
-    [wanted, 4, 1]
-        .into_iter()
-        .find(|&n| n == 1 || (color.sample_count_supported(n) && depth.sample_count_supported(n)))
-        .unwrap_or(1)
+    if wanted > 1 && color.sample_count_supported(wanted) && depth.sample_count_supported(wanted) {
+        wanted
+    } else {
+        1
+    }
 }
 
 #[repr(C)]
@@ -130,14 +138,15 @@ pub struct AvatarRenderer {
     camera: Camera,
     options: RenderOptions,
     format: wgpu::TextureFormat,
-    pipeline: wgpu::RenderPipeline,
+    one_sided: wgpu::RenderPipeline,
+    two_sided: wgpu::RenderPipeline,
     bind_group: wgpu::BindGroup,
     globals: wgpu::Buffer,
     dyn_vertices: wgpu::Buffer,
     static_vertices: wgpu::Buffer,
     indices: wgpu::Buffer,
-    /// (index range, material id) per part.
-    draws: Vec<(Range<u32>, u32)>,
+    /// (index range, material id, two-sided) per part.
+    draws: Vec<(Range<u32>, u32, bool)>,
     scratch: Vec<DynVertex>,
     attachments: Option<Attachments>,
     uploaded: bool,
@@ -202,46 +211,50 @@ impl AvatarRenderer {
             step_mode: wgpu::VertexStepMode::Vertex,
             attributes: &wgpu::vertex_attr_array![2 => Float32x3, 3 => Float32x2],
         };
-        let pipeline = device.create_render_pipeline(&wgpu::RenderPipelineDescriptor {
-            label: Some("avatar"),
-            layout: Some(&layout),
-            vertex: wgpu::VertexState {
-                module: &module,
-                entry_point: Some("vs_main"),
-                compilation_options: Default::default(),
-                buffers: &[Some(dyn_layout), Some(static_layout)],
-            },
-            primitive: wgpu::PrimitiveState {
-                topology: wgpu::PrimitiveTopology::TriangleList,
-                front_face: wgpu::FrontFace::Ccw,
-                // Two-sided: the inside of the head shows through the open mouth.
-                cull_mode: None,
-                ..Default::default()
-            },
-            depth_stencil: Some(wgpu::DepthStencilState {
-                format: DEPTH_FORMAT,
-                depth_write_enabled: Some(true),
-                depth_compare: Some(wgpu::CompareFunction::Less),
-                stencil: Default::default(),
-                bias: Default::default(),
-            }),
-            multisample: wgpu::MultisampleState {
-                count: options.sample_count,
-                ..Default::default()
-            },
-            fragment: Some(wgpu::FragmentState {
-                module: &module,
-                entry_point: Some("fs_main"),
-                compilation_options: Default::default(),
-                targets: &[Some(wgpu::ColorTargetState {
-                    format,
-                    blend: None,
-                    write_mask: wgpu::ColorWrites::ALL,
-                })],
-            }),
-            multiview_mask: None,
-            cache: None,
-        });
+        let make_pipeline = |cull_mode| {
+            device.create_render_pipeline(&wgpu::RenderPipelineDescriptor {
+                label: Some("avatar"),
+                layout: Some(&layout),
+                vertex: wgpu::VertexState {
+                    module: &module,
+                    entry_point: Some("vs_main"),
+                    compilation_options: Default::default(),
+                    buffers: &[Some(dyn_layout.clone()), Some(static_layout.clone())],
+                },
+                primitive: wgpu::PrimitiveState {
+                    topology: wgpu::PrimitiveTopology::TriangleList,
+                    front_face: wgpu::FrontFace::Ccw,
+                    cull_mode,
+                    ..Default::default()
+                },
+                depth_stencil: Some(wgpu::DepthStencilState {
+                    format: DEPTH_FORMAT,
+                    depth_write_enabled: Some(true),
+                    depth_compare: Some(wgpu::CompareFunction::Less),
+                    stencil: Default::default(),
+                    bias: Default::default(),
+                }),
+                multisample: wgpu::MultisampleState {
+                    count: options.sample_count,
+                    ..Default::default()
+                },
+                fragment: Some(wgpu::FragmentState {
+                    module: &module,
+                    entry_point: Some("fs_main"),
+                    compilation_options: Default::default(),
+                    targets: &[Some(wgpu::ColorTargetState {
+                        format,
+                        blend: None,
+                        write_mask: wgpu::ColorWrites::ALL,
+                    })],
+                }),
+                multiview_mask: None,
+                cache: None,
+            })
+        };
+        // Closed surfaces are drawn one-sided (half the fragments on a CPU rasterizer); open sheets two-sided.
+        let one_sided = make_pipeline(Some(wgpu::Face::Back));
+        let two_sided = make_pipeline(None);
         let globals = device.create_buffer(&wgpu::BufferDescriptor {
             label: Some("avatar globals"),
             size: std::mem::size_of::<Globals>() as u64,
@@ -281,7 +294,11 @@ impl AvatarRenderer {
             .filter(|p| p.triangle_count > 0)
             .map(|p| {
                 let a = p.first_triangle * 3;
-                (a..a + p.triangle_count * 3, p.material as u32)
+                (
+                    a..a + p.triangle_count * 3,
+                    p.material as u32,
+                    p.material.two_sided(),
+                )
             })
             .collect();
         let mouth_front_z = mouth_front_z(&avatar);
@@ -292,7 +309,8 @@ impl AvatarRenderer {
             avatar,
             options,
             format,
-            pipeline,
+            one_sided,
+            two_sided,
             bind_group,
             globals,
             dyn_vertices,
@@ -450,12 +468,16 @@ impl AvatarRenderer {
             occlusion_query_set: None,
             multiview_mask: None,
         });
-        rp.set_pipeline(&self.pipeline);
         rp.set_bind_group(0, &self.bind_group, &[]);
         rp.set_vertex_buffer(0, self.dyn_vertices.slice(..));
         rp.set_vertex_buffer(1, self.static_vertices.slice(..));
         rp.set_index_buffer(self.indices.slice(..), wgpu::IndexFormat::Uint32);
-        for (range, material) in &self.draws {
+        for (range, material, two_sided) in &self.draws {
+            rp.set_pipeline(if *two_sided {
+                &self.two_sided
+            } else {
+                &self.one_sided
+            });
             rp.draw_indexed(range.clone(), 0, *material..*material + 1);
         }
     }

@@ -38,7 +38,7 @@ pub struct WindowOptions {
     pub width: u32,
     pub height: u32,
     pub mode: WindowMode,
-    /// MSAA samples wanted (falls back to what the adapter supports).
+    /// MSAA samples wanted: 1, 4, or 0 for automatic (4 on GPUs, 1 on CPU rasterizers such as lavapipe).
     pub sample_count: u32,
 }
 
@@ -49,7 +49,7 @@ impl Default for WindowOptions {
             width: 640,
             height: 480,
             mode: WindowMode::Normal,
-            sample_count: 4,
+            sample_count: 0,
         }
     }
 }
