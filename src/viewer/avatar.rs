@@ -270,7 +270,9 @@ impl Avatar {
             if end > nt {
                 return Err(AvatarError::Invalid("part triangle range past the end"));
             }
-            triangle_part[a..a + n].fill(pi as u8);
+            if n > 0 {
+                triangle_part[a..a + n].fill(pi as u8);
+            }
         }
         if end != nt {
             return Err(AvatarError::Invalid("parts do not cover all triangles"));

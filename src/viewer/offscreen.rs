@@ -90,6 +90,7 @@ pub struct RgbaImage {
 }
 
 impl RgbaImage {
+    /// The pixel at (`x`, `y`); panics outside the image.
     pub fn pixel(&self, x: u32, y: u32) -> [u8; 4] {
         let i = ((y * self.width + x) * 4) as usize;
         [

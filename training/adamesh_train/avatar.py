@@ -15,6 +15,7 @@ Reader::
     av = load_avatar("assets/avatar/head.amav")
     verts = av.apply(weights)          # (V, 3) float32 millimetres, weights: 52 ARKit weights, canonical order
     av.regions["lips"], av.regions["eyes"]   # vertex index arrays for LVE / EVE metrics
+    av.lip_vertex_error(pred, gt)      # (N, 52) weight sequences -> mm; also eye_vertex_error, region_errors
 
 File format, version 1, little-endian, every section starts on a 4-byte boundary (zero padding)::
 
@@ -155,6 +156,37 @@ class Avatar:
         """(N, 52) weights -> (N, V, 3) float32 mm."""
         w = np.asarray(weights, dtype=np.float32)
         return np.stack([self.apply(row) for row in w])
+
+    def basis(self, vertices) -> np.ndarray:
+        """Dense deltas (52, len(vertices), 3) float32 mm of the given vertices."""
+        vertices = np.asarray(vertices, dtype=np.int64)
+        pos = np.full(self.vertex_count, -1, dtype=np.int64)
+        pos[vertices] = np.arange(len(vertices))
+        out = np.zeros((len(self.shape_names), len(vertices), 3), dtype=np.float32)
+        for s in range(len(self.shape_names)):
+            idx, d = self.shape_deltas(s)
+            j = pos[idx]
+            m = j >= 0
+            out[s, j[m]] = d[m]
+        return out
+
+    def region_errors(self, pred, gt, region: str) -> np.ndarray:
+        """Per-frame maximum vertex distance (mm) over a region between the meshes of two (N, 52) weight
+        sequences (the blendshapes are linear, so only the weight difference matters)."""
+        diff = np.asarray(pred, dtype=np.float32) - np.asarray(gt, dtype=np.float32)
+        if diff.ndim != 2 or diff.shape[1] != len(self.shape_names):
+            raise ValueError(f"expected (N, {len(self.shape_names)}) weights, got {diff.shape}")
+        b = self.basis(self.regions[region])
+        d = np.einsum("ns,svc->nvc", diff, b)
+        return np.linalg.norm(d, axis=2).max(axis=1)
+
+    def lip_vertex_error(self, pred, gt) -> float:
+        """LVE (FaceFormer): mean over frames of the maximum lip-vertex L2 error, mm."""
+        return float(self.region_errors(pred, gt, "lips").mean())
+
+    def eye_vertex_error(self, pred, gt) -> float:
+        """EVE: the same over the eyelid region ("eyes"), mm."""
+        return float(self.region_errors(pred, gt, "eyes").mean())
 
     def part_vertices(self, name: str) -> np.ndarray:
         return np.nonzero(self.vertex_part == PART[name])[0].astype(np.uint32)

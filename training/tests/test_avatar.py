@@ -106,3 +106,18 @@ def test_every_shape_has_deltas(av):
         idx, d = av.shape_deltas(s)
         assert len(idx) > 0, name
         assert np.all(np.diff(idx.astype(np.int64)) > 0), name
+
+
+def test_lip_and_eye_vertex_errors(av):
+    gt = np.zeros((4, 52))
+    pred = gt.copy()
+    assert av.lip_vertex_error(pred, gt) == 0.0
+    pred[:, INDEX["jawOpen"]] = 1.0
+    lve = av.lip_vertex_error(pred, gt)
+    # Equals the brute-force maximum over the lip vertices of the full meshes.
+    d = np.linalg.norm(av.apply(pred[0]) - av.apply(gt[0]), axis=1)[av.regions["lips"]].max()
+    assert abs(lve - d) < 1e-3 and 8.0 < lve < 50.0
+    blink = np.zeros((2, 52))
+    blink[:, INDEX["eyeBlinkLeft"]] = 1.0
+    assert av.eye_vertex_error(blink, np.zeros((2, 52))) > 5.0
+    assert av.eye_vertex_error(pred, gt) < av.lip_vertex_error(pred, gt)
