@@ -9,6 +9,24 @@
 //! - [`offscreen`]: headless device, render-to-texture and readback ([`OffscreenRenderer`], [`RgbaImage`]).
 //! - [`headless`]: PNG sequences.
 //! - [`window`]: a winit window (normal, overlay, chroma key).
+//!
+//! ```no_run
+//! use adamesh::frame::FaceState;
+//! use adamesh::viewer::{Avatar, OffscreenRenderer, RenderOptions};
+//! # fn main() -> Result<(), Box<dyn std::error::Error>> {
+//! let avatar = Avatar::load(Avatar::default_path())?;
+//! let mut r = OffscreenRenderer::new(avatar, 256, 256, RenderOptions::default())?;
+//! let mut face = FaceState::NEUTRAL;
+//! face.weights[adamesh::arkit::idx::JAW_OPEN] = 0.8;
+//! face.head.yaw = 15.0;
+//! r.render(&face)?.write_png("face.png")?;
+//! # Ok(())
+//! # }
+//! ```
+//!
+//! Tests: `tests/viewer_golden.rs` (golden PNGs in `tests/golden/`, regenerate with `ADAMESH_UPDATE_GOLDEN=1`),
+//! `tests/viewer_headless.rs`, `tests/viewer_window.rs` and `tests/viewer_window_overlay.rs` (Xvfb),
+//! `tests/viewer_perf.rs` (timings; `--release --nocapture`).
 
 pub mod avatar;
 pub mod blend;

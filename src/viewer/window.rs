@@ -2,8 +2,11 @@
 //! chroma-key modes. Handles resizes, zero-size (minimised) windows and lost or outdated surfaces.
 //!
 //! The face shown each frame comes from a caller-supplied source closure, called with the seconds since the
-//! window opened (wire it to the frame scheduler's latest output). [`run`] blocks until the window closes or a
-//! [`WindowHandle`] stops it.
+//! window opened (wire it to the frame scheduler's latest output, e.g. with [`latest_from`]). [`run`] blocks
+//! until the window closes or a [`WindowHandle`] stops it.
+//!
+//! Overlay transparency needs a compositor. Under Xvfb with Mesa lavapipe (Vulkan) a window with the 32-bit
+//! ARGB visual stays black; wgpu's GL backend (`WGPU_BACKEND=gl`, llvmpipe through EGL) shows it.
 
 use super::avatar::Avatar;
 use super::render::{
@@ -73,6 +76,8 @@ pub enum WindowError {
     SurfaceValidation,
     #[error(transparent)]
     Render(#[from] RenderError),
+    #[error("the window was initialised twice")]
+    AlreadyStarted,
 }
 
 /// Commands from other threads.
@@ -120,6 +125,18 @@ pub struct WindowStats {
 
 /// Source of the face to show; called once per frame with the seconds since the window opened.
 pub type FaceSource = Box<dyn FnMut(f64) -> FaceState>;
+
+/// A [`FaceSource`] showing the newest state received on `rx` (the previous one while none is new; neutral
+/// before the first).
+pub fn latest_from(rx: crossbeam_channel::Receiver<FaceState>) -> FaceSource {
+    let mut last = FaceState::NEUTRAL;
+    Box::new(move |_| {
+        while let Ok(f) = rx.try_recv() {
+            last = f;
+        }
+        last
+    })
+}
 
 struct Gfx {
     window: Arc<Window>,
@@ -237,7 +254,7 @@ impl App {
             sample_count: supported_sample_count(&adapter, config.format, o.sample_count),
             ..Default::default()
         };
-        let avatar = self.avatar.take().ok_or(WindowError::SurfaceUnsupported)?;
+        let avatar = self.avatar.take().ok_or(WindowError::AlreadyStarted)?;
         let renderer = AvatarRenderer::new(&device, config.format, avatar, options)?;
         let info = adapter.get_info();
         log::info!(
@@ -371,5 +388,25 @@ impl ApplicationHandler<Command> for App {
             }
             _ => {}
         }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn latest_from_keeps_the_newest_state() {
+        let (tx, rx) = crossbeam_channel::unbounded();
+        let mut src = latest_from(rx);
+        assert_eq!(src(0.0), FaceState::NEUTRAL);
+        let mut a = FaceState::NEUTRAL;
+        a.head.yaw = 5.0;
+        let mut b = a;
+        b.head.yaw = 9.0;
+        tx.send(a).unwrap();
+        tx.send(b).unwrap();
+        assert_eq!(src(0.1).head.yaw, 9.0);
+        assert_eq!(src(0.2).head.yaw, 9.0, "holds the last state");
     }
 }
