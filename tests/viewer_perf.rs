@@ -1,7 +1,7 @@
 //! Render time per frame at 640x480 offscreen, MSAA 4x and 1x (run with `--nocapture` to see the numbers;
 //! `--release` for representative ones). Reports wall time and the process's CPU time per frame (lavapipe
 //! renders on the CPU, so on a shared machine the CPU time is the steadier number). Fails only on gross
-//! slowness.
+//! slowness. `ADAMESH_PERF_FRAMES` sets the frames timed per mode (default 20).
 
 use adamesh::arkit::idx;
 use adamesh::frame::FaceState;
@@ -47,7 +47,10 @@ fn measure(avatar: &Avatar, sample_count: u32) -> (u32, f64, f64, f64) {
         Err(e) => panic!("needs a wgpu adapter (Mesa lavapipe): {e}"),
     };
     r.render(&animated(0)).expect("warm-up frame");
-    let n = 50;
+    let n: usize = std::env::var("ADAMESH_PERF_FRAMES")
+        .ok()
+        .and_then(|s| s.parse().ok())
+        .unwrap_or(20);
     let (t, c) = (Instant::now(), cpu_seconds());
     for i in 0..n {
         r.render_only(&animated(i)).expect("frame");
