@@ -11,6 +11,8 @@ struct Globals {
     options: vec4<f32>,
     // x: model-space z of the front of the lips (mm), y: depth over which the mouth interior darkens (mm).
     mouth: vec4<f32>,
+    // Eye centre (|x|, y, z) in rest space, w = 1 to paint eyebrows.
+    brow: vec4<f32>,
 };
 
 @group(0) @binding(0) var<uniform> g: Globals;
@@ -21,6 +23,7 @@ struct VIn {
     @location(2) eye_dir: vec3<f32>,
     // x: lip weight, y: share of the head rotation.
     @location(3) w: vec2<f32>,
+    @location(4) rest: vec3<f32>,
 };
 
 struct VOut {
@@ -32,6 +35,7 @@ struct VOut {
     @location(4) @interpolate(flat) mat: u32,
     // Model-space (unrotated) depth, for the mouth interior's occlusion.
     @location(5) model_z: f32,
+    @location(6) rest: vec3<f32>,
 };
 
 const SKIN: u32 = 0u;
@@ -60,6 +64,7 @@ fn vs_main(v: VIn, @builtin(instance_index) material: u32) -> VOut {
     o.lip = v.w.x;
     o.mat = material;
     o.model_z = v.pos.z;
+    o.rest = v.rest;
     return o;
 }
 
@@ -92,6 +97,21 @@ fn iris_surface(dir: vec3<f32>) -> Surface {
     return Surface(col, 0.9, 160.0, 0.0, 1.0);
 }
 
+// Painted eyebrows in rest space (mm): an arch above each eye that follows the skin's blendshapes.
+fn brow_mask(rest: vec3<f32>) -> f32 {
+    if g.brow.w < 0.5 || rest.z < g.brow.z - 8.0 {
+        return 0.0;
+    }
+    // Along the brow: u from the inner end (-17 mm) to the outer end (+24 mm), relative to the eye centre.
+    let u = abs(rest.x) - g.brow.x;
+    let t = clamp((u + 17.0) / 41.0, 0.0, 1.0);
+    let centre = g.brow.y + 15.0 + 6.0 * sin(3.14159 * pow(t, 0.8)) - 2.5 * t;
+    let half = mix(4.4, 1.8, t);
+    let across = 1.0 - smoothstep(half * 0.55, half, abs(rest.y - centre));
+    let along = smoothstep(-18.0, -14.0, u) * (1.0 - smoothstep(21.0, 25.0, u));
+    return across * along * mix(0.95, 0.7, t);
+}
+
 fn surface_of(v: VOut, front: bool) -> Surface {
     switch v.mat {
         case SKIN: {
@@ -102,7 +122,9 @@ fn surface_of(v: VOut, front: bool) -> Surface {
             let skin = vec3<f32>(0.53, 0.25, 0.155);
             let lips = vec3<f32>(0.36, 0.06, 0.06);
             let k = smoothstep(0.1, 0.6, v.lip);
-            return Surface(mix(skin, lips, k), mix(0.06, 0.16, k), mix(24.0, 48.0, k), 0.35, 1.0);
+            let brow = brow_mask(v.rest);
+            let albedo = mix(mix(skin, lips, k), vec3<f32>(0.045, 0.028, 0.02), brow);
+            return Surface(albedo, mix(0.06, 0.16, k) * (1.0 - brow), mix(24.0, 48.0, k), 0.35 * (1.0 - brow), 1.0);
         }
         case MOUTH: {
             return Surface(vec3<f32>(0.30, 0.05, 0.05), 0.05, 20.0, 0.3, 0.8);

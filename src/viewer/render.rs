@@ -107,6 +107,7 @@ struct Globals {
     head_rot: [f32; 4],
     options: [f32; 4],
     mouth: [f32; 4],
+    brow: [f32; 4],
 }
 
 /// Per-frame vertex data (rewritten when the weights change).
@@ -122,6 +123,8 @@ struct DynVertex {
 #[derive(Clone, Copy, bytemuck::Pod, bytemuck::Zeroable)]
 struct StaticVertex {
     eye_dir: [f32; 3],
+    /// Neutral position: painted features (eyebrows) are placed in this rest space and follow the skin.
+    rest: [f32; 3],
     weights: [f32; 2],
 }
 
@@ -151,6 +154,8 @@ pub struct AvatarRenderer {
     attachments: Option<Attachments>,
     uploaded: bool,
     mouth_front_z: f32,
+    /// Eye centre (|x|, y, z) in rest space and 1, or all 0 when the avatar has no two eyes (no eyebrows).
+    brow: [f32; 4],
 }
 
 impl AvatarRenderer {
@@ -209,7 +214,7 @@ impl AvatarRenderer {
         let static_layout = wgpu::VertexBufferLayout {
             array_stride: std::mem::size_of::<StaticVertex>() as u64,
             step_mode: wgpu::VertexStepMode::Vertex,
-            attributes: &wgpu::vertex_attr_array![2 => Float32x3, 3 => Float32x2],
+            attributes: &wgpu::vertex_attr_array![2 => Float32x3, 4 => Float32x3, 3 => Float32x2],
         };
         let make_pipeline = |cull_mode| {
             device.create_render_pipeline(&wgpu::RenderPipelineDescriptor {
@@ -302,6 +307,16 @@ impl AvatarRenderer {
             })
             .collect();
         let mouth_front_z = mouth_front_z(&avatar);
+        let centres = eye_centres(&avatar);
+        let brow = match centres.as_slice() {
+            [a, b] => [
+                0.5 * (a.x.abs() + b.x.abs()),
+                0.5 * (a.y + b.y),
+                0.5 * (a.z + b.z),
+                1.0,
+            ],
+            _ => [0.0; 4],
+        };
         AvatarRenderer {
             deformer: Deformer::new(&avatar),
             camera: Camera::framing(&avatar),
@@ -320,6 +335,7 @@ impl AvatarRenderer {
             attachments: None,
             uploaded: false,
             mouth_front_z,
+            brow,
         }
     }
 
@@ -390,6 +406,7 @@ impl AvatarRenderer {
                 0.0,
             ],
             mouth: [self.mouth_front_z, MOUTH_DEPTH_MM, 0.0, 0.0],
+            brow: self.brow,
         };
         queue.write_buffer(&self.globals, 0, bytemuck::bytes_of(&g));
         self.ensure_attachments(device, width, height);
@@ -504,37 +521,51 @@ impl AvatarRenderer {
 
 use bytemuck::Zeroable;
 
-/// Eye directions (unit vector from each eye's centre, neutral pose; zero elsewhere) and weights.
+/// Vertices of each eye part with the centre of its bounds (neutral pose).
+fn eyes(avatar: &Avatar) -> Vec<(Vec<usize>, Vec3)> {
+    let mut out = Vec::new();
+    for (pi, part) in avatar.parts.iter().enumerate() {
+        if part.material != Material::Eye {
+            continue;
+        }
+        let verts: Vec<usize> = (0..avatar.vertex_count())
+            .filter(|&i| avatar.vertex_part[i] as usize == pi)
+            .collect();
+        if verts.is_empty() {
+            continue;
+        }
+        let (lo, hi) = verts.iter().fold(
+            (Vec3::splat(f32::INFINITY), Vec3::splat(f32::NEG_INFINITY)),
+            |(lo, hi), &i| (lo.min(avatar.positions[i]), hi.max(avatar.positions[i])),
+        );
+        out.push((verts, 0.5 * (lo + hi)));
+    }
+    out
+}
+
+fn eye_centres(avatar: &Avatar) -> Vec<Vec3> {
+    eyes(avatar).into_iter().map(|(_, c)| c).collect()
+}
+
+/// Eye directions (unit vector from each eye's centre, neutral pose; zero elsewhere), rest positions and
+/// weights.
 fn static_vertices(avatar: &Avatar) -> Vec<StaticVertex> {
     let mut out: Vec<StaticVertex> = avatar
         .lip_weight
         .iter()
         .zip(&avatar.head_weight)
-        .map(|(&lip, &head)| StaticVertex {
+        .zip(&avatar.positions)
+        .map(|((&lip, &head), p)| StaticVertex {
             eye_dir: [0.0; 3],
+            rest: p.to_array(),
             weights: [lip, head],
         })
         .collect();
-    for (pi, part) in avatar.parts.iter().enumerate() {
-        if part.material != Material::Eye {
-            continue;
-        }
-        let verts = || {
-            avatar
-                .vertex_part
-                .iter()
-                .zip(&avatar.positions)
-                .enumerate()
-                .filter(move |(_, (vp, _))| **vp as usize == pi)
-                .map(|(i, (_, p))| (i, *p))
-        };
-        let (lo, hi) = verts().fold(
-            (Vec3::splat(f32::INFINITY), Vec3::splat(f32::NEG_INFINITY)),
-            |(lo, hi), (_, p)| (lo.min(p), hi.max(p)),
-        );
-        let centre = 0.5 * (lo + hi);
-        for (i, p) in verts() {
-            out[i].eye_dir = (p - centre).normalize_or(Vec3::Z).to_array();
+    for (verts, centre) in eyes(avatar) {
+        for i in verts {
+            out[i].eye_dir = (avatar.positions[i] - centre)
+                .normalize_or(Vec3::Z)
+                .to_array();
         }
     }
     out
