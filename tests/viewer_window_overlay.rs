@@ -3,9 +3,9 @@
 //! with the face on a dark (alpha 0) background. Needs `Xvfb`, `import` and a wgpu adapter; fails clearly
 //! without them.
 //!
-//! It uses wgpu's GL backend (llvmpipe through EGL): with lavapipe's Vulkan X11 swapchain, a window with the
-//! 32-bit ARGB visual that transparency needs stays black under Xvfb (seen with Mesa 22/LLVM 15), while
-//! opaque windows work on both backends.
+//! With lavapipe's Vulkan X11 swapchain a window with the 32-bit ARGB visual that transparency needs stays
+//! black under Xvfb (seen with Mesa 22/LLVM 15); the overlay then falls back to wgpu's GL backend by itself,
+//! which this test exercises (WGPU_BACKEND is removed).
 
 use adamesh::frame::FaceState;
 use adamesh::viewer::window::{self, WindowMode, WindowOptions};
@@ -52,7 +52,7 @@ fn overlay_window_renders() {
     std::env::set_var("DISPLAY", &display);
     std::env::remove_var("WAYLAND_DISPLAY");
     std::env::set_var("XDG_RUNTIME_DIR", runtime.path());
-    std::env::set_var("WGPU_BACKEND", "gl");
+    std::env::remove_var("WGPU_BACKEND");
     let shot = Path::new(env!("CARGO_MANIFEST_DIR")).join("target/viewer-window/overlay.png");
     std::fs::create_dir_all(shot.parent().expect("parent")).expect("out dir");
     let _ = std::fs::remove_file(&shot);

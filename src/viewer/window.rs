@@ -5,8 +5,9 @@
 //! window opened (wire it to the frame scheduler's latest output, e.g. with [`latest_from`]). [`run`] blocks
 //! until the window closes or a [`WindowHandle`] stops it.
 //!
-//! Overlay transparency needs a compositor. Under Xvfb with Mesa lavapipe (Vulkan) a window with the 32-bit
-//! ARGB visual stays black; wgpu's GL backend (`WGPU_BACKEND=gl`, llvmpipe through EGL) shows it.
+//! Overlay transparency needs a compositor. With Mesa lavapipe (Vulkan) a window with the 32-bit ARGB visual
+//! stays black under Xvfb, so on a CPU Vulkan adapter the overlay switches to wgpu's GL backend (llvmpipe
+//! through EGL) unless `WGPU_BACKEND` is set.
 
 use super::avatar::Avatar;
 use super::render::{
@@ -211,16 +212,25 @@ impl App {
                 .with_window_level(WindowLevel::AlwaysOnTop);
         }
         let window = Arc::new(el.create_window(attrs)?);
-        let instance =
-            wgpu::Instance::new(wgpu::InstanceDescriptor::new_with_display_handle_from_env(
-                Box::new(el.owned_display_handle()),
-            ));
-        let surface = instance.create_surface(window.clone())?;
-        let adapter = pollster::block_on(instance.request_adapter(&wgpu::RequestAdapterOptions {
-            compatible_surface: Some(&surface),
-            ..Default::default()
-        }))
-        .map_err(|e| WindowError::NoAdapter(e.to_string()))?;
+        let (surface, adapter) = surface_and_adapter(el, &window, None)?;
+        // lavapipe's Vulkan X11 swapchain shows nothing in a 32-bit (transparent) window: use GL there.
+        let info = adapter.get_info();
+        let (surface, adapter) = if o.mode == WindowMode::Overlay
+            && info.device_type == wgpu::DeviceType::Cpu
+            && info.backend == wgpu::Backend::Vulkan
+            && std::env::var_os("WGPU_BACKEND").is_none()
+        {
+            drop(surface);
+            match surface_and_adapter(el, &window, Some(wgpu::Backends::GL)) {
+                Ok(gl) => gl,
+                Err(e) => {
+                    log::warn!("overlay: GL fallback failed ({e}); using {}", info.name);
+                    surface_and_adapter(el, &window, None)?
+                }
+            }
+        } else {
+            (surface, adapter)
+        };
         let (device, queue) =
             pollster::block_on(adapter.request_device(&wgpu::DeviceDescriptor {
                 label: Some("adamesh window"),
@@ -334,6 +344,28 @@ impl App {
         self.error = Some(e);
         el.exit();
     }
+}
+
+/// A surface for `window` and an adapter that can present to it (`backends` overrides the environment's).
+fn surface_and_adapter(
+    el: &ActiveEventLoop,
+    window: &Arc<Window>,
+    backends: Option<wgpu::Backends>,
+) -> Result<(wgpu::Surface<'static>, wgpu::Adapter), WindowError> {
+    let mut desc = wgpu::InstanceDescriptor::new_with_display_handle_from_env(Box::new(
+        el.owned_display_handle(),
+    ));
+    if let Some(b) = backends {
+        desc.backends = b;
+    }
+    let instance = wgpu::Instance::new(desc);
+    let surface = instance.create_surface(window.clone())?;
+    let adapter = pollster::block_on(instance.request_adapter(&wgpu::RequestAdapterOptions {
+        compatible_surface: Some(&surface),
+        ..Default::default()
+    }))
+    .map_err(|e| WindowError::NoAdapter(e.to_string()))?;
+    Ok((surface, adapter))
 }
 
 fn configure(g: &mut Gfx, stats: &mut WindowStats) {
