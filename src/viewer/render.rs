@@ -5,6 +5,7 @@ use super::avatar::{Avatar, Material};
 use super::blend::Deformer;
 use super::camera::Camera;
 use crate::frame::FaceState;
+use bytemuck::Zeroable;
 use glam::Vec3;
 use std::ops::Range;
 
@@ -394,6 +395,12 @@ impl AvatarRenderer {
         } else {
             Vec3::X
         };
+        // The shortest way round, so that partial (neck) rotations blend towards the right side.
+        let angle = if angle > std::f32::consts::PI {
+            angle - std::f32::consts::TAU
+        } else {
+            angle
+        };
         let g = Globals {
             view_proj: self.camera.view_proj(width, height).to_cols_array_2d(),
             eye_pos: self.camera.eye.extend(1.0).to_array(),
@@ -518,8 +525,6 @@ impl AvatarRenderer {
         Ok(())
     }
 }
-
-use bytemuck::Zeroable;
 
 /// Vertices of each eye part with the centre of its bounds (neutral pose).
 fn eyes(avatar: &Avatar) -> Vec<(Vec<usize>, Vec3)> {
