@@ -111,6 +111,12 @@ fn window_chroma_key_resize_and_screenshot() {
         std::thread::spawn(move || {
             let result = std::panic::catch_unwind(|| {
                 wait_frames(&h, 5, "the resize");
+                let (t, n0) = (Instant::now(), h.frames());
+                wait_frames(&h, n0 + 10, "the timing");
+                eprintln!(
+                    "window 400x400 MSAA 4x under Xvfb: {:.1} ms/frame",
+                    t.elapsed().as_secs_f64() * 1000.0 / (h.frames() - n0) as f64
+                );
                 h.resize(320, 240);
                 let n = h.frames();
                 wait_frames(&h, n + 10, "the screenshot");
@@ -135,7 +141,7 @@ fn window_chroma_key_resize_and_screenshot() {
         "controller thread failed"
     );
     eprintln!("window stats: {stats:?}");
-    assert!(stats.frames >= 15, "{stats:?}");
+    assert!(stats.frames >= 25, "{stats:?}");
     assert!(
         stats.configures >= 2,
         "the resize should reconfigure the surface: {stats:?}"
