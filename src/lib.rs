@@ -17,6 +17,7 @@ pub mod pipeline;
 pub mod rt;
 pub mod scheduler;
 pub mod sink;
+pub mod video;
 pub mod viewer;
 
 pub use error::{Error, Result};

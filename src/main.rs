@@ -3,6 +3,7 @@
 use adamesh::audio::raw::RawFormat;
 use adamesh::audio::{capture, wav, MODEL_RATE};
 use adamesh::config::Config;
+use adamesh::frame::FaceState;
 use adamesh::live::{run_live, LiveOptions, LiveSource};
 use adamesh::model::{manifest, Manifest, OnnxModel};
 use adamesh::pipeline::{offline, Models, Pipeline};
@@ -51,6 +52,18 @@ enum Command {
         /// No progress bar.
         #[arg(long)]
         quiet: bool,
+        /// Also render the avatar to numbered PNG frames in this folder.
+        #[arg(long)]
+        png_dir: Option<PathBuf>,
+        /// Also render the avatar to a video (H.264 + the input audio) through ffmpeg.
+        #[arg(long)]
+        video: Option<PathBuf>,
+        /// Size of rendered frames, WIDTHxHEIGHT.
+        #[arg(long, default_value = "640x480")]
+        size: String,
+        /// Avatar file (.amav).
+        #[arg(long)]
+        avatar: Option<PathBuf>,
     },
     /// Run live from a microphone (or a paced WAV file / raw PCM on stdin).
     Live {
@@ -76,6 +89,15 @@ enum Command {
         /// No window: write frames to --output.
         #[arg(long)]
         headless: bool,
+        /// Window as an overlay: transparent background, no decorations, always on top.
+        #[arg(long, conflicts_with = "chroma_key")]
+        overlay: bool,
+        /// Window with a pure green background for chroma keying.
+        #[arg(long)]
+        chroma_key: bool,
+        /// Avatar file (.amav) for the window.
+        #[arg(long)]
+        avatar: Option<PathBuf>,
         /// Output file (.jsonl or .csv) for the played-out frames.
         #[arg(short, long)]
         output: Option<PathBuf>,
@@ -132,7 +154,43 @@ fn run(cli: Cli) -> Result<()> {
             speech,
             output,
             quiet,
-        } => render(&cfg, speech, output, *quiet),
+            png_dir,
+            video,
+            size,
+            avatar,
+        } => {
+            let faces = render(
+                &cfg,
+                speech,
+                output,
+                *quiet,
+                png_dir.is_some() || video.is_some(),
+            )?;
+            if png_dir.is_some() || video.is_some() {
+                let (w, h) = parse_size(size)?;
+                let avatar = avatar
+                    .clone()
+                    .unwrap_or_else(adamesh::viewer::Avatar::default_path);
+                let t = Instant::now();
+                if let Some(dir) = png_dir {
+                    let n = adamesh::video::write_png_sequence(&avatar, &faces, dir, w, h)?;
+                    eprintln!(
+                        "wrote {n} PNG frames to {} in {:.1} s",
+                        dir.display(),
+                        t.elapsed().as_secs_f64()
+                    );
+                }
+                if let Some(v) = video {
+                    adamesh::video::write_video(&avatar, &faces, speech, v, w, h)?;
+                    eprintln!(
+                        "wrote {} in {:.1} s",
+                        v.display(),
+                        t.elapsed().as_secs_f64()
+                    );
+                }
+            }
+            Ok(())
+        }
         Command::Live {
             device,
             wav,
@@ -141,6 +199,9 @@ fn run(cli: Cli) -> Result<()> {
             channels,
             format,
             headless,
+            overlay,
+            chroma_key,
+            avatar,
             output,
             duration,
             stats,
@@ -171,18 +232,38 @@ fn run(cli: Cli) -> Result<()> {
                     },
                 }
             };
-            if !headless {
-                bail!("the avatar window is not built into this version yet; run with --headless -o FILE.jsonl");
+            let out = match (output, headless) {
+                (Some(o), _) => Some(o.clone()),
+                (None, true) => Some(PathBuf::from("out/live.jsonl")),
+                (None, false) => None,
+            };
+            let mut sinks: Vec<Box<dyn FrameSink + Send>> = Vec::new();
+            if let Some(out) = &out {
+                if let Some(dir) = out.parent().filter(|d| !d.as_os_str().is_empty()) {
+                    std::fs::create_dir_all(dir)
+                        .with_context(|| format!("creating {}", dir.display()))?;
+                }
+                sinks.push(open_file_sink(out, cfg.scheduler.fps)?);
             }
-            let out = output
-                .clone()
-                .unwrap_or_else(|| PathBuf::from("out/live.jsonl"));
-            if let Some(dir) = out.parent().filter(|d| !d.as_os_str().is_empty()) {
-                std::fs::create_dir_all(dir)
-                    .with_context(|| format!("creating {}", dir.display()))?;
-            }
-            let sinks: Vec<Box<dyn FrameSink + Send>> =
-                vec![open_file_sink(&out, cfg.scheduler.fps)?];
+            let window = if *headless {
+                None
+            } else {
+                let avatar_path = avatar
+                    .clone()
+                    .unwrap_or_else(adamesh::viewer::Avatar::default_path);
+                let avatar = adamesh::viewer::Avatar::load(&avatar_path)
+                    .with_context(|| format!("loading the avatar {}", avatar_path.display()))?;
+                let (sink, rx) = adamesh::sink::face_channel::face_channel();
+                sinks.push(Box::new(sink));
+                let mode = if *overlay {
+                    adamesh::viewer::WindowMode::Overlay
+                } else if *chroma_key {
+                    adamesh::viewer::WindowMode::ChromaKey
+                } else {
+                    adamesh::viewer::WindowMode::Normal
+                };
+                Some((avatar, mode, rx))
+            };
             let stop = Arc::new(AtomicBool::new(false));
             let s2 = stop.clone();
             ctrlc::set_handler(move || s2.store(true, Ordering::SeqCst))
@@ -192,7 +273,54 @@ fn run(cli: Cli) -> Result<()> {
                 stop,
                 stats: *stats || cfg.runtime.stats,
             };
-            let r = run_live(&cfg, source, sinks, &opts)?;
+            let r = match window {
+                None => run_live(&cfg, source, sinks, &opts)?,
+                Some((avatar, mode, rx)) => {
+                    // The window owns the main thread; the live loop runs beside it. Closing the window stops
+                    // the run; the run ending (file or stdin source, --duration) closes the window.
+                    let (done_tx, done_rx) = crossbeam_channel::bounded::<()>(1);
+                    let live_cfg = cfg.clone();
+                    let live_stop = opts.stop.clone();
+                    let live_opts = LiveOptions {
+                        duration: opts.duration,
+                        stop: opts.stop.clone(),
+                        stats: opts.stats,
+                    };
+                    let live = std::thread::Builder::new()
+                        .name("adamesh-live".into())
+                        .spawn(move || {
+                            let r = run_live(&live_cfg, source, sinks, &live_opts);
+                            let _ = done_tx.send(());
+                            r
+                        })
+                        .context("starting the live thread")?;
+                    let wopts = adamesh::viewer::WindowOptions {
+                        mode,
+                        ..Default::default()
+                    };
+                    let shown = adamesh::viewer::window::run(
+                        avatar,
+                        wopts,
+                        adamesh::viewer::window::latest_from(rx),
+                        move |handle| {
+                            std::thread::spawn(move || {
+                                let _ = done_rx.recv();
+                                handle.stop();
+                            });
+                        },
+                    );
+                    live_stop.store(true, Ordering::SeqCst);
+                    let r = live
+                        .join()
+                        .map_err(|_| anyhow::anyhow!("the live thread panicked"))??;
+                    let stats = shown.context("the avatar window")?;
+                    eprintln!(
+                        "window: {} frames presented, {} skipped",
+                        stats.frames, stats.skipped
+                    );
+                    r
+                }
+            };
             eprintln!(
                 "live: {} frames shown ({} held, {} late, {} dropped, {} skipped) in {:.1} s; capture->ready latency p50 {} p99 {} (algorithmic {:.0} ms, playout delay {:.0} ms); shown latency p99 {}; jitter p99 {}; worker cpu {:.1}%; first frame after {}",
                 r.scheduler.emitted,
@@ -210,7 +338,9 @@ fn run(cli: Cli) -> Result<()> {
                 r.worker_cpu_share * 100.0,
                 r.first_frame_seconds.map_or("-".into(), |s| format!("{s:.2} s")),
             );
-            eprintln!("wrote {}", out.display());
+            if let Some(out) = &out {
+                eprintln!("wrote {}", out.display());
+            }
             if let Some(p) = report {
                 let j = serde_json::json!({
                     "frames_shown": r.scheduler.emitted,
@@ -267,7 +397,30 @@ fn devices() -> Result<()> {
     Ok(())
 }
 
-fn render(cfg: &Config, speech: &Path, output: &Path, quiet: bool) -> Result<()> {
+fn parse_size(s: &str) -> Result<(u32, u32)> {
+    let (w, h) = s
+        .split_once(['x', 'X'])
+        .ok_or_else(|| anyhow::anyhow!("--size {s:?}: expected WIDTHxHEIGHT, e.g. 640x480"))?;
+    let (w, h): (u32, u32) = (
+        w.parse()
+            .with_context(|| format!("--size {s:?}: bad width"))?,
+        h.parse()
+            .with_context(|| format!("--size {s:?}: bad height"))?,
+    );
+    if !(16..=4096).contains(&w) || !(16..=4096).contains(&h) {
+        bail!("--size {s:?}: width and height must be within 16..=4096");
+    }
+    Ok((w, h))
+}
+
+/// Renders `speech` to `output`; returns the faces when `keep` (for video/PNG output).
+fn render(
+    cfg: &Config,
+    speech: &Path,
+    output: &Path,
+    quiet: bool,
+    keep: bool,
+) -> Result<Vec<FaceState>> {
     let audio = wav::read_wav(speech)?;
     if !audio.report.is_clean() {
         eprintln!("warning: {}: {}", speech.display(), audio.report.describe());
@@ -291,11 +444,17 @@ fn render(cfg: &Config, speech: &Path, output: &Path, quiet: bool) -> Result<()>
         b
     };
     let t = Instant::now();
+    let mut faces = Vec::new();
     let frames = offline::render_mono(
         &mut pipeline,
         &mono,
         audio.sample_rate as usize,
-        |f| sink.write(f).map_err(Into::into),
+        |f| {
+            if keep {
+                faces.push(f.face);
+            }
+            sink.write(f).map_err(Into::into)
+        },
         |done, _| bar.set_position(done as u64),
     )?;
     sink.finish()?;
@@ -315,7 +474,7 @@ fn render(cfg: &Config, speech: &Path, output: &Path, quiet: bool) -> Result<()>
             pipeline.non_finite_outputs()
         );
     }
-    Ok(())
+    Ok(faces)
 }
 
 fn doctor(cfg: &Config) -> Result<()> {

@@ -7,54 +7,12 @@ use adamesh::arkit::idx;
 use adamesh::frame::FaceState;
 use adamesh::viewer::window::{self, WindowMode, WindowOptions};
 use adamesh::viewer::{Avatar, RgbaImage};
-use std::path::{Path, PathBuf};
-use std::process::{Child, Command, Stdio};
+mod common;
+
+use common::xvfb::start_xvfb;
+use std::path::Path;
+use std::process::Command;
 use std::time::{Duration, Instant};
-
-struct Xvfb {
-    child: Child,
-    display: String,
-}
-
-impl Drop for Xvfb {
-    fn drop(&mut self) {
-        let _ = self.child.kill();
-        let _ = self.child.wait();
-    }
-}
-
-fn start_xvfb() -> Xvfb {
-    let n = (90..140)
-        .find(|n| {
-            !Path::new(&format!("/tmp/.X11-unix/X{n}")).exists()
-                && !Path::new(&format!("/tmp/.X{n}-lock")).exists()
-        })
-        .expect("no free X display number in 90..140");
-    let display = format!(":{n}");
-    let child = Command::new("Xvfb")
-        .args([
-            display.as_str(),
-            "-screen",
-            "0",
-            "800x600x24",
-            "-nolisten",
-            "tcp",
-        ])
-        .stdout(Stdio::null())
-        .stderr(Stdio::null())
-        .spawn()
-        .unwrap_or_else(|e| panic!("cannot start Xvfb (apt-get install xvfb): {e}"));
-    let sock = PathBuf::from(format!("/tmp/.X11-unix/X{n}"));
-    let t = Instant::now();
-    while !sock.exists() {
-        assert!(
-            t.elapsed() < Duration::from_secs(10),
-            "Xvfb {display} did not start"
-        );
-        std::thread::sleep(Duration::from_millis(50));
-    }
-    Xvfb { child, display }
-}
 
 fn wait_frames(h: &window::WindowHandle, n: u64, what: &str) {
     let t = Instant::now();
@@ -97,6 +55,7 @@ fn window_chroma_key_resize_and_screenshot() {
         height: 400,
         mode: WindowMode::ChromaKey,
         sample_count: 4,
+        max_fps: 240.0,
     };
     let source = Box::new(|t: f64| {
         let mut f = FaceState::NEUTRAL;

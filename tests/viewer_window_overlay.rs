@@ -64,6 +64,7 @@ fn overlay_window_renders() {
         height: 300,
         mode: WindowMode::Overlay,
         sample_count: 4,
+        max_fps: 240.0,
     };
     let (shot2, display2) = (shot.clone(), display.clone());
     let result = window::run(

@@ -1,6 +1,7 @@
 //! Frame sinks: where played-out or rendered frames go.
 
 pub mod csv;
+pub mod face_channel;
 pub mod jsonl;
 
 use crate::error::SinkError;

@@ -44,6 +44,9 @@ pub struct WindowOptions {
     pub mode: WindowMode,
     /// MSAA samples wanted: 1, 4, or 0 for automatic (4 on GPUs, 1 on CPU rasterizers such as lavapipe).
     pub sample_count: u32,
+    /// Redraws per second at most (the animation comes at 25 fps; drawing faster only burns the CPU that
+    /// inference needs, especially on a CPU rasterizer).
+    pub max_fps: f64,
 }
 
 impl Default for WindowOptions {
@@ -54,6 +57,7 @@ impl Default for WindowOptions {
             height: 480,
             mode: WindowMode::Normal,
             sample_count: 0,
+            max_fps: 30.0,
         }
     }
 }
@@ -159,6 +163,7 @@ struct App {
     stats: WindowStats,
     frames: Arc<AtomicU64>,
     t0: Instant,
+    next_redraw: Instant,
 }
 
 /// Opens the window and runs until it is closed. `on_start` gets a [`WindowHandle`] before the loop starts
@@ -191,6 +196,7 @@ pub fn run(
         stats: WindowStats::default(),
         frames,
         t0: Instant::now(),
+        next_redraw: Instant::now(),
     };
     event_loop.run_app(&mut app)?;
     match app.error.take() {
@@ -335,7 +341,7 @@ impl App {
         g.queue.present(frame);
         self.stats.frames += 1;
         self.frames.store(self.stats.frames, Ordering::Relaxed);
-        g.window.request_redraw();
+        // The next redraw is requested by about_to_wait at the paced time.
         Ok(())
     }
 
@@ -381,6 +387,19 @@ fn configure(g: &mut Gfx, stats: &mut WindowStats) {
 }
 
 impl ApplicationHandler<Command> for App {
+    fn about_to_wait(&mut self, el: &ActiveEventLoop) {
+        let period =
+            std::time::Duration::from_secs_f64(1.0 / self.options.max_fps.clamp(1.0, 240.0));
+        let now = Instant::now();
+        if now >= self.next_redraw {
+            if let Some(g) = &self.gfx {
+                g.window.request_redraw();
+            }
+            self.next_redraw = (self.next_redraw + period).max(now);
+        }
+        el.set_control_flow(ControlFlow::WaitUntil(self.next_redraw));
+    }
+
     fn resumed(&mut self, el: &ActiveEventLoop) {
         if self.gfx.is_some() || self.error.is_some() {
             return;

@@ -2,6 +2,7 @@
 //! Shared helpers of the integration tests.
 
 pub mod vmic;
+pub mod xvfb;
 
 use adamesh::audio::wav;
 use adamesh::config::Config;
