@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import numpy as np
 
+from .isolate import run_isolated
 from .phones import SIL, VOWELS, Segment, normalize_segments
 from .text import lexicon
 
@@ -104,20 +105,17 @@ def assign_words(phones: list[Segment], words: list[str]) -> list[tuple[str, int
 
 
 class SphinxAligner:
-    """pocketsphinx 5 with the CMU en-us model that ships in its wheel."""
+    """pocketsphinx 5 with the CMU en-us model that ships in its wheel. Both decoders are set up once; every
+    transcription and alignment runs in a forked child (corpus.isolate), so the decoders never carry state from
+    one utterance to the next and results do not depend on processing order."""
 
     def __init__(self):
         from pocketsphinx import Decoder
-        self._Decoder = Decoder
-        self._align = self._new_aligner()
-        self._asr = None
-
-    def _new_aligner(self):
-        # batch cepstral mean normalization: each utterance on its own, so results do not depend on what the
-        # decoder processed before (live CMN carries over between utterances). Wide beams: with the default
-        # ones the forced-alignment search often prunes the only path (telephone speech, fast TTS endings).
-        return self._Decoder(samprate=16000, loglevel="FATAL", cmn="batch", beam=1e-80, wbeam=1e-60,
-                             pbeam=1e-80)
+        # batch cepstral mean normalization: each utterance on its own. Wide beams for alignment: with the
+        # default ones the forced-alignment search often prunes the only path (telephone speech, fast endings).
+        self._align = Decoder(samprate=16000, loglevel="FATAL", cmn="batch", beam=1e-80, wbeam=1e-60,
+                              pbeam=1e-80)
+        self._asr = Decoder(samprate=16000, loglevel="FATAL", cmn="batch")
 
     @staticmethod
     def _pcm(audio: np.ndarray) -> bytes:
@@ -125,8 +123,9 @@ class SphinxAligner:
 
     def transcribe(self, audio: np.ndarray) -> str:
         """Best hypothesis of the default en-us language model ('' if nothing was recognized)."""
-        if self._asr is None:
-            self._asr = self._Decoder(samprate=16000, loglevel="FATAL", cmn="batch")
+        return run_isolated(self._transcribe, audio)
+
+    def _transcribe(self, audio: np.ndarray) -> str:
         d = self._asr
         d.start_utt()
         d.process_raw(self._pcm(audio), full_utt=True)
@@ -138,6 +137,14 @@ class SphinxAligner:
         """Phones (tiling the whole audio) and words, in samples at 16 kHz."""
         if not words:
             raise AlignmentError("no words to align")
+        try:
+            return run_isolated(self._align_here, audio, words)
+        except AlignmentError:
+            raise
+        except Exception as e:  # noqa: BLE001 - the child died or failed unexpectedly
+            raise AlignmentError(f"pocketsphinx alignment failed: {e}") from e
+
+    def _align_here(self, audio: np.ndarray, words: list[str]):
         d = self._align
         pcm = self._pcm(audio)
         try:
@@ -151,7 +158,6 @@ class SphinxAligner:
             d.end_utt()
             alignment = d.get_alignment()
         except RuntimeError as e:
-            self._align = self._new_aligner()  # a failed search can leave the decoder mid-utterance
             raise AlignmentError(f"pocketsphinx alignment failed: {e}") from e
         if alignment is None:
             raise AlignmentError("pocketsphinx found no alignment")
@@ -164,7 +170,6 @@ class SphinxAligner:
                 out_words.append((name, ph[0][1], ph[-1][2]))
         if len(out_words) != len(words):
             raise AlignmentError(f"pocketsphinx aligned {len(out_words)} of {len(words)} words")
-        n = len(audio)
         segs = normalize_segments(raw, "sphinx")
         if not segs:
             raise AlignmentError("pocketsphinx returned no phones")

@@ -24,6 +24,7 @@ import numpy as np
 from ..arkit import SAMPLE_RATE
 from .align import AlignmentError, SphinxAligner
 from .audio import read_wav, resample, to_target_samples
+from .isolate import run_isolated
 from .phones import SIL, PhoneMapError, Segment, normalize_segments
 
 
@@ -362,32 +363,6 @@ class EspeakLib:
 _espeak: EspeakLib | None = None
 
 
-def _in_child(fn, *args):
-    """Runs fn(*args) in a forked child and returns its result (pickled through a pipe)."""
-    import pickle
-    r, w = os.pipe()
-    pid = os.fork()
-    if pid == 0:  # child
-        os.close(r)
-        try:
-            payload = pickle.dumps(("ok", fn(*args)))
-        except BaseException as e:  # noqa: BLE001 - everything goes back to the parent
-            payload = pickle.dumps(("err", f"{type(e).__name__}: {e}"))
-        with os.fdopen(w, "wb") as f:
-            f.write(payload)
-        os._exit(0)
-    os.close(w)
-    with os.fdopen(r, "rb") as f:
-        data = f.read()
-    os.waitpid(pid, 0)
-    if not data:
-        raise TTSError("espeak-ng child process died")
-    status, value = pickle.loads(data)
-    if status != "ok":
-        raise TTSError(value)
-    return value
-
-
 def synth_espeak(voice: Voice, text: str, tempo: float, pitch: float) -> Synthesis:
     """libespeak-ng carries prosodic state from one text to the next (the same sentence comes out a few
     milliseconds different after another one), so every text is spoken by a forked child of a process whose
@@ -395,8 +370,14 @@ def synth_espeak(voice: Voice, text: str, tempo: float, pitch: float) -> Synthes
     global _espeak
     if _espeak is None:
         _espeak = EspeakLib()
-    x, events = _in_child(_espeak.synth, voice.param("voice"), text, int(round(voice.param("rate") * tempo)),
-                          int(np.clip(round(voice.param("pitch") * pitch), 0, 99)))
+    try:
+        x, events = run_isolated(_espeak.synth, voice.param("voice"), text,
+                                 int(round(voice.param("rate") * tempo)),
+                                 int(np.clip(round(voice.param("pitch") * pitch), 0, 99)))
+    except TTSError:
+        raise
+    except Exception as e:  # noqa: BLE001 - the child died or failed unexpectedly
+        raise TTSError(f"espeak-ng: {e}") from e
     sr = _espeak.sr
     n = len(x)
     raw = []
