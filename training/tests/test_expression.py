@@ -186,3 +186,28 @@ def test_tiny_pretrain_resume_adapt_profile(tmp_path):
     other = tiny(seed=5)
     with pytest.raises(ValueError, match="base weights"):
         apply_profile(other, prof)
+
+
+def test_cli_adapt_from_wav_and_csv_then_export(tmp_path):
+    from pathlib import Path
+
+    from adamesh_train.corpus.audio import wav_bytes
+    from adamesh_train.expression.__main__ import main
+
+    enc = Path(__file__).resolve().parents[2] / "tests/fixtures/models/fixture_speech_encoder.onnx"
+    cfg = ExpressionConfig(**{**TINY, "feature_dim": 64})
+    items = synthetic_items(dim=64)
+    pretrain(items, [], tmp_path / "ck", cfg, steps=2, batch=2, crop=20, log=lambda *_: None)
+    rng = np.random.default_rng(0)
+    (tmp_path / "ref.wav").write_bytes(wav_bytes(0.1 * rng.standard_normal(32000).astype(np.float32)))
+    D.write_livelink_csv(tmp_path / "ref.csv", rng.random((50, 52)).astype(np.float32), fps=25)
+    main(["adapt", "--model", str(tmp_path / "ck/last.pt"), "--encoder", str(enc), "--audio",
+          str(tmp_path / "ref.wav"), "--track", str(tmp_path / "ref.csv"), "--csv-fps", "25", "--steps", "2",
+          "--out", str(tmp_path / "me.profile")])
+    tensors, meta = read_profile(tmp_path / "me.profile")
+    assert meta["adaptation"]["mode"] == "molora" and tensors["style_sequence"].shape[1] == 52 and 45 <= tensors["style_sequence"].shape[0] <= 50
+    assert tensors["identity"].shape == (8,) and any(".lora.A3" in k for k in tensors)
+    main(["export", "--model", str(tmp_path / "ck/last.pt"), "--profile", str(tmp_path / "me.profile"),
+          "--out", str(tmp_path / "me.onnx")])
+    md = ort_session(tmp_path / "me.onnx").get_modelmeta().custom_metadata_map
+    assert md["role"] == "expression" and md["profile"] == "me"
