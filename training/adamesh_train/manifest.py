@@ -1,0 +1,53 @@
+"""Writes models/manifest.toml for the runtime: role (read from each ONNX file's metadata), file, size, sha256.
+
+    python -m adamesh_train.manifest --dir models speech_encoder.int8.onnx expression.onnx
+"""
+
+from __future__ import annotations
+
+import argparse
+import hashlib
+from pathlib import Path
+
+import onnx
+
+ROLES = ("speech_encoder", "expression")
+
+
+def role_of(path: Path) -> str:
+    m = onnx.load(str(path), load_external_data=False)
+    meta = {p.key: p.value for p in m.metadata_props}
+    role = meta.get("role")
+    if role not in ROLES:
+        raise SystemExit(f"{path}: metadata role {role!r} is not one of {ROLES}")
+    return role
+
+
+def build(dir: Path, files: list[str], header: str = "") -> str:
+    lines = [f"# {header}" if header else "# Models the runtime loads. Made by: python -m adamesh_train.manifest",
+             "format = 1", ""]
+    seen: set[str] = set()
+    for name in files:
+        p = dir / name
+        role = role_of(p)
+        if role in seen:
+            raise SystemExit(f"role {role} given twice")
+        seen.add(role)
+        sha = hashlib.sha256(p.read_bytes()).hexdigest()
+        lines += ["[[models]]", f'role = "{role}"', f'file = "{name}"', f"bytes = {p.stat().st_size}",
+                  f'sha256 = "{sha}"', ""]
+    return "\n".join(lines)
+
+
+def main(argv=None) -> None:
+    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap.add_argument("--dir", type=Path, default=Path("models"))
+    ap.add_argument("files", nargs="+", help="ONNX file names inside --dir, one per role")
+    a = ap.parse_args(argv)
+    text = build(a.dir, a.files)
+    (a.dir / "manifest.toml").write_text(text)
+    print(text)
+
+
+if __name__ == "__main__":
+    main()
