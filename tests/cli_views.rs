@@ -63,6 +63,47 @@ fn render_writes_png_frames() {
 }
 
 #[test]
+fn render_writes_a_video_with_the_audio() {
+    let dir = tempfile::tempdir().unwrap();
+    let wav = short_wav(dir.path(), 1.0);
+    let video = dir.path().join("a.mp4");
+    let o = Command::new(env!("CARGO_BIN_EXE_adamesh"))
+        .args([
+            "--models",
+            fixture_models().to_str().unwrap(),
+            "render",
+            wav.to_str().unwrap(),
+        ])
+        .args([
+            "-o",
+            dir.path().join("a.jsonl").to_str().unwrap(),
+            "--size",
+            "128x96",
+        ])
+        .args(["--video", video.to_str().unwrap()])
+        .output()
+        .unwrap();
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    let probe = Command::new("ffprobe")
+        .args([
+            "-v",
+            "error",
+            "-show_entries",
+            "stream=codec_type,codec_name",
+            "-of",
+            "csv=p=0",
+        ])
+        .arg(&video)
+        .output()
+        .expect("ffprobe (apt-get install ffmpeg)");
+    let streams = String::from_utf8_lossy(&probe.stdout);
+    assert!(
+        streams.contains("h264,video") && streams.contains("aac,audio"),
+        "{streams}"
+    );
+}
+
+#[test]
 fn live_opens_the_window_and_closes_at_the_end() {
     let xvfb = start_xvfb();
     let runtime = tempfile::tempdir().unwrap();
