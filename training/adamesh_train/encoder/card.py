@@ -40,7 +40,7 @@ def render(ev: dict, train_cmd: str, export_cmd: str, notes: str = "") -> str:
             cost_rows.append(f"| {k}, context {ctx} (off-contract) | {b['window_frames']} | {b['window_cpu_ms_median']} | "
                              f"{_pct(b['core_share_cpu'])} | {b['window_wall_ms_median']} | - | - | {b['loadavg_1min']} |")
     files = "\n".join(f"| `{n}` | {f['bytes']:,} | `{f['sha256']}` |" for n, f in ev["files"].items())
-    off = ev.get("off_contract_test_voices_60utts", {})
+    off = ev.get("off_contract_test_voices_30utts", {})
     off_rows = "\n".join(f"| {k} | {_pct(v)} |" for k, v in off.items())
     km = ev["kmeans"]
     return f"""# Speech encoder: streaming HuBERT trained here (`speech_encoder.onnx`, `speech_encoder.int8.onnx`)
@@ -103,7 +103,7 @@ All frames, and speech frames only (label != SIL). "windowed" is the runtime's c
 {chr(10).join(agr_rows)}
 
 Running the model with less context or lookahead than it was trained with (the runtime settings
-`stream.encoder_context_frames`, `stream.lookahead_ms`) changes its features; frame accuracy on 60 held-out-voice
+`stream.encoder_context_frames`, `stream.lookahead_ms`) changes its features; frame accuracy on 30 held-out-voice
 utterances:
 
 | setting (frames) | frame accuracy |

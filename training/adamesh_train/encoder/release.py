@@ -177,17 +177,17 @@ def release(ckpt: Path, corpora: list[Path], out: Path, name: str, version: str,
            "params": sum(p.numel() for n, p in model.named_parameters() if not n.startswith("phone_head")),
            "corpora": [str(c) for c in corpora], "metadata": read_metadata(fp32)}
     splits = {}
-    for sp, cap in (("test_voices", 0), ("test_real", 0), ("real_asr", 0), ("val", 60)):
+    for sp, cap in (("test_voices", 0), ("test_real", 0), ("real_asr", 60), ("val", 60)):
         utts = _gather(corpora, sp, cap)
         if utts:
             splits[sp] = measure_split(utts, model, s32, s8, ctx, la)
             print(f"{sp}: {json.dumps(splits[sp])}", flush=True)
     rep["splits"] = splits
-    tv = _gather(corpora, "test_voices", 60)
+    tv = _gather(corpora, "test_voices", 30)
     if tv:
-        rep["off_contract_test_voices_60utts"] = off_contract(
+        rep["off_contract_test_voices_30utts"] = off_contract(
             tv, model, s32, [(ctx, la), (ctx, 2), (ctx, 0), (12, la), (5, la)])
-        print(f"off-contract: {json.dumps(rep['off_contract_test_voices_60utts'])}", flush=True)
+        print(f"off-contract: {json.dumps(rep['off_contract_test_voices_30utts'])}", flush=True)
     # window cost, 1 thread (the runtime's default: step 2 frames = 40 ms, lookahead 4 frames)
     rep["cost"] = {"fp32": bench_window(fp32, ctx, 2, 4, bench_repeats, 1),
                    "int8": bench_window(int8, ctx, 2, 4, bench_repeats, 1)}
