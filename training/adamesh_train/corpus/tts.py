@@ -323,6 +323,7 @@ class EspeakLib:
             self.lib = ctypes.CDLL("libespeak-ng.so.1")
         except OSError as e:
             raise TTSError(f"libespeak-ng.so.1 not found (Debian package libespeak-ng1): {e}") from e
+        self.libc = ctypes.CDLL(None)
         self.sr = self.lib.espeak_Initialize(_AUDIO_OUTPUT_SYNCHRONOUS, 0, None, _INIT_PHONEME_EVENTS)
         if self.sr <= 0:
             raise TTSError("espeak_Initialize failed")
@@ -351,6 +352,8 @@ class EspeakLib:
         self.lib.espeak_SetParameter(_PITCH, pitch, 0)
         self.lib.espeak_SetParameter(_RANGE, 50, 0)
         self._chunks, self._events = [], []
+        # some voices add noise from libc rand(): seed it, or the output depends on what else the process did
+        self.libc.srand(1)
         data = text.encode("utf-8")
         err = self.lib.espeak_Synth(data, len(data) + 1, 0, 0, 0, _ENDPAUSE, None, None)
         if err != 0:
