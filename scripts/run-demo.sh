@@ -9,12 +9,12 @@ cargo build --release --locked
 bin=target/release/adamesh
 mkdir -p out
 "$bin" doctor || true
-"$bin" render assets/demo/demo.wav -o out/demo.jsonl
+"$bin" render assets/demo/demo.wav -o out/demo.jsonl --video out/demo.mp4
 "$bin" render assets/demo/demo.wav -o out/demo.csv --quiet
-echo "demo: animation of assets/demo/demo.wav written to out/demo.jsonl and out/demo.csv (LiveLink Face layout)"
+echo "demo: animation of assets/demo/demo.wav written to out/demo.jsonl, out/demo.csv (LiveLink Face layout) and out/demo.mp4 (avatar video with the audio)"
 if [ -n "${DISPLAY:-}${WAYLAND_DISPLAY:-}" ] && "$bin" devices 2>/dev/null | grep -q '^\*'; then
   echo "demo: microphone and display found: running live (Ctrl-C to stop)"
-  exec "$bin" live --stats --headless -o out/live.jsonl
+  exec "$bin" live --stats -o out/live.jsonl
 else
   echo "demo: no microphone or no display: rendered to files only (see out/)"
 fi
