@@ -337,7 +337,14 @@ fn raw_pcm_on_stdin_runs_live_until_eof() {
 
 #[test]
 fn shipped_models_validate_and_fit_together() {
-    let o = adamesh(&["--models", root().join("models").to_str().unwrap(), "models"], &[]);
+    let o = adamesh(
+        &[
+            "--models",
+            root().join("models").to_str().unwrap(),
+            "models",
+        ],
+        &[],
+    );
     assert!(o.status.success(), "{}", stderr(&o));
     let s = String::from_utf8_lossy(&o.stdout);
     assert!(s.contains("fit together"), "{s}");
