@@ -7,41 +7,21 @@
 //! black under Xvfb (seen with Mesa 22/LLVM 15); the overlay then falls back to wgpu's GL backend by itself,
 //! which this test exercises (WGPU_BACKEND is removed).
 
+mod common;
+
 use adamesh::frame::FaceState;
 use adamesh::viewer::window::{self, WindowMode, WindowOptions};
 use adamesh::viewer::{Avatar, RgbaImage};
+use common::xvfb::start_xvfb;
 use std::path::Path;
-use std::process::{Command, Stdio};
+use std::process::Command;
 use std::time::{Duration, Instant};
 
 #[test]
 fn overlay_window_renders() {
     let _ = env_logger::builder().is_test(true).try_init();
-    let n = (140..190)
-        .find(|n| {
-            !Path::new(&format!("/tmp/.X11-unix/X{n}")).exists()
-                && !Path::new(&format!("/tmp/.X{n}-lock")).exists()
-        })
-        .expect("no free X display number");
-    let display = format!(":{n}");
-    let mut xvfb = Command::new("Xvfb")
-        .args([
-            display.as_str(),
-            "-screen",
-            "0",
-            "640x480x24",
-            "-nolisten",
-            "tcp",
-        ])
-        .stdout(Stdio::null())
-        .stderr(Stdio::null())
-        .spawn()
-        .unwrap_or_else(|e| panic!("cannot start Xvfb (apt-get install xvfb): {e}"));
-    let t = Instant::now();
-    while !Path::new(&format!("/tmp/.X11-unix/X{n}")).exists() {
-        assert!(t.elapsed() < Duration::from_secs(10), "Xvfb did not start");
-        std::thread::sleep(Duration::from_millis(50));
-    }
+    let xvfb = start_xvfb();
+    let display = xvfb.display.clone();
     let runtime = tempfile::tempdir().expect("tempdir");
     std::fs::set_permissions(
         runtime.path(),
@@ -86,8 +66,7 @@ fn overlay_window_renders() {
             });
         },
     );
-    let _ = xvfb.kill();
-    let _ = xvfb.wait();
+    drop(xvfb);
     let stats = result.unwrap_or_else(|e| panic!("overlay window failed: {e}"));
     assert!(stats.frames >= 10, "{stats:?}");
     let img = RgbaImage::read_png(&shot).expect("screenshot (is imagemagick installed?)");
