@@ -1,5 +1,5 @@
-//! Criterion benchmarks of the hot paths. Model costs here use the random-weight test fixtures (the shapes of the
-//! contract, not the trained sizes); rerun when trained models land in models/.
+//! Criterion benchmarks of the hot paths, with the bundled models of models/ (the product's targets are set
+//! for them: offline render >= 30x real time, one live step well under the 40 ms hop).
 //!
 //! cargo bench --bench pipeline
 
@@ -12,8 +12,8 @@ use adamesh::scheduler::{FrameScheduler, SchedulerSettings};
 use criterion::{criterion_group, criterion_main, Criterion, Throughput};
 use std::path::PathBuf;
 
-fn fixtures() -> PathBuf {
-    PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("tests/fixtures/models")
+fn bundled() -> PathBuf {
+    PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("models")
 }
 
 fn demo() -> (Vec<f32>, u32) {
@@ -30,14 +30,27 @@ fn bench_offline(c: &mut Criterion) {
     g.throughput(Throughput::Elements(
         (mono.len() as f64 / rate as f64 * 25.0) as u64,
     ));
-    g.bench_function("demo_10.7s_fixture_models", |b| {
-        b.iter(|| {
-            let models = Models::load(&fixtures(), 1).expect("models");
-            let mut p = Pipeline::new(models, rate, &cfg.stream).expect("pipeline");
-            offline::render_mono(&mut p, &mono, rate as usize, |_| Ok(()), |_, _| {})
-                .expect("render")
-        })
-    });
+    for (name, batch) in [
+        ("demo_10.7s_batched", true),
+        ("demo_10.7s_stream_windows", false),
+    ] {
+        let mut p = {
+            let models = Models::load(&bundled(), 1).expect("models");
+            if batch {
+                Pipeline::offline(models, rate, &cfg.stream).expect("pipeline")
+            } else {
+                Pipeline::new(models, rate, &cfg.stream).expect("pipeline")
+            }
+        };
+        g.bench_function(name, |b| {
+            b.iter(|| {
+                use adamesh::pipeline::StreamingStage;
+                p.reset();
+                offline::render_mono(&mut p, &mono, rate as usize, |_| Ok(()), |_, _| {})
+                    .expect("render")
+            })
+        });
+    }
     g.finish();
 }
 
@@ -45,13 +58,13 @@ fn bench_live_step(c: &mut Criterion) {
     // One 40 ms hop through resampler + encoder window + expression window, as the worker does it live.
     let (mono, rate) = demo();
     let cfg = Config::default();
-    let models = Models::load(&fixtures(), 1).expect("models");
+    let models = Models::load(&bundled(), 1).expect("models");
     let mut p = Pipeline::new(models, rate, &cfg.stream).expect("pipeline");
     let hop = rate as usize / 25;
     let mut out = Vec::new();
     let mut pos = 0usize;
     use adamesh::pipeline::StreamingStage;
-    c.bench_function("live_step_40ms_fixture_models", |b| {
+    c.bench_function("live_step_40ms_bundled_models", |b| {
         b.iter(|| {
             if pos + hop > mono.len() {
                 p.reset();

@@ -64,6 +64,10 @@ enum Command {
         /// Avatar file (.amav).
         #[arg(long)]
         avatar: Option<PathBuf>,
+        /// Run the models in the live pipeline's 40 ms windows (bit-identical to `live`) instead of 5 s
+        /// batches (equal up to float rounding, many times faster).
+        #[arg(long)]
+        stream_windows: bool,
     },
     /// Run live from a microphone (or a paced WAV file / raw PCM on stdin).
     Live {
@@ -158,6 +162,7 @@ fn run(cli: Cli) -> Result<()> {
             video,
             size,
             avatar,
+            stream_windows,
         } => {
             let faces = render(
                 &cfg,
@@ -165,6 +170,7 @@ fn run(cli: Cli) -> Result<()> {
                 output,
                 *quiet,
                 png_dir.is_some() || video.is_some(),
+                *stream_windows,
             )?;
             if png_dir.is_some() || video.is_some() {
                 let (w, h) = parse_size(size)?;
@@ -420,6 +426,7 @@ fn render(
     output: &Path,
     quiet: bool,
     keep: bool,
+    stream_windows: bool,
 ) -> Result<Vec<FaceState>> {
     let audio = wav::read_wav(speech)?;
     if !audio.report.is_clean() {
@@ -428,7 +435,11 @@ fn render(
     let mono = audio.to_mono();
     let models = Models::load(&cfg.models.dir, cfg.runtime.intra_threads)
         .with_context(|| format!("loading the models in {}", cfg.models.dir.display()))?;
-    let mut pipeline = Pipeline::new(models, audio.sample_rate, &cfg.stream)?;
+    let mut pipeline = if stream_windows {
+        Pipeline::new(models, audio.sample_rate, &cfg.stream)?
+    } else {
+        Pipeline::offline(models, audio.sample_rate, &cfg.stream)?
+    };
     if let Some(dir) = output.parent().filter(|d| !d.as_os_str().is_empty()) {
         std::fs::create_dir_all(dir).with_context(|| format!("creating {}", dir.display()))?;
     }

@@ -34,6 +34,37 @@ fn push_sizes_do_not_change_frames() {
 }
 
 #[test]
+fn batched_offline_render_equals_stream_windows() {
+    // The bundled models declare bounded receptive fields: `render` batches 5 s windows and must give the
+    // live frames up to float rounding, at every length (partial last batch, shorter than one batch).
+    let (mono, rate) = demo_mono();
+    for len in [rate as usize / 3, rate as usize * 7 + 123, mono.len()] {
+        let (batched, stream, is_batched) = render_both(&bundled_models_dir(), &mono[..len], rate);
+        assert!(is_batched);
+        assert_eq!(stream.len(), batched.len(), "length {len}");
+        let mut worst = 0.0f32;
+        for (a, b) in stream.iter().zip(&batched) {
+            assert_eq!(a.index, b.index);
+            for (x, y) in a.face.weights.iter().zip(&b.face.weights) {
+                worst = worst.max((x - y).abs());
+            }
+        }
+        assert!(worst < 1e-4, "length {len}: batched differs by {worst}");
+    }
+}
+
+#[test]
+fn models_with_full_attention_render_in_live_windows() {
+    // The fixture encoder is a stock HubertModel (full attention): its frames depend on the window, so
+    // offline rendering must not batch, and gives the live frames exactly.
+    let (mono, rate) = demo_mono();
+    let (batched, stream, is_batched) =
+        render_both(&fixture_models(), &mono[..rate as usize * 2], rate);
+    assert!(!is_batched);
+    assert_eq!(batched, stream);
+}
+
+#[test]
 fn settings_change_windows_but_frames_stay_complete() {
     let (mono, rate) = demo_mono();
     let mono = &mono[..rate as usize * 2];

@@ -90,6 +90,26 @@ pub struct ModelInfo {
     pub metadata: BTreeMap<String, String>,
 }
 
+impl ModelInfo {
+    /// True when the model declares a bounded receptive field inside its `context` + `lookahead` (speech
+    /// encoder: band-limited attention, `attention_left`/`attention_right`; expression: `receptive_field_frames`
+    /// <= `context`). Then a longer window gives the same frames as the live 40 ms windows, so offline
+    /// rendering may batch. A model with full attention (e.g. a stock HuBERT) depends on its window length.
+    pub fn window_independent(&self) -> bool {
+        match self.role {
+            Role::SpeechEncoder => {
+                self.metadata.contains_key("attention_left")
+                    && self.metadata.contains_key("attention_right")
+            }
+            Role::Expression => self
+                .metadata
+                .get("receptive_field_frames")
+                .and_then(|v| v.trim().parse::<usize>().ok())
+                .is_some_and(|rf| rf <= self.context),
+        }
+    }
+}
+
 fn mismatch(path: &Path, m: impl Into<String>) -> ModelError {
     ModelError::Contract {
         path: path.to_path_buf(),

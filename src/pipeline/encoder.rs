@@ -155,10 +155,9 @@ impl StreamingStage for EncoderStage {
         if self.finished {
             return Ok(());
         }
-        let total_frames = self.received.div_ceil(self.hop as u64);
-        // Round up to whole steps so that the expression stage (2 frames per output) gets even counts.
-        let steps = total_frames.div_ceil(self.win.step as u64);
-        let want_frames = steps * self.win.step as u64;
+        // Every frame that saw audio, rounded up to whole 25 fps output frames (2 encoder frames each). The
+        // tail runs in windows of at most `step` frames, the last one shorter: no compute on padding beyond it.
+        let want_frames = self.received.div_ceil(self.hop as u64).next_multiple_of(2);
         if want_frames > self.next_frame {
             let end = self.needed_end(want_frames - 1);
             if end > self.received {
@@ -167,6 +166,12 @@ impl StreamingStage for EncoderStage {
                 self.received = end;
             }
             self.emit_ready(out)?;
+            while self.next_frame < want_frames {
+                let count = ((want_frames - self.next_frame) as usize).min(self.win.step);
+                let first = self.next_frame;
+                self.run_window(first, count, out)?;
+                self.next_frame += count as u64;
+            }
         }
         self.finished = true;
         Ok(())

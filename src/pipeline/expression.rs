@@ -185,18 +185,22 @@ impl StreamingStage for ExpressionStage {
         }
         let total_out = self.received / 2;
         if total_out > self.next_frame {
-            let steps = (total_out - self.next_frame).div_ceil(self.win.step as u64);
-            let want_last = self.next_frame + steps * self.win.step as u64 - 1;
-            let need = self.needed(want_last);
+            let need = self.needed(total_out - 1);
             let last_dep = self.deps.last().copied().unwrap_or(0);
             while self.received < need {
                 self.buf.extend(std::iter::repeat_n(0.0, self.dim));
                 self.deps.push(last_dep);
                 self.received += 1;
             }
+            // Full steps while they fit, then one shorter window for the rest: no frames past the audio.
             let mut tmp = Vec::new();
-            self.emit_ready(&mut tmp)?;
-            out.extend(tmp.into_iter().filter(|f| f.index < total_out));
+            while self.next_frame < total_out {
+                let count = ((total_out - self.next_frame) as usize).min(self.win.step);
+                let first = self.next_frame;
+                self.run_window(first, count, &mut tmp)?;
+                self.next_frame += count as u64;
+            }
+            out.extend(tmp);
         }
         self.finished = true;
         Ok(())

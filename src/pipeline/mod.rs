@@ -51,6 +51,10 @@ impl Models {
     }
 }
 
+/// Output frames per model call in offline rendering (5.12 s): long enough that the left context is a
+/// small overhead, short enough that the attention's quadratic cost stays small.
+pub const OFFLINE_BATCH_FRAMES: usize = 128;
+
 pub struct Pipeline {
     resampler: StreamResampler,
     encoder: EncoderStage,
@@ -62,20 +66,63 @@ pub struct Pipeline {
 }
 
 impl Pipeline {
-    /// Builds a pipeline for input at `source_rate` Hz.
+    /// Builds a pipeline for input at `source_rate` Hz, stepping `cfg.hop_frames` output frames at a time
+    /// (live streaming).
     pub fn new(models: Models, source_rate: u32, cfg: &StreamConfig) -> Result<Pipeline, Error> {
+        Self::with_hop(models, source_rate, cfg, cfg.hop_frames)
+    }
+
+    /// The pipeline for offline rendering: the same models, context and lookahead as live, but each model
+    /// call covers [`OFFLINE_BATCH_FRAMES`] output frames. Both models see exactly the context they see live
+    /// (band-limited attention), so the frames equal the live ones up to float rounding (tested); the context
+    /// is paid once per batch instead of once per 40 ms.
+    /// Models that do not declare a bounded receptive field ([`ModelInfo::window_independent`]) keep the
+    /// live windows, so the frames stay those of `live`.
+    pub fn offline(
+        models: Models,
+        source_rate: u32,
+        cfg: &StreamConfig,
+    ) -> Result<Pipeline, Error> {
+        let batch = models.encoder.info.window_independent()
+            && models.expression.info.window_independent()
+            && cfg.encoder_context_frames.is_none()
+            && cfg.expression_context_frames.is_none();
+        if !batch {
+            log::info!(
+                "offline render runs in the live windows: the models do not declare a bounded receptive field"
+            );
+        }
+        let hop = if batch {
+            OFFLINE_BATCH_FRAMES
+        } else {
+            cfg.hop_frames
+        };
+        Self::with_hop(models, source_rate, cfg, hop)
+    }
+
+    /// True when this pipeline runs batched windows (offline rendering of window-independent models).
+    pub fn is_batched(&self) -> bool {
+        self.expression.window().step >= OFFLINE_BATCH_FRAMES
+    }
+
+    fn with_hop(
+        models: Models,
+        source_rate: u32,
+        cfg: &StreamConfig,
+        hop_frames: usize,
+    ) -> Result<Pipeline, Error> {
         let enc_info = models.encoder.info.clone();
         let expr_info = models.expression.info.clone();
         let frame_ms = 1000 / enc_info.frame_rate.max(1) as u64;
         let lookahead_enc = (cfg.lookahead_ms as u64).div_ceil(frame_ms) as usize;
         let enc_win = EncoderWindow {
             context: cfg.encoder_context_frames.unwrap_or(enc_info.context),
-            step: 2 * cfg.hop_frames,
+            step: 2 * hop_frames,
             lookahead: lookahead_enc,
         };
         let expr_win = ExpressionWindow {
             context: cfg.expression_context_frames.unwrap_or(expr_info.context),
-            step: cfg.hop_frames,
+            step: hop_frames,
             lookahead: expr_info.lookahead,
         };
         Ok(Pipeline {

@@ -33,9 +33,41 @@ pub fn load_models() -> Models {
     Models::load(&fixture_models(), 1).expect("fixture models load")
 }
 
-/// Offline frames of mono audio at `rate`, pushed in `block`-sample pieces.
+/// Offline frames of mono audio at `rate`, pushed in `block`-sample pieces, in the live pipeline's windows.
 pub fn offline_frames(cfg: &Config, mono: &[f32], rate: u32, block: usize) -> Vec<OutputFrame> {
-    let mut p = Pipeline::new(load_models(), rate, &cfg.stream).expect("pipeline");
+    render_with(
+        Pipeline::new(load_models(), rate, &cfg.stream).expect("pipeline"),
+        mono,
+        block,
+    )
+}
+
+/// The shipped models of models/ (the bundled default).
+pub fn bundled_models_dir() -> PathBuf {
+    PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("models")
+}
+
+/// Frames of `adamesh render` (batched windows where the models allow it) with the models in `dir`; and
+/// those of the live windows with the same models.
+pub fn render_both(
+    dir: &Path,
+    mono: &[f32],
+    rate: u32,
+) -> (Vec<OutputFrame>, Vec<OutputFrame>, bool) {
+    let cfg = Config::default();
+    let batched = Pipeline::offline(Models::load(dir, 1).expect("models"), rate, &cfg.stream)
+        .expect("pipeline");
+    let is_batched = batched.is_batched();
+    let live =
+        Pipeline::new(Models::load(dir, 1).expect("models"), rate, &cfg.stream).expect("pipeline");
+    (
+        render_with(batched, mono, rate as usize),
+        render_with(live, mono, 4000),
+        is_batched,
+    )
+}
+
+fn render_with(mut p: Pipeline, mono: &[f32], block: usize) -> Vec<OutputFrame> {
     let mut out = Vec::new();
     offline::render_mono(
         &mut p,
