@@ -2,6 +2,7 @@
 Random init / synthetic data; fast (< 1 min)."""
 from __future__ import annotations
 
+import hashlib
 import json
 
 import numpy as np
@@ -211,3 +212,60 @@ def test_cli_adapt_from_wav_and_csv_then_export(tmp_path):
           "--out", str(tmp_path / "me.onnx")])
     md = ort_session(tmp_path / "me.onnx").get_modelmeta().custom_metadata_map
     assert md["role"] == "expression" and md["profile"] == "me"
+
+
+def test_profile_embeds_merged_model_equal_to_export_profile(tmp_path):
+    """adapt --base-onnx embeds `expression_model` (u8) = the bytes of `export --profile` with the same version and
+    description; it has the base model's I/O and zero points: fed the profile's identity/style it gives the adapted
+    model's output, and zeros give the same face as the base model's zero inputs would after merging."""
+    from pathlib import Path
+
+    from adamesh_train.corpus.audio import wav_bytes
+    from adamesh_train.expression.__main__ import main
+
+    enc = Path(__file__).resolve().parents[2] / "tests/fixtures/models/fixture_speech_encoder.onnx"
+    cfg = ExpressionConfig(**{**TINY, "feature_dim": 64})
+    items = synthetic_items(dim=64)
+    pretrain(items, [], tmp_path / "ck", cfg, steps=2, batch=2, crop=20, log=lambda *_: None)
+    ck = str(tmp_path / "ck/last.pt")
+    main(["export", "--model", ck, "--out", str(tmp_path / "base.onnx"), "--version", "9.9.9", "--description", "d"])
+    rng = np.random.default_rng(1)
+    (tmp_path / "ref.wav").write_bytes(wav_bytes(0.1 * rng.standard_normal(32000).astype(np.float32)))
+    D.write_jsonl_track(tmp_path / "ref.jsonl", rng.random((50, 52)).astype(np.float32))
+    main(["adapt", "--model", ck, "--encoder", str(enc), "--audio", str(tmp_path / "ref.wav"), "--track",
+          str(tmp_path / "ref.jsonl"), "--steps", "3", "--base-onnx", str(tmp_path / "base.onnx"),
+          "--out", str(tmp_path / "me.profile")])
+    tensors, meta = read_profile(tmp_path / "me.profile")
+    emb = tensors["expression_model"]
+    assert emb.dtype == np.uint8 and emb.ndim == 1
+    assert meta["base_model_sha256"] == D.file_sha256(tmp_path / "base.onnx")
+    assert meta["expression_model_sha256"] == hashlib.sha256(emb.tobytes()).hexdigest()
+    main(["export", "--model", ck, "--profile", str(tmp_path / "me.profile"), "--out", str(tmp_path / "me.onnx"),
+          "--version", "9.9.9", "--description", "d"])
+    assert (tmp_path / "me.onnx").read_bytes() == emb.tobytes()
+    (tmp_path / "emb.onnx").write_bytes(emb.tobytes())
+    sess, base_sess = ort_session(tmp_path / "emb.onnx"), ort_session(tmp_path / "base.onnx")
+    md, bmd = sess.get_modelmeta().custom_metadata_map, base_sess.get_modelmeta().custom_metadata_map
+    assert md["profile"] == "me" and md["base_model_sha256"] == meta["base_model_sha256"]
+    for k in ("role", "version", "context", "lookahead", "feature_dim", "identity_dim", "style_dim", "output_names"):
+        assert md[k] == bmd[k], k
+    assert [(i.name, i.shape) for i in sess.get_inputs()] == [(i.name, i.shape) for i in base_sess.get_inputs()]
+    assert [o.name for o in sess.get_outputs()] == [o.name for o in base_sess.get_outputs()]
+    # same zero points as the base, profile vectors fed as they are == the torch model with the profile applied
+    f = rng.standard_normal((1, 60, 64)).astype(np.float32)
+    feed = {"features": f, "identity": tensors["identity"][None], "style": tensors["style"][None]}
+    y = sess.run(None, feed)[0]
+    base, _ = load_checkpoint(ck)
+    ii, ss, _, _ = apply_profile(base, tmp_path / "me.profile")
+    with torch.no_grad():
+        yt = base.decode(torch.from_numpy(f), ii, ss).numpy()
+        y0 = base.decode(torch.from_numpy(f), base.identity_ref[None], base.style_ref[None]).numpy()
+    assert np.abs(y - yt).max() < 1e-5
+    z = {"features": f, "identity": np.zeros((1, 8), np.float32), "style": np.zeros((1, 8), np.float32)}
+    assert np.abs(sess.run(None, z)[0] - y0).max() < 1e-5
+    # a corrupted embedded model is refused
+    raw = bytearray((tmp_path / "me.profile").read_bytes())
+    raw[-200] ^= 0x01
+    (tmp_path / "bad.profile").write_bytes(bytes(raw))
+    with pytest.raises(ProfileError, match="checksum"):
+        read_profile(tmp_path / "bad.profile")

@@ -24,9 +24,9 @@ from ..arkit import SAMPLE_RATE
 from . import data as D
 from . import molora
 from .evaluate import evaluate_condition, metrics, predict
-from .export import check_onnx, export_onnx, time_window
+from .export import check_onnx, checkpoint_meta, export_onnx, onnx_meta, time_window
 from .model import ExpressionConfig
-from .personalize import apply_profile, make_profile, weights_sha256
+from .personalize import apply_profile, make_profile, profile_model_meta, weights_sha256
 from .train import adapt, load_checkpoint, pretrain
 
 
@@ -48,9 +48,12 @@ def cmd_pretrain(a):
     train = [it for it in items if it["split"] == "train"]
     val = [it for it in items if it["split"] == "val"][: a.val_limit]
     cfg = ExpressionConfig(feature_dim=enc.feature_dim, width=a.width, heads=a.heads, audio_layers=a.audio_layers,
-                           decoder_layers=a.decoder_layers, style_layers=a.style_layers, band=a.band)
+                           decoder_layers=a.decoder_layers, style_layers=a.style_layers, band=a.band,
+                           use_identity=not a.no_identity, use_style=not a.no_style)
+    bil, _ = D.phone_sets(a.corpus)
     pretrain(train, val, Path(a.out), cfg, steps=a.steps, batch=a.batch, crop=a.crop, lr=a.lr, seed=a.seed,
-             ckpt_every_s=a.ckpt_every, time_limit_s=a.time_limit, log=log,
+             ckpt_every_s=a.ckpt_every, time_limit_s=a.time_limit, log=log, bilabial=bil,
+             lip_weight=a.lip_weight, bilabial_weight=a.bilabial_weight, time_schedule=a.time_schedule,
              extra={"encoder": str(enc.path), "encoder_sha256": enc.sha256, "corpus": str(a.corpus),
                     "train_utterances": len(train), "val_utterances": len(val)})
 
@@ -78,7 +81,7 @@ def _persona_items(a, enc, split):
 
 def cmd_adapt(a):
     enc = _encoder(a)
-    base, _ = load_checkpoint(a.model)
+    base, obj = load_checkpoint(a.model)
     if base.cfg.feature_dim != enc.feature_dim:
         sys.exit(f"model expects {base.cfg.feature_dim}-wide features, encoder gives {enc.feature_dim}")
     base_sha = weights_sha256(base)
@@ -91,24 +94,55 @@ def cmd_adapt(a):
         clips = [(f, tr)]
     else:
         clips = [(it["features"], it["expression"]) for it in _persona_items(a, enc, "adapt")]
+    if a.max_seconds:
+        clips = _cut_clips(clips, a.max_seconds)
+    version, desc, base_onnx_sha = a.version, a.description, None
+    if a.base_onnx:
+        bm = onnx_meta(a.base_onnx)
+        version = version or bm.get("version")
+        desc = desc or bm.get("description", "")
+        base_onnx_sha = D.file_sha256(a.base_onnx)
+        diff = check_onnx(base, a.base_onnx)["ort_vs_torch"]
+        if diff > 1e-4:
+            sys.exit(f"{a.base_onnx} is not an export of {a.model} (max output difference {diff:.2e})")
     ranks = tuple(int(r) for r in a.ranks.split(","))
     model, ref, report = adapt(base, clips, mode=a.mode, ranks=ranks, rank=a.rank, steps=a.steps,
-                               time_limit_s=a.time_limit, seed=a.seed, log=log)
-    meta = make_profile(a.out, model, ref, base_sha, report, encoder_sha=enc.sha256, name=a.name or Path(a.out).stem)
-    log(f"wrote {a.out} ({Path(a.out).stat().st_size} B): {json.dumps(meta['adaptation'])}")
+                               time_limit_s=a.time_limit, seed=a.seed, log=log, lip_weight=a.lip_weight)
+    name = a.name or Path(a.out).stem
+    meta = make_profile(a.out, model, ref, base_sha, report, encoder_sha=enc.sha256, name=name,
+                        model_version=version or "expression-profile", model_meta=checkpoint_meta(obj, desc),
+                        base_model_sha256=base_onnx_sha)
+    log(f"wrote {a.out} ({Path(a.out).stat().st_size} B): {json.dumps(meta['adaptation'])}; embedded "
+        f"expression_model sha256 {meta['expression_model_sha256']}")
+
+
+def _cut_clips(clips, seconds):
+    """The first `seconds` of the reference clips (in order), for the adaptation-data curve."""
+    out, left = [], int(round(seconds * 25))
+    for f, t in clips:
+        if left <= 0:
+            break
+        n = min(left, len(t))
+        if n >= 8:
+            out.append((f[: 2 * n], t[:n]))
+        left -= n
+    return out
 
 
 def cmd_export(a):
     model, obj = load_checkpoint(a.model)
-    extra = json.loads(obj["extra"])
-    desc = a.description or "AdaMesh expression adapter (streaming)"
-    meta_extra = {"description": desc, "encoder_sha256": extra.get("encoder_sha256", ""),
-                  "training_step": obj["step"]}
+    meta_extra = checkpoint_meta(obj, a.description)
     if a.profile:
         i, s, pmeta, _ = apply_profile(model, a.profile, merge=True)
-        with torch.no_grad():  # the profile becomes the zero point: the runtime's default inputs give this face
-            model.identity_ref.copy_(i[0]); model.style_ref.copy_(s[0])
-        meta_extra["profile"] = pmeta.get("name", "")
+        if a.bake_reference:
+            # old behaviour: the profile becomes the zero point, the runtime's default zero inputs give this face
+            with torch.no_grad():
+                model.identity_ref.copy_(i[0]); model.style_ref.copy_(s[0])
+            meta_extra["profile"] = pmeta.get("name", "")
+            meta_extra["zero_point"] = "profile"
+        else:
+            # default: same zero points as the base model (= the profile's embedded expression_model)
+            meta_extra = profile_model_meta(meta_extra, pmeta.get("name", ""), pmeta.get("base_model_sha256"))
     meta = export_onnx(model, a.out, a.version, meta_extra)
     chk = check_onnx(model, a.out)
     out = {"file": str(a.out), "bytes": Path(a.out).stat().st_size, "sha256": D.file_sha256(a.out), "meta": meta,
@@ -124,6 +158,8 @@ def cmd_evaluate(a):
     base, obj = load_checkpoint(a.model)
     test = _persona_items(a, enc, "adapt_test")
     ref_clips = [(it["features"], it["expression"]) for it in _persona_items(a, enc, "adapt")]
+    if a.max_seconds:
+        ref_clips = _cut_clips(ref_clips, a.max_seconds)
     ref = np.concatenate([c[1] for c in ref_clips])
     res = {"persona": a.persona, "test_utterances": len(test), "reference_s": len(ref) / 25,
            "model_step": obj["step"]}
@@ -134,7 +170,7 @@ def cmd_evaluate(a):
         m, _ = load_checkpoint(a.model)
         ranks = tuple(int(r) for r in a.ranks.split(","))
         m, ref2, rep = adapt(m, ref_clips, mode=mode, ranks=ranks, rank=a.rank, steps=a.steps,
-                             time_limit_s=a.time_limit, seed=a.seed, log=log)
+                             time_limit_s=a.time_limit, seed=a.seed, log=log, lip_weight=a.lip_weight)
         if mode != "full":
             molora.merge_all(m)
         r = evaluate_condition(m, test, bil, vow, reference=ref2)
@@ -183,6 +219,13 @@ def main(argv=None):
     p.add_argument("--val-limit", type=int, default=40)
     p.add_argument("--ckpt-every", type=float, default=180.0, help="seconds between checkpoints")
     p.add_argument("--time-limit", type=float, default=None, help="stop (with a checkpoint) after N seconds")
+    p.add_argument("--time-schedule", action="store_true",
+                   help="cosine decay by max(step/steps, elapsed/time-limit): a time-limited run ends decayed")
+    p.add_argument("--lip-weight", type=float, default=1.0,
+                   help="weight of the lip-gap / lip-closing loss on p/b/m frames (0: v1.0.0 loss)")
+    p.add_argument("--bilabial-weight", type=float, default=20.0, help="extra weight of p/b/m frames in the gap loss")
+    p.add_argument("--no-style", action="store_true", help="ablation: w/o style encoder")
+    p.add_argument("--no-identity", action="store_true", help="ablation: w/o identity encoder")
     p.set_defaults(fn=cmd_pretrain)
 
     def adapt_opts(p):
@@ -190,7 +233,9 @@ def main(argv=None):
         p.add_argument("--ranks", default="4,8,16,32")
         p.add_argument("--rank", type=int, default=8, help="rank of single-rank LoRA (--mode lora)")
         p.add_argument("--steps", type=int, default=200)
-        p.add_argument("--time-limit", type=float, default=110.0)
+        p.add_argument("--time-limit", type=float, default=80.0, help="seconds of adaptation steps (at most)")
+        p.add_argument("--lip-weight", type=float, default=1.0, help="lip term on sealed reference frames (0: off)")
+        p.add_argument("--max-seconds", type=float, default=0.0, help="use only the first N s of the reference")
 
     p = sub.add_parser("adapt", help="MoLoRA adaptation on a ~10 s reference -> profile file")
     common(p)
@@ -201,13 +246,20 @@ def main(argv=None):
     p.add_argument("--persona", help="corpus persona (its `adapt` split) instead of --audio/--track")
     p.add_argument("--name", default="")
     p.add_argument("--out", type=Path, required=True)
+    p.add_argument("--base-onnx", type=Path, help="the shipped base expression ONNX (checked against --model); its "
+                   "version/description/sha256 go into the embedded expression_model")
+    p.add_argument("--version", default="", help="version of the embedded model (default: --base-onnx's)")
+    p.add_argument("--description", default="")
     adapt_opts(p)
     p.set_defaults(fn=cmd_adapt)
 
     p = sub.add_parser("export", help="ONNX in the runtime's streaming form (+ onnxruntime checks)")
     p.add_argument("--model", type=Path, required=True)
     p.add_argument("--out", type=Path, default=Path("models/expression.onnx"))
-    p.add_argument("--profile", type=Path, help="merge this profile's MoLoRA weights and make it the default")
+    p.add_argument("--profile", type=Path, help="merge this profile's MoLoRA weights (zero points stay the base "
+                   "model's: feed the profile's identity/style; = the profile's embedded expression_model)")
+    p.add_argument("--bake-reference", action="store_true",
+                   help="with --profile: make the profile the zero point instead (zeros give the profile's face)")
     p.add_argument("--version", default="expression-0.1")
     p.add_argument("--description", default="")
     p.add_argument("--time", action="store_true", help="time one runtime window (1 thread)")

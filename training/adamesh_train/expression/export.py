@@ -50,6 +50,30 @@ def export_onnx(model: ExpressionAdapter, path: Path | str, version: str, extra_
     return meta
 
 
+def checkpoint_meta(obj: dict, description: str = "") -> dict:
+    """Metadata entries of an exported model taken from its training checkpoint."""
+    import json
+
+    extra = json.loads(obj["extra"])
+    return {"description": description or "AdaMesh expression adapter (streaming)",
+            "encoder_sha256": extra.get("encoder_sha256", ""), "training_step": obj["step"]}
+
+
+def onnx_meta(path) -> dict:
+    m = onnx.load(str(path), load_external_data=False)
+    return {p.key: p.value for p in m.metadata_props}
+
+
+def export_onnx_bytes(model: ExpressionAdapter, version: str, extra_meta: dict | None = None) -> bytes:
+    """export_onnx into a temporary file, returned as bytes (deterministic for the same weights and metadata)."""
+    import tempfile
+
+    with tempfile.TemporaryDirectory() as d:
+        p = Path(d) / "m.onnx"
+        export_onnx(model, p, version, extra_meta)
+        return p.read_bytes()
+
+
 def ort_session(path):
     import onnxruntime as ort
 
@@ -66,7 +90,7 @@ def check_onnx(model: ExpressionAdapter, path, frames=100, seed=0) -> dict:
     f = rng.standard_normal((1, 2 * frames, cfg.feature_dim)).astype(np.float32)
     i = (0.1 * rng.standard_normal((1, cfg.identity_dim))).astype(np.float32)
     s = (0.1 * rng.standard_normal((1, cfg.style_dim))).astype(np.float32)
-    sess = ort_session(path)
+    sess = path if not isinstance(path, (str, Path)) else ort_session(path)
     y = sess.run(None, {"features": f, "identity": i, "style": s})[0]
     with torch.no_grad():
         yt = StreamingExport(model).eval()(torch.from_numpy(f), torch.from_numpy(i), torch.from_numpy(s)).numpy()

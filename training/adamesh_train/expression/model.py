@@ -40,6 +40,8 @@ class ExpressionConfig:
     identity_dim: int = 128
     style_dim: int = 128
     dropout: float = 0.1
+    use_identity: bool = True   # False: ablation "w/o identity encoder" (identity vector = 0)
+    use_style: bool = True      # False: ablation "w/o style encoder" (style embedding = 0)
 
     def receptive_field(self) -> int:
         return (self.audio_layers + self.decoder_layers) * (self.band + self.conv_kernel - 1)
@@ -205,7 +207,12 @@ class ExpressionAdapter(nn.Module):
         self.register_buffer("style_ref", torch.zeros(cfg.style_dim))
 
     def encode_reference(self, identity_track, style_track):
-        return self.identity_encoder(identity_track), self.style_encoder(style_track)
+        b = identity_track.shape[0]
+        i = (self.identity_encoder(identity_track) if self.cfg.use_identity
+             else identity_track.new_zeros(b, self.cfg.identity_dim))
+        s = (self.style_encoder(style_track) if self.cfg.use_style
+             else style_track.new_zeros(b, self.cfg.style_dim))
+        return i, s
 
     def decode(self, features, identity, style):
         """features [B, 2T, D], identity [B, I], style [B, S] (absolute vectors) -> [B, T, 52]."""

@@ -1,6 +1,7 @@
 """Profiles from an adapted model, and applying a profile to the base model (Alg. 1, step 3)."""
 from __future__ import annotations
 
+import copy
 import hashlib
 from pathlib import Path
 
@@ -31,20 +32,48 @@ def reference_vectors(model: ExpressionAdapter, track: np.ndarray):
     return i, s
 
 
+def profile_model_meta(base_meta: dict, name: str, base_model_sha256: str | None) -> dict:
+    """Metadata of a profile's merged ONNX: the base model's entries + `profile` and `base_model_sha256`."""
+    return dict(base_meta, profile=name, base_model_sha256=base_model_sha256 or "")
+
+
+def merged_model_bytes(adapted: ExpressionAdapter, version: str, meta_extra: dict) -> bytes:
+    """The per-profile ONNX: a copy of `adapted` with its low-rank branches merged, exported with the base model's
+    zero points (identity_ref / style_ref are untouched by adaptation), so the profile's `identity` / `style`
+    tensors are its inputs as they are."""
+    from .export import export_onnx_bytes
+
+    m = copy.deepcopy(adapted).eval()
+    molora.merge_all(m)
+    return export_onnx_bytes(m, version, meta_extra)
+
+
 def make_profile(path, adapted: ExpressionAdapter, track: np.ndarray, base_sha: str, report: dict,
-                 encoder_sha: str | None = None, name: str = "") -> dict:
+                 encoder_sha: str | None = None, name: str = "", model_version: str | None = None,
+                 model_meta: dict | None = None, base_model_sha256: str | None = None) -> dict:
+    """Writes the profile. With `model_version` (the base ONNX's version) the merged per-profile ONNX is embedded
+    as the u8 tensor `expression_model` (metadata: `model_meta` + profile name + base_model_sha256)."""
     i, s = reference_vectors(adapted, track)
     tensors = {"identity": (i[0] - adapted.identity_ref).numpy(), "style": (s[0] - adapted.style_ref).numpy(),
                "style_sequence": np.asarray(track, np.float32)}
+    model_sha = None
+    if model_version is not None:
+        b = merged_model_bytes(adapted, model_version, profile_model_meta(model_meta or {}, name,
+                                                                          base_model_sha256))
+        tensors["expression_model"] = np.frombuffer(b, dtype=np.uint8)
+        model_sha = hashlib.sha256(b).hexdigest()
     if report["mode"] == "full":
         for k, v in adapted.state_dict().items():
             tensors[f"weights.{k}"] = v.numpy()
     else:
         for k, v in molora.lora_tensors(adapted).items():
             tensors[k] = v.numpy()
-    meta = {"name": name, "base_weights_sha256": base_sha, "encoder_sha256": encoder_sha,
+    meta = {"name": name, "base_weights_sha256": base_sha, "base_model_sha256": base_model_sha256,
+            "encoder_sha256": encoder_sha, "expression_model_sha256": model_sha,
+            "expression_model_version": model_version,
             "adaptation": report, "identity_dim": int(i.shape[1]), "style_dim": int(s.shape[1]),
-            "fps": 25, "inputs": "identity/style are offsets from the base model's zero points"}
+            "fps": 25, "inputs": "identity/style are offsets from the base model's zero points; feed them as they "
+                                 "are to the base expression ONNX or to the embedded expression_model"}
     write_profile(path, tensors, meta)
     return meta
 
@@ -56,7 +85,7 @@ def apply_profile(base: ExpressionAdapter, path, merge=True, check_base=True):
     if check_base and meta.get("base_weights_sha256") not in (None, weights_sha256(base)):
         raise ValueError(f"{path}: made for base weights {meta['base_weights_sha256'][:12]}, "
                          f"this model is {weights_sha256(base)[:12]}")
-    lora = {k: torch.from_numpy(v) for k, v in tensors.items() if ".lora." in k}
+    lora = {k: torch.from_numpy(v) for k, v in tensors.items() if ".lora." in k and v.dtype == np.float32}
     full = {k[len("weights."):]: torch.from_numpy(v) for k, v in tensors.items() if k.startswith("weights.")}
     if full:
         base.load_state_dict(full)

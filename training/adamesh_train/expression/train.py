@@ -11,16 +11,43 @@ import torch
 import torch.nn.functional as F
 
 from . import molora
+from ..arkit import INDEX as ARKIT_INDEX
 from .model import ExpressionAdapter, ExpressionConfig, count_params
 
 
-def expression_loss(pred, target, vel_weight=1.0):
-    """L1 + L2 on the weights plus L1 + L2 on their frame-to-frame velocity."""
+JAW, CLOSE = ARKIT_INDEX["jawOpen"], ARKIT_INDEX["mouthClose"]
+# Channels that seal the lips on p/b/m in the corpus (mouthClose makes up jawOpen, press/roll add the squeeze).
+LIP_CLOSING = [ARKIT_INDEX[n] for n in ("mouthClose", "mouthPressLeft", "mouthPressRight", "mouthRollLower",
+                                        "mouthRollUpper")]
+
+
+def expression_loss(pred, target, vel_weight=1.0, bilabial=None, lip_weight=0.0, bilabial_weight=20.0):
+    """L1 + L2 on the weights plus L1 + L2 on their frame-to-frame velocity.
+
+    lip_weight > 0 adds the lip term (v1.1): L1 + L2 of the lip gap (jawOpen - mouthClose, pred vs truth) on every
+    frame, each frame weighted 1 + bilabial_weight * [frame inside a p/b/m] (normalised by the weight sum), plus
+    L1 + L2 of the lip-closing weights (LIP_CLOSING) on the p/b/m frames. `bilabial`: bool [B, T] from the corpus
+    phone timings. Why: the closure lasts 1-3 frames (~5 % of frames) and lives in the *difference* of two
+    channels; averaged L1 over 52 channels gives it almost no weight and L1's median solution keeps the sparse
+    mouthClose / mouthPress at ~0 (measured on v1.0.0: predicted mouthClose 0.009 on p/b/m frames, truth 0.138)."""
     l1 = F.l1_loss(pred, target)
     l2 = F.mse_loss(pred, target)
     dp, dt = pred[:, 1:] - pred[:, :-1], target[:, 1:] - target[:, :-1]
     vel = F.l1_loss(dp, dt) + F.mse_loss(dp, dt)
-    return l1 + l2 + vel_weight * vel, {"l1": l1.item(), "l2": l2.item(), "vel": vel.item()}
+    loss = l1 + l2 + vel_weight * vel
+    parts = {"l1": l1.item(), "l2": l2.item(), "vel": vel.item()}
+    if lip_weight > 0 and bilabial is not None:
+        b = bilabial.to(pred.dtype)
+        e = (pred[..., JAW] - pred[..., CLOSE]) - (target[..., JAW] - target[..., CLOSE])
+        w = 1.0 + bilabial_weight * b
+        gap = ((e.abs() + e ** 2) * w).sum() / w.sum()
+        nb = b.sum().clamp(min=1.0)
+        ec = pred[..., LIP_CLOSING] - target[..., LIP_CLOSING]
+        close = ((ec.abs() + ec ** 2).mean(-1) * b).sum() / nb
+        lip = gap + close
+        loss = loss + lip_weight * lip
+        parts["lip"] = lip.item()
+    return loss, parts
 
 
 # ---- checkpoints (tensors + JSON-able dicts only: loadable with weights_only=True) ----------------------------
@@ -49,7 +76,8 @@ class Sampler:
     """Random crops of `crop` output frames; the style/identity reference is the target crop itself (Alg. 1) with
     probability 1 - p_other, else a random crop of another utterance of the same persona."""
 
-    def __init__(self, items, crop, rng, p_other=0.5, ref_frames=(50, 150)):
+    def __init__(self, items, crop, rng, p_other=0.5, ref_frames=(50, 150), bilabial=None):
+        self.bilabial = bilabial  # bool per phone id (None: masks are all False)
         self.items = [it for it in items if len(it["expression"]) >= crop]
         if not self.items:
             raise ValueError(f"no utterance has >= {crop} frames")
@@ -61,19 +89,22 @@ class Sampler:
 
     def batch(self, n):
         rng, c = self.rng, self.crop
-        feats, tgts, refs = [], [], []
+        feats, tgts, refs, masks = [], [], [], []
         lref = int(rng.integers(self.ref_frames[0], self.ref_frames[1] + 1))
         for _ in range(n):
             it = self.items[int(rng.integers(len(self.items)))]
             s = int(rng.integers(0, len(it["expression"]) - c + 1))
             feats.append(it["features"][2 * s: 2 * (s + c)])
             tgts.append(it["expression"][s: s + c])
+            fp = it["frame_phone"][s: s + c]
+            masks.append(self.bilabial[fp] if self.bilabial is not None else np.zeros(c, bool))
             if rng.random() < self.p_other:
                 cand = self.by_persona[it["persona"]]
                 other = self.all[cand[int(rng.integers(len(cand)))]]["expression"]
             else:
                 other = it["expression"][s: s + c]
             refs.append(crop_or_tile(other, lref, rng))
+        self.last_mask = torch.from_numpy(np.stack(masks))
         return (torch.from_numpy(np.stack(feats)), torch.from_numpy(np.stack(tgts)),
                 torch.from_numpy(np.stack(refs)))
 
@@ -116,8 +147,26 @@ def set_reference_points(model, items, log=print):
     log(f"reference points from {len(ids)} utterances")
 
 
+@torch.no_grad()
+def val_closure(model, items, bilabial, gap=0.05):
+    """Closure rate (predicted lip gap < `gap`) on the p/b/m frames of `items`, own-track references."""
+    model.eval()
+    hit = n = 0
+    for it in items:
+        t = torch.from_numpy(it["expression"])[None]
+        y = model(torch.from_numpy(it["features"])[None], t, t)[0].numpy()
+        b = bilabial[it["frame_phone"]]
+        g = np.maximum(y[b, JAW] - y[b, CLOSE], 0.0)
+        hit += int((g < gap).sum()); n += int(b.sum())
+    model.train()
+    return hit / max(n, 1)
+
+
 def pretrain(train_items, val_items, out_dir: Path, cfg: ExpressionConfig, steps=3000, batch=16, crop=64,
-             lr=1e-3, seed=0, ckpt_every_s=180.0, time_limit_s=None, log=print, extra=None):
+             lr=1e-3, seed=0, ckpt_every_s=180.0, time_limit_s=None, log=print, extra=None, bilabial=None,
+             lip_weight=0.0, bilabial_weight=20.0, time_schedule=False):
+    """time_schedule: the cosine decay follows max(step / steps, elapsed / time_limit_s), so a time-limited run
+    still ends with a decayed learning rate."""
     out_dir.mkdir(parents=True, exist_ok=True)
     torch.manual_seed(seed)
     rng = np.random.default_rng(seed)
@@ -138,16 +187,26 @@ def pretrain(train_items, val_items, out_dir: Path, cfg: ExpressionConfig, steps
         log(f"resumed from {last} at step {step}")
     log(f"model: {count_params(model)} parameters, receptive field {cfg.receptive_field()} frames; "
         f"{len(train_items)} train / {len(val_items)} val utterances")
-    sampler = Sampler(train_items, crop, rng)
+    sampler = Sampler(train_items, crop, rng, bilabial=bilabial)
     warm = min(200, steps // 10 + 1)
-    sched = lambda s: min(1.0, (s + 1) / warm) * 0.5 * (1 + math.cos(math.pi * min(s, steps) / steps))
     t0, t_ck = time.time(), time.time()
+
+    def progress(s):
+        p = min(s, steps) / steps
+        if time_schedule and time_limit_s:
+            p = max(p, min(1.0, (elapsed0 + time.time() - t0) / time_limit_s))
+        return p
+
+    sched = lambda s: min(1.0, (s + 1) / warm) * 0.5 * (1 + math.cos(math.pi * progress(s)))
     hist = []
+    last_closure = [None]
     model.train()
 
     def ckpt(tag_best=False):
         ex = dict(extra or {}, best_val_l1=best, train_seconds=elapsed0 + time.time() - t0,
-                  steps=steps, batch=batch, crop=crop, lr=lr, seed=seed)
+                  steps=steps, batch=batch, crop=crop, lr=lr, seed=seed, lip_weight=lip_weight,
+                  bilabial_weight=bilabial_weight, time_schedule=time_schedule, time_limit_s=time_limit_s,
+                  last_val_closure=last_closure[0])
         save_checkpoint(last, model, opt, step, ex)
         if tag_best:
             save_checkpoint(out_dir / "best.pt", model, None, step, ex)
@@ -157,7 +216,8 @@ def pretrain(train_items, val_items, out_dir: Path, cfg: ExpressionConfig, steps
             g["lr"] = lr * sched(step)
         f, y, r = sampler.batch(batch)
         pred = model(f, r, r)
-        loss, parts = expression_loss(pred, y)
+        loss, parts = expression_loss(pred, y, bilabial=sampler.last_mask, lip_weight=lip_weight,
+                                      bilabial_weight=bilabial_weight)
         opt.zero_grad(set_to_none=True)
         loss.backward()
         torch.nn.utils.clip_grad_norm_(model.parameters(), 1.0)
@@ -168,27 +228,40 @@ def pretrain(train_items, val_items, out_dir: Path, cfg: ExpressionConfig, steps
             m = {k: float(np.mean([h[k] for h in hist])) for k in hist[0]}
             hist = []
             el = elapsed0 + time.time() - t0
-            log(f"step {step}/{steps} l1 {m['l1']:.4f} l2 {m['l2']:.4f} vel {m['vel']:.4f} "
+            lip = f" lip {m['lip']:.4f}" if "lip" in m else ""
+            log(f"step {step}/{steps} l1 {m['l1']:.4f} l2 {m['l2']:.4f} vel {m['vel']:.4f}{lip} "
                 f"lr {lr * sched(step):.2e} {el:.0f} s")
-        done = step >= steps or (time_limit_s is not None and time.time() - t0 > time_limit_s)
+        done = step >= steps or (time_limit_s is not None and elapsed0 + time.time() - t0 > time_limit_s)
         if step % 200 == 0 or done or time.time() - t_ck > ckpt_every_s:
             v = evaluate_items(model, val_items) if val_items else float("nan")
+            if bilabial is not None and val_items:
+                last_closure[0] = val_closure(model, val_items, bilabial)
             is_best = v < best
             best = min(best, v)
             set_reference_points(model, train_items, log=lambda *_: None)
             ckpt(is_best)
-            log(f"eval step {step}: val l1 {v:.4f}{' (best)' if is_best else ''}; checkpoint")
+            cl = f", val closure p/b/m {last_closure[0]:.3f}" if last_closure[0] is not None else ""
+            log(f"eval step {step}: val l1 {v:.4f}{cl}{' (best)' if is_best else ''}; checkpoint")
             t_ck = time.time()
         if done:
             break
     return model
 
 
+def sealed_mask(track: torch.Tensor) -> torch.Tensor:
+    """Frames of a face track [..., T, 52] where the lips are actively sealed (mouthClose makes up jawOpen, and
+    is not just the closed rest face): the adaptation's stand-in for p/b/m frames when there are no phone timings
+    (a LiveLink recording)."""
+    jaw, close = track[..., JAW], track[..., CLOSE]
+    return (jaw - close <= 0.02) & (close >= 0.03)
+
+
 def adapt(base: ExpressionAdapter, clips, mode="molora", ranks=molora.DEFAULT_RANKS, rank=8, steps=200,
-          lr=None, crop=48, batch=8, seed=0, time_limit_s=110.0, log=print):
+          lr=None, crop=48, batch=8, seed=0, time_limit_s=110.0, log=print, lip_weight=1.0, bilabial_weight=20.0):
     """Alg. 1 step 2: trains only the low-rank branches (or every weight: mode=full) on the reference clips
     [(features [2T, D], track [T, 52]), ...]. The style and identity references are the whole reference track.
-    Returns (model with branches, reference track, report)."""
+    lip_weight > 0: the lip term of expression_loss on the frames where the reference track seals the lips
+    (sealed_mask), so adaptation keeps the p/b/m closure. Returns (model with branches, reference track, report)."""
     torch.manual_seed(seed)
     rng = np.random.default_rng(seed)
     model = base
@@ -212,7 +285,8 @@ def adapt(base: ExpressionAdapter, clips, mode="molora", ranks=molora.DEFAULT_RA
             fs.append(f[2 * s: 2 * (s + crop)]); ys.append(y[s: s + crop])
         f, y = torch.from_numpy(np.stack(fs)), torch.from_numpy(np.stack(ys))
         r = ref_t.expand(batch, -1, -1)
-        loss, parts = expression_loss(model(f, r, r), y)
+        loss, parts = expression_loss(model(f, r, r), y, bilabial=sealed_mask(y), lip_weight=lip_weight,
+                                      bilabial_weight=bilabial_weight)
         opt.zero_grad(set_to_none=True)
         loss.backward()
         opt.step()
@@ -225,5 +299,6 @@ def adapt(base: ExpressionAdapter, clips, mode="molora", ranks=molora.DEFAULT_RA
     model.eval()
     report = {"mode": mode, "ranks": list(ranks) if mode == "molora" else ([rank] if mode == "lora" else []),
               "trainable_parameters": n_train, "steps": step, "seconds": round(time.time() - t0, 1),
-              "final_l1": float(np.mean(losses[-25:])), "reference_frames": len(ref), "lr": lr}
+              "final_l1": float(np.mean(losses[-25:])), "reference_frames": len(ref), "lr": lr,
+              "lip_weight": lip_weight}
     return model, ref, report
