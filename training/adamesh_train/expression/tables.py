@@ -1,0 +1,358 @@
+"""Evaluation in the shape of the paper's Tables 1-2 and Fig. 4a/4b, plus lip sync on real speech.
+
+    python -m adamesh_train.expression.tables table --model best.pt --encoder models/speech_encoder.onnx \
+        --personas ps009,ps028,ps001 [--ablation nostyle=ck.pt,noid=ck.pt,short=ck.pt] --json out.json
+    python -m adamesh_train.expression.tables curve --model best.pt ... --persona ps009 --seconds 2.5,5,10,20
+    python -m adamesh_train.expression.tables ranks --model best.pt ... --persona ps009 --combos "4;8;16;32;4,8;4,8,16;4,8,16,32"
+    python -m adamesh_train.expression.tables real --model best.pt ... [--profile p.profile]
+    python -m adamesh_train.expression.tables plot --curve curve.json --ranks ranks.json --out-dir models
+
+Metrics (held-out `adapt_test` sentences of stylized personas, ground-truth tracks):
+- LVE: mean over frames of the maximum lip-vertex distance (mm) between the avatar meshes (assets/avatar/head.amav,
+  the viewer's head) of the predicted and the true weights (FaceFormer's definition); EVE: the same on the eyelid
+  region ("eyes").
+- Div-delta: mean over 2000 fixed random pairs of frames (of all test frames of one condition) of the RMS vertex
+  distance (mm, all 3,759 moving vertices) between the two frames' meshes: how much the face moves around
+  (Bailando-style diversity; the paper gives no formula). The ground truth's value is given for reference.
+- closure p/b/m: fraction of p/b/m frames (corpus phone timings) with a predicted lip gap (jawOpen - mouthClose)
+  < 0.05 (truth: 0); false closure: the same on vowel frames (truth rate given); vowel jaw ratio: mean predicted /
+  true jawOpen on vowel frames.
+- offset: the lag (ms, + = motion late) that maximises the correlation of the predicted with the true lip gap,
+  pooled over the test sentences (parabolic peak on a 40 ms grid, lags -160..+160 ms).
+Real speech (`real` split of data/corpus, recorded Allison, pocketsphinx alignments, never used for training the
+expression model): no face truth; closure on p/b/m, false closure and jawOpen on vowels from the alignment, the vowel
+jaw ratio and the offset against the corpus' procedural track made from the same alignment (persona pn*).
+"""
+from __future__ import annotations
+
+import argparse
+import json
+import time
+from pathlib import Path
+
+import numpy as np
+import torch
+
+from ..arkit import INDEX
+from . import data as D
+from . import molora
+from .evaluate import CLOSURE_GAP, predict
+from .train import adapt, load_checkpoint
+
+JAW, CLOSE = INDEX["jawOpen"], INDEX["mouthClose"]
+ROOT = Path(__file__).resolve().parents[3]
+
+
+def log(msg):
+    print(f"{time.strftime('%H:%M:%S')} {msg}", flush=True)
+
+
+class Mesh:
+    def __init__(self, path=ROOT / "assets/avatar/head.amav"):
+        from ..avatar import load_avatar
+
+        av = load_avatar(path)
+        self.lips = av.basis(av.regions["lips"])
+        self.eyes = av.basis(av.regions["eyes"])
+        self.face = av.basis(np.unique(av.delta_vertex))
+
+    @staticmethod
+    def region_max(diff, basis):
+        d = np.einsum("ns,svc->nvc", diff.astype(np.float32), basis)
+        return np.linalg.norm(d, axis=2).max(axis=1)
+
+    def lve(self, pred, gt):
+        return float(self.region_max(pred - gt, self.lips).mean())
+
+    def eve(self, pred, gt):
+        return float(self.region_max(pred - gt, self.eyes).mean())
+
+    def div(self, w, pairs=2000, seed=0):
+        rng = np.random.default_rng(seed)
+        a, b = rng.integers(0, len(w), pairs), rng.integers(0, len(w), pairs)
+        d = np.einsum("ns,svc->nvc", (w[a] - w[b]).astype(np.float32), self.face)
+        return float(np.sqrt((d ** 2).sum(2).mean(1)).mean())
+
+
+def lip_gap(y):
+    return y[:, JAW] - y[:, CLOSE]
+
+
+def offset_ms(preds, refs, max_lag=4):
+    """Lag (ms) of the best pooled correlation between predicted and reference lip gaps (+ = prediction late)."""
+    lags = list(range(-max_lag, max_lag + 1))
+    cs = []
+    for L in lags:
+        xs, ys = [], []
+        for p, r in zip(preds, refs):
+            gp, gr = lip_gap(p), lip_gap(r)
+            n = len(gr)
+            if L >= 0:
+                xs.append(gp[L:n]); ys.append(gr[: n - L])
+            else:
+                xs.append(gp[: n + L]); ys.append(gr[-L:n])
+        x, y = np.concatenate(xs), np.concatenate(ys)
+        cs.append(float(np.corrcoef(x, y)[0, 1]))
+    k = int(np.argmax(cs))
+    frac = 0.0
+    if 0 < k < len(cs) - 1:
+        c0, c1, c2 = cs[k - 1], cs[k], cs[k + 1]
+        den = c0 - 2 * c1 + c2
+        frac = 0.5 * (c0 - c2) / den if den != 0 else 0.0
+    return 40.0 * (lags[k] + frac), cs[k]
+
+
+def lip_metrics(preds, items, bil, vow, truth=True):
+    gaps, vg, vgt, jp, jg = [], [], [], [], []
+    for y, it in zip(preds, items):
+        fp, t = it["frame_phone"], it["expression"]
+        g = np.maximum(lip_gap(y), 0.0)
+        gaps.append(g[bil[fp]])
+        v = vow[fp]
+        vg.append(g[v]); vgt.append(np.maximum(lip_gap(t), 0.0)[v])
+        jp.append(y[v, JAW]); jg.append(t[v, JAW])
+    gaps, vg, vgt, jp, jg = map(np.concatenate, (gaps, vg, vgt, jp, jg))
+    off, corr = offset_ms(preds, [it["expression"] for it in items])
+    return {"closure_rate": float((gaps < CLOSURE_GAP).mean()), "pbm_gap": float(gaps.mean()),
+            "pbm_frames": int(gaps.size), "false_closure_vowels": float((vg < CLOSURE_GAP).mean()),
+            "false_closure_vowels_truth": float((vgt < CLOSURE_GAP).mean()),
+            "vowel_jaw_pred": float(jp.mean()), "vowel_jaw_ref": float(jg.mean()),
+            "vowel_jaw_ratio": float(jp.mean() / max(jg.mean(), 1e-6)), "vowel_frames": int(jp.size),
+            "offset_ms": off, "offset_corr": corr, "utterances": len(items)}
+
+
+def all_metrics(preds, items, bil, vow, mesh: Mesh):
+    y, t = np.concatenate(preds), np.concatenate([it["expression"] for it in items])
+    out = {"l1": float(np.abs(y - t).mean()), "l2": float(((y - t) ** 2).mean()), "lve_mm": mesh.lve(y, t),
+           "eve_mm": mesh.eve(y, t), "div_delta_mm": mesh.div(y), "div_delta_gt_mm": mesh.div(t)}
+    out.update(lip_metrics(preds, items, bil, vow))
+    return out
+
+
+@torch.no_grad()
+def predictions(model, items, reference=None):
+    model.eval()
+    if reference is None:
+        i, s = model.identity_ref[None], model.style_ref[None]
+    else:
+        r = torch.from_numpy(np.ascontiguousarray(reference, np.float32))[None]
+        i, s = model.encode_reference(r, r)
+    return [predict(model, it["features"], i, s) for it in items]
+
+
+def persona_data(corpus, enc, features, persona):
+    rows = D.corpus_rows(corpus)
+    ad = D.load_items(corpus, [r for r in rows if r["persona"] == persona and r["split"] == "adapt"], enc, features)
+    te = D.load_items(corpus, [r for r in rows if r["persona"] == persona and r["split"] == "adapt_test"], enc,
+                      features)
+    return ad, te
+
+
+def cut(clips, seconds):
+    out, left = [], int(round(seconds * 25))
+    for f, t in clips:
+        if left <= 0:
+            break
+        n = min(left, len(t))
+        if n >= 8:
+            out.append((f[: 2 * n], t[:n]))
+        left -= n
+    return out
+
+
+def adapted_metrics(ckpt, clips, test, bil, vow, mesh, a, mode="molora", ranks=molora.DEFAULT_RANKS):
+    m, _ = load_checkpoint(ckpt)
+    m, ref, rep = adapt(m, clips, mode=mode, ranks=ranks, rank=a.rank, steps=a.steps, time_limit_s=a.time_limit,
+                        seed=a.seed, log=lambda *_: None, lip_weight=a.lip_weight)
+    if mode != "full":
+        molora.merge_all(m)
+    r = all_metrics(predictions(m, test, ref), test, bil, vow, mesh)
+    r["adaptation"] = rep
+    return r
+
+
+def _setup(a):
+    torch.set_num_threads(1)
+    enc = D.Encoder(a.encoder)
+    bil, vow = D.phone_sets(a.corpus)
+    return enc, bil, vow, Mesh()
+
+
+def _short(r):
+    return {k: (round(v, 4) if isinstance(v, float) else v) for k, v in r.items()
+            if k in ("l1", "lve_mm", "eve_mm", "div_delta_mm", "closure_rate", "vowel_jaw_ratio", "offset_ms")}
+
+
+def cmd_table(a):
+    enc, bil, vow, mesh = _setup(a)
+    abl = dict(kv.split("=", 1) for kv in a.ablation.split(",") if kv) if a.ablation else {}
+    res = {"model": str(a.model), "steps": a.steps, "time_limit": a.time_limit, "personas": {}}
+    for p in a.personas.split(","):
+        ad, te = persona_data(a.corpus, enc, a.features, p)
+        clips = [(it["features"], it["expression"]) for it in ad]
+        ref = np.concatenate([c[1] for c in clips])
+        base, _ = load_checkpoint(a.model)
+        r = {"reference_s": len(ref) / 25, "test_utterances": len(te)}
+        r["pretrained_neutral"] = all_metrics(predictions(base, te), te, bil, vow, mesh)
+        r["pretrained_reference"] = all_metrics(predictions(base, te, ref), te, bil, vow, mesh)
+        log(f"{p} pretrained: {_short(r['pretrained_neutral'])} / ref {_short(r['pretrained_reference'])}")
+        for mode in a.modes.split(","):
+            r[mode] = adapted_metrics(a.model, clips, te, bil, vow, mesh, a, mode=mode)
+            log(f"{p} {mode}: {_short(r[mode])} steps {r[mode]['adaptation']['steps']}")
+        for name, ck in abl.items():
+            bm, _ = load_checkpoint(ck)
+            r[f"{name}_pretrained_reference"] = all_metrics(predictions(bm, te, ref), te, bil, vow, mesh)
+            r[f"{name}_molora"] = adapted_metrics(ck, clips, te, bil, vow, mesh, a)
+            log(f"{p} {name}: {_short(r[f'{name}_molora'])}")
+        res["personas"][p] = r
+        Path(a.json).write_text(json.dumps(res, indent=1))
+    print(json.dumps(res, indent=1))
+
+
+def cmd_curve(a):
+    enc, bil, vow, mesh = _setup(a)
+    ad, te = persona_data(a.corpus, enc, a.features, a.persona)
+    pool = [(it["features"], it["expression"]) for it in ad]
+    secs = [float(s) for s in a.seconds.split(",")]
+    # more than the adapt split holds: borrow the first adapt_test sentences, evaluate on the rest (for all points)
+    need, k = max(secs) * 25, 0
+    while sum(len(c[1]) for c in pool) < need and k < len(te) - 3:
+        pool.append((te[k]["features"], te[k]["expression"])); k += 1
+    test = te[k:]
+    res = {"persona": a.persona, "pool_s": sum(len(c[1]) for c in pool) / 25, "borrowed_test_sentences": k,
+           "test_utterances": len(test), "steps": a.steps, "points": []}
+    for s in secs:
+        clips = cut(pool, s)
+        r = adapted_metrics(a.model, clips, test, bil, vow, mesh, a)
+        r["seconds"] = sum(len(c[1]) for c in clips) / 25
+        res["points"].append(r)
+        log(f"curve {s} s: {_short(r)}")
+        Path(a.json).write_text(json.dumps(res, indent=1))
+
+
+def cmd_ranks(a):
+    enc, bil, vow, mesh = _setup(a)
+    res = {"steps": a.steps, "personas": a.personas, "points": []}
+    data = {p: persona_data(a.corpus, enc, a.features, p) for p in a.personas.split(",")}
+    for combo in a.combos.split(";"):
+        ranks = tuple(int(x) for x in combo.split(","))
+        per = []
+        for p, (ad, te) in data.items():
+            clips = [(it["features"], it["expression"]) for it in ad]
+            per.append(adapted_metrics(a.model, clips, te, bil, vow, mesh, a, mode="molora", ranks=ranks))
+        r = {k: float(np.mean([x[k] for x in per])) for k in per[0] if isinstance(per[0][k], (int, float))}
+        r["ranks"] = list(ranks)
+        r["trainable_parameters"] = per[0]["adaptation"]["trainable_parameters"]
+        r["seconds_per_step"] = float(np.mean([x["adaptation"]["seconds"] / x["adaptation"]["steps"] for x in per]))
+        res["points"].append(r)
+        log(f"ranks {ranks}: {_short(r)} params {r['trainable_parameters']}")
+        Path(a.json).write_text(json.dumps(res, indent=1))
+
+
+def cmd_real(a):
+    enc, bil, vow, mesh = _setup(a)
+    rows = D.corpus_rows(a.corpus, ("real",))
+    items = D.load_items(a.corpus, rows, enc, a.features)
+    res = {"utterances": len(items), "seconds": sum(len(it["expression"]) for it in items) / 25}
+    for ck in a.model.split(","):
+        m, obj = load_checkpoint(ck)
+        r = lip_metrics(predictions(m, items), items, bil, vow)
+        r["model_step"] = obj["step"]
+        res[ck] = r
+        log(f"real {ck}: {_short(r)}")
+    if a.profile:
+        from .personalize import apply_profile
+
+        m, _ = load_checkpoint(a.model.split(",")[0])
+        i, s, _, _ = apply_profile(m, a.profile)
+        preds = [predict(m, it["features"], i, s) for it in items]
+        res["profile"] = dict(lip_metrics(preds, items, bil, vow), file=str(a.profile))
+        log(f"real profile: {_short(res['profile'])}")
+    Path(a.json).write_text(json.dumps(res, indent=1))
+    print(json.dumps(res, indent=1))
+
+
+def cmd_plot(a):
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    out = Path(a.out_dir)
+    if a.curve:
+        c = json.loads(Path(a.curve).read_text())
+        pts = c["points"]
+        x = [p["seconds"] for p in pts]
+        fig, ax = plt.subplots(figsize=(5.5, 3.8))
+        ax.plot(x, [p["lve_mm"] for p in pts], "o-", label="LVE (mm)")
+        ax.plot(x, [p["eve_mm"] for p in pts], "s-", label="EVE (mm)")
+        ax.set_xlabel("adaptation data (s)"); ax.set_ylabel("vertex error (mm)")
+        ax2 = ax.twinx()
+        ax2.plot(x, [p["div_delta_mm"] for p in pts], "^--", color="tab:green", label="Div-delta (mm)")
+        ax2.axhline(pts[0]["div_delta_gt_mm"], color="tab:green", ls=":", lw=1)
+        ax2.set_ylabel("Div-delta (mm; dotted: truth)")
+        h1, l1 = ax.get_legend_handles_labels(); h2, l2 = ax2.get_legend_handles_labels()
+        ax.legend(h1 + h2, l1 + l2, loc="best", fontsize=8)
+        ax.set_title(f"MoLoRA vs adaptation data ({c['persona']}, {c['test_utterances']} test sentences)", fontsize=9)
+        fig.tight_layout(); fig.savefig(out / "expression_fig4a_adaptation_data.png", dpi=110)
+    if a.ranks:
+        r = json.loads(Path(a.ranks).read_text())
+        pts = r["points"]
+        fig, ax = plt.subplots(figsize=(5.5, 3.8))
+        x = [p["trainable_parameters"] for p in pts]
+        ax.plot(x, [p["lve_mm"] for p in pts], "o", label="LVE (mm)")
+        ax.plot(x, [p["eve_mm"] for p in pts], "s", label="EVE (mm)")
+        for p, xx in zip(pts, x):
+            ax.annotate(",".join(map(str, p["ranks"])), (xx, p["lve_mm"]), fontsize=7, xytext=(2, 3),
+                        textcoords="offset points")
+        ax.set_xscale("log"); ax.set_xlabel("trainable parameters"); ax.set_ylabel("vertex error (mm)")
+        ax2 = ax.twinx()
+        ax2.plot(x, [p["div_delta_mm"] for p in pts], "^", color="tab:green", label="Div-delta (mm)")
+        ax2.set_ylabel("Div-delta (mm)")
+        h1, l1 = ax.get_legend_handles_labels(); h2, l2 = ax2.get_legend_handles_labels()
+        ax.legend(h1 + h2, l1 + l2, loc="best", fontsize=8)
+        ax.set_title(f"rank combinations ({r['personas']})", fontsize=9)
+        fig.tight_layout(); fig.savefig(out / "expression_fig4b_ranks.png", dpi=110)
+
+
+def main(argv=None):
+    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    sub = ap.add_subparsers(dest="cmd", required=True)
+
+    def common(p):
+        p.add_argument("--model", required=True)
+        p.add_argument("--encoder", type=Path, default=Path("models/speech_encoder.onnx"))
+        p.add_argument("--features", type=Path, default=Path("data/features"))
+        p.add_argument("--corpus", type=Path, default=Path("data/corpus"))
+        p.add_argument("--seed", type=int, default=0)
+        p.add_argument("--steps", type=int, default=80, help="adaptation steps (fixed, for a fair comparison)")
+        p.add_argument("--time-limit", type=float, default=120.0)
+        p.add_argument("--rank", type=int, default=8)
+        p.add_argument("--lip-weight", type=float, default=1.0)
+        p.add_argument("--json", required=True)
+
+    p = sub.add_parser("table"); common(p)
+    p.add_argument("--personas", default="ps009,ps028,ps001")
+    p.add_argument("--modes", default="molora,lora,full")
+    p.add_argument("--ablation", default="", help="name=checkpoint,... (MoLoRA-adapted)")
+    p.set_defaults(fn=cmd_table)
+    p = sub.add_parser("curve"); common(p)
+    p.add_argument("--persona", default="ps009")
+    p.add_argument("--seconds", default="2.5,5,10,20")
+    p.set_defaults(fn=cmd_curve)
+    p = sub.add_parser("ranks"); common(p)
+    p.add_argument("--personas", default="ps009")
+    p.add_argument("--combos", default="4;8;16;32;4,8;4,8,16;4,8,16,32")
+    p.set_defaults(fn=cmd_ranks)
+    p = sub.add_parser("real"); common(p)
+    p.add_argument("--profile", type=Path)
+    p.set_defaults(fn=cmd_real)
+    p = sub.add_parser("plot")
+    p.add_argument("--curve"); p.add_argument("--ranks"); p.add_argument("--out-dir", default="models")
+    p.set_defaults(fn=cmd_plot)
+    a = ap.parse_args(argv)
+    a.fn(a)
+
+
+if __name__ == "__main__":
+    main()
