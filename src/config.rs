@@ -18,6 +18,9 @@ pub struct Config {
 pub struct ModelsConfig {
     /// Folder with manifest.toml and the ONNX files.
     pub dir: PathBuf,
+    /// Personal profile: "default" = the profile the manifest lists (role `profile`; none listed = the
+    /// neutral style), "none" = the neutral style, anything else = a profile file's path.
+    pub profile: String,
 }
 
 #[derive(Debug, Clone, PartialEq, serde::Deserialize, serde::Serialize)]
@@ -77,6 +80,7 @@ impl Default for ModelsConfig {
     fn default() -> Self {
         Self {
             dir: PathBuf::from("models"),
+            profile: "default".into(),
         }
     }
 }
@@ -148,6 +152,12 @@ impl Config {
     }
 
     pub fn validate(&self) -> Result<(), ConfigError> {
+        if self.models.profile.trim().is_empty() {
+            return Err(invalid(
+                "models.profile",
+                "is empty (use \"default\", \"none\" or a file path)",
+            ));
+        }
         let a = &self.audio;
         if !(0.1..=30.0).contains(&a.ring_seconds) {
             return Err(invalid(

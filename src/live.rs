@@ -206,6 +206,10 @@ pub fn run_live(
     };
     let models = Models::load(&cfg.models.dir, cfg.runtime.intra_threads)?;
     let mut pipeline = Pipeline::new(models, rate, &cfg.stream)?;
+    if let Some(path) = crate::pipeline::resolve_profile(&cfg.models.dir, &cfg.models.profile)? {
+        let name = pipeline.apply_profile_file(&path, cfg.runtime.intra_threads)?;
+        log::info!("profile {name} ({})", path.display());
+    }
     pipeline.warm_up()?;
     let algorithmic = pipeline.algorithmic_latency();
     let max_backlog = (rate as u64 * cfg.audio.max_backlog_ms as u64 / 1000) as usize;

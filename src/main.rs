@@ -28,6 +28,9 @@ struct Cli {
     /// Models folder (overrides models.dir).
     #[arg(long, global = true)]
     models: Option<PathBuf>,
+    /// Personal profile file, "none" or "default" (overrides models.profile).
+    #[arg(long, global = true)]
+    profile: Option<String>,
     /// Encoder lookahead in ms, multiple of 20 (overrides stream.lookahead_ms).
     #[arg(long, global = true)]
     lookahead_ms: Option<u32>,
@@ -119,6 +122,17 @@ enum Command {
     Doctor,
     /// List and validate the models in models/manifest.toml.
     Models,
+    /// Personal profiles: inspect them.
+    Profile {
+        #[command(subcommand)]
+        action: ProfileCommand,
+    },
+}
+
+#[derive(Subcommand)]
+enum ProfileCommand {
+    /// Print what a profile holds (and check its checksums).
+    Show { file: PathBuf },
 }
 
 fn load_config(cli: &Cli) -> Result<Config> {
@@ -128,6 +142,9 @@ fn load_config(cli: &Cli) -> Result<Config> {
     };
     if let Some(m) = &cli.models {
         cfg.models.dir = m.clone();
+    }
+    if let Some(p) = &cli.profile {
+        cfg.models.profile = p.clone();
     }
     if let Some(l) = cli.lookahead_ms {
         cfg.stream.lookahead_ms = l;
@@ -378,6 +395,13 @@ fn run(cli: Cli) -> Result<()> {
         }
         Command::Doctor => doctor(&cfg),
         Command::Models => models(&cfg),
+        Command::Profile { action } => match action {
+            ProfileCommand::Show { file } => {
+                let p = adamesh::profile::Profile::read(file)?;
+                print!("{}", p.describe());
+                Ok(())
+            }
+        },
     }
 }
 
@@ -440,6 +464,14 @@ fn render(
     } else {
         Pipeline::offline(models, audio.sample_rate, &cfg.stream)?
     };
+    if let Some(path) = adamesh::pipeline::resolve_profile(&cfg.models.dir, &cfg.models.profile)? {
+        let name = pipeline
+            .apply_profile_file(&path, cfg.runtime.intra_threads)
+            .with_context(|| format!("profile {}", path.display()))?;
+        if !quiet {
+            eprintln!("profile {name} ({})", path.display());
+        }
+    }
     if let Some(dir) = output.parent().filter(|d| !d.as_os_str().is_empty()) {
         std::fs::create_dir_all(dir).with_context(|| format!("creating {}", dir.display()))?;
     }

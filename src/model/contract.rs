@@ -33,6 +33,8 @@ use std::str::FromStr;
 pub enum Role {
     SpeechEncoder,
     Expression,
+    /// The bundled default profile (a container file, not ONNX).
+    Profile,
 }
 
 impl Role {
@@ -40,6 +42,7 @@ impl Role {
         match self {
             Role::SpeechEncoder => "speech_encoder",
             Role::Expression => "expression",
+            Role::Profile => "profile",
         }
     }
 }
@@ -50,8 +53,9 @@ impl FromStr for Role {
         match s {
             "speech_encoder" => Ok(Role::SpeechEncoder),
             "expression" => Ok(Role::Expression),
+            "profile" => Ok(Role::Profile),
             other => Err(format!(
-                "unknown role {other:?} (known: speech_encoder, expression)"
+                "unknown role {other:?} (known: speech_encoder, expression, profile)"
             )),
         }
     }
@@ -106,6 +110,7 @@ impl ModelInfo {
                 .get("receptive_field_frames")
                 .and_then(|v| v.trim().parse::<usize>().ok())
                 .is_some_and(|rf| rf <= self.context),
+            Role::Profile => false,
         }
     }
 }
@@ -330,6 +335,12 @@ impl ModelInfo {
                 }
                 let y = find(outputs, "blendshapes", "output", path)?;
                 expect_tensor(y, 3, &[(0, 1), (2, arkit::COUNT as i64)], path)?;
+            }
+            Role::Profile => {
+                return Err(mismatch(
+                    path,
+                    "role `profile` is a profile file, not an ONNX model",
+                ))
             }
         }
         Ok(info)

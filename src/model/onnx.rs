@@ -47,13 +47,36 @@ fn decl(name: &str, ty: &ValueType) -> TensorDecl {
 impl OnnxModel {
     /// Loads `path`, checks it against the contract (optionally for `role`), with `threads` intra-op threads.
     pub fn load(path: &Path, role: Option<Role>, threads: usize) -> Result<OnnxModel, ModelError> {
+        if !path.is_file() {
+            return Err(ModelError::Load {
+                path: path.to_path_buf(),
+                reason: "file not found".into(),
+            });
+        }
+        Self::load_from(path, None, role, threads)
+    }
+
+    /// Loads a model held in memory (e.g. the merged expression model inside a profile); `label` names it in
+    /// errors.
+    pub fn load_bytes(
+        label: &Path,
+        bytes: &[u8],
+        role: Option<Role>,
+        threads: usize,
+    ) -> Result<OnnxModel, ModelError> {
+        Self::load_from(label, Some(bytes), role, threads)
+    }
+
+    fn load_from(
+        path: &Path,
+        bytes: Option<&[u8]>,
+        role: Option<Role>,
+        threads: usize,
+    ) -> Result<OnnxModel, ModelError> {
         let load_err = |reason: String| ModelError::Load {
             path: path.to_path_buf(),
             reason,
         };
-        if !path.is_file() {
-            return Err(load_err("file not found".into()));
-        }
         let env = runtime::environment()?;
         let mut builder = Session::builder(env)
             .map_err(|e| load_err(e.to_string()))?
@@ -65,9 +88,11 @@ impl OnnxModel {
             .map_err(|e| load_err(e.to_string()))?
             .with_intra_op_spinning(false)
             .map_err(|e| load_err(e.to_string()))?;
-        let session = builder
-            .commit_from_file(path)
-            .map_err(|e| load_err(format!("not a loadable ONNX model: {e}")))?;
+        let session = match bytes {
+            Some(b) => builder.commit_from_memory(b),
+            None => builder.commit_from_file(path),
+        }
+        .map_err(|e| load_err(format!("not a loadable ONNX model: {e}")))?;
         let inputs: Vec<TensorDecl> = session
             .inputs()
             .iter()
@@ -108,28 +133,59 @@ impl OnnxModel {
         inputs: &[(&str, &[usize], &[f32])],
         output: &str,
     ) -> Result<(Vec<usize>, Vec<f32>), ModelError> {
-        let mut values = Vec::with_capacity(inputs.len());
-        for (name, shape, data) in inputs {
-            let t =
-                TensorRef::from_array_view((shape.to_vec(), *data)).map_err(|e| self.run_err(e))?;
-            values.push((name.to_string(), t));
+        let typed: Vec<Input<'_>> = inputs.iter().map(|(n, s, d)| Input::F32(n, s, d)).collect();
+        let mut outs = self.run_typed(&typed, &[output])?;
+        Ok(outs.remove(0))
+    }
+
+    /// Runs with f32 and i64 inputs; returns each named f32 output's shape and data, in `outputs` order.
+    pub fn run_typed(
+        &mut self,
+        inputs: &[Input<'_>],
+        outputs: &[&str],
+    ) -> Result<Vec<(Vec<usize>, Vec<f32>)>, ModelError> {
+        let mut values: Vec<(String, ort::session::SessionInputValue<'_>)> =
+            Vec::with_capacity(inputs.len());
+        for input in inputs {
+            match input {
+                Input::F32(name, shape, data) => {
+                    let t = TensorRef::from_array_view((shape.to_vec(), *data))
+                        .map_err(|e| self.run_err(e))?;
+                    values.push((name.to_string(), t.into()));
+                }
+                Input::I64(name, shape, data) => {
+                    let t = TensorRef::from_array_view((shape.to_vec(), *data))
+                        .map_err(|e| self.run_err(e))?;
+                    values.push((name.to_string(), t.into()));
+                }
+            }
         }
         let path = self.path.clone();
         let outs = self.session.run(values).map_err(|e| ModelError::Run {
             path: path.clone(),
             reason: e.to_string(),
         })?;
-        let v = outs.get(output).ok_or_else(|| ModelError::Run {
-            path: path.clone(),
-            reason: format!("no output `{output}`"),
-        })?;
-        let (shape, data) = v.try_extract_tensor::<f32>().map_err(|e| ModelError::Run {
-            path: path.clone(),
-            reason: e.to_string(),
-        })?;
-        Ok((
-            shape.iter().map(|&d| d.max(0) as usize).collect(),
-            data.to_vec(),
-        ))
+        let mut result = Vec::with_capacity(outputs.len());
+        for output in outputs {
+            let v = outs.get(output).ok_or_else(|| ModelError::Run {
+                path: path.clone(),
+                reason: format!("no output `{output}`"),
+            })?;
+            let (shape, data) = v.try_extract_tensor::<f32>().map_err(|e| ModelError::Run {
+                path: path.clone(),
+                reason: format!("output `{output}`: {e}"),
+            })?;
+            result.push((
+                shape.iter().map(|&d| d.max(0) as usize).collect(),
+                data.to_vec(),
+            ));
+        }
+        Ok(result)
     }
+}
+
+/// One named input tensor: (name, shape, data).
+pub enum Input<'a> {
+    F32(&'a str, &'a [usize], &'a [f32]),
+    I64(&'a str, &'a [usize], &'a [i64]),
 }

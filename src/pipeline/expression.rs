@@ -25,8 +25,48 @@ pub struct ExpressionStage {
     received: u64,
     next_frame: u64,
     conditioning: BTreeMap<String, Vec<f32>>,
+    /// The active profile's merged model (None = the base model).
+    custom: Option<OnnxModel>,
+    /// The profile being faded out after a switch: its model, conditioning, and the frames left.
+    fading: Option<Fade>,
     finished: bool,
     non_finite_outputs: u64,
+}
+
+/// Output frames over which a profile switch cross-fades (200 ms): no jump in the face.
+pub const PROFILE_FADE_FRAMES: u32 = 5;
+
+struct Fade {
+    model: Option<OnnxModel>,
+    conditioning: BTreeMap<String, Vec<f32>>,
+    left: u32,
+}
+
+/// Runs `model` on a window of features with the given conditioning; returns [T, 52] values.
+fn infer(
+    model: &mut OnnxModel,
+    conditioning: &BTreeMap<String, Vec<f32>>,
+    feats: &[f32],
+    frames: usize,
+    dim: usize,
+    need_out: usize,
+) -> Result<Vec<f32>, Error> {
+    let shape = [1usize, frames, dim];
+    let cond_shapes: Vec<[usize; 2]> = conditioning.values().map(|v| [1usize, v.len()]).collect();
+    let mut inputs: Vec<(&str, &[usize], &[f32])> = vec![("features", &shape, feats)];
+    for ((k, v), s) in conditioning.iter().zip(&cond_shapes) {
+        inputs.push((k.as_str(), s, v.as_slice()));
+    }
+    let (oshape, data) = model.run(&inputs, "blendshapes")?;
+    if oshape.get(2).copied() != Some(arkit::COUNT)
+        || oshape.get(1).copied().unwrap_or(0) < need_out
+    {
+        return Err(Error::Pipeline(format!(
+            "expression model {} returned shape {oshape:?} for {frames} feature frames",
+            model.path.display()
+        )));
+    }
+    Ok(data)
 }
 
 impl ExpressionStage {
@@ -52,9 +92,43 @@ impl ExpressionStage {
             received: 0,
             next_frame: 0,
             conditioning,
+            custom: None,
+            fading: None,
             finished: false,
             non_finite_outputs: 0,
         }
+    }
+
+    /// Drops a pending cross-fade (a profile applied before the first frame).
+    pub fn end_fade(&mut self) {
+        self.fading = None;
+    }
+
+    /// The base model (shapes and metadata for binding profiles).
+    pub fn base_model(&self) -> &OnnxModel {
+        &self.model
+    }
+
+    /// Switches to a profile (None = the base model's neutral style) from the next window on, cross-fading
+    /// over [`PROFILE_FADE_FRAMES`] frames. The feature history is kept, so nothing is recomputed or skipped.
+    pub fn set_profile(&mut self, profile: Option<crate::profile::ExpressionProfile>) {
+        let (model, conditioning) = match profile {
+            Some(p) => (p.model, p.conditioning),
+            None => (
+                None,
+                self.conditioning
+                    .iter()
+                    .map(|(k, v)| (k.clone(), vec![0.0; v.len()]))
+                    .collect(),
+            ),
+        };
+        let old_model = std::mem::replace(&mut self.custom, model);
+        let old_cond = std::mem::replace(&mut self.conditioning, conditioning);
+        self.fading = Some(Fade {
+            model: old_model,
+            conditioning: old_cond,
+            left: PROFILE_FADE_FRAMES,
+        });
     }
 
     /// Outputs that were NaN/inf and replaced by 0 (a model health signal).
@@ -86,26 +160,43 @@ impl ExpressionStage {
         let frames = b - a;
         let feats = &self.buf[a * self.dim..b * self.dim];
         let newest = self.deps[a..b].iter().copied().max().unwrap_or(0);
-        let shape = [1usize, frames, self.dim];
-        let mut inputs: Vec<(&str, &[usize], &[f32])> = vec![("features", &shape, feats)];
-        let cond_shapes: Vec<(String, [usize; 2])> = self
-            .conditioning
-            .iter()
-            .map(|(k, v)| (k.clone(), [1usize, v.len()]))
-            .collect();
-        for (k, s) in cond_shapes.iter() {
-            if let Some(v) = self.conditioning.get(k) {
-                inputs.push((k.as_str(), s, v.as_slice()));
-            }
-        }
-        let (oshape, data) = self.model.run(&inputs, "blendshapes")?;
-        let t = oshape.get(1).copied().unwrap_or(0);
+        let dim = self.dim;
         let offset = (first - w_first) as usize;
-        if oshape.get(2).copied() != Some(arkit::COUNT) || t < offset + count {
-            return Err(Error::Pipeline(format!(
-                "expression model {} returned shape {oshape:?} for {frames} feature frames",
-                self.model.path.display()
-            )));
+        let model = self.custom.as_mut().unwrap_or(&mut self.model);
+        let mut data = infer(
+            model,
+            &self.conditioning,
+            feats,
+            frames,
+            dim,
+            offset + count,
+        )?;
+        if let Some(fade) = self.fading.as_mut() {
+            let model = fade.model.as_mut().unwrap_or(&mut self.model);
+            let old = infer(
+                model,
+                &fade.conditioning,
+                feats,
+                frames,
+                dim,
+                offset + count,
+            )?;
+            for j in 0..count {
+                // Linear cross-fade: frame k after the switch is (k + 1) / (N + 1) new.
+                let k = PROFILE_FADE_FRAMES.saturating_sub(fade.left) + 1;
+                let a = (k as f32 / (PROFILE_FADE_FRAMES + 1) as f32).min(1.0);
+                let r = (offset + j) * arkit::COUNT;
+                for (n, o) in data[r..r + arkit::COUNT]
+                    .iter_mut()
+                    .zip(&old[r..r + arkit::COUNT])
+                {
+                    *n = a * *n + (1.0 - a) * *o;
+                }
+                fade.left = fade.left.saturating_sub(1);
+            }
+            if fade.left == 0 {
+                self.fading = None;
+            }
         }
         for j in 0..count {
             let row = &data[(offset + j) * arkit::COUNT..(offset + j + 1) * arkit::COUNT];
@@ -207,6 +298,7 @@ impl StreamingStage for ExpressionStage {
     }
 
     fn reset(&mut self) {
+        self.fading = None;
         self.buf.clear();
         self.deps.clear();
         self.buf_start = 0;

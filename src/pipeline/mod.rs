@@ -16,7 +16,7 @@ use crate::error::{Error, ModelError};
 use crate::frame::FaceState;
 use crate::model::{Manifest, ModelInfo, OnnxModel, Role};
 pub use encoder::{EncoderStage, EncoderWindow};
-pub use expression::{ExpressionStage, ExpressionWindow};
+pub use expression::{ExpressionStage, ExpressionWindow, PROFILE_FADE_FRAMES};
 pub use stage::{ExpressionFrame, FeatureFrame, StreamingStage};
 use std::path::Path;
 
@@ -33,6 +33,29 @@ pub struct PipelineFrame {
 pub struct Models {
     pub encoder: OnnxModel,
     pub expression: OnnxModel,
+    /// The manifest's sha256 of each file (profiles name the model they were adapted from).
+    pub encoder_sha256: String,
+    pub expression_sha256: String,
+}
+
+/// The profile file `setting` (config `models.profile`) selects for the models in `dir`: "none" = no
+/// profile; "default" = the manifest's `profile` entry (verified), if it lists one; otherwise a path.
+pub fn resolve_profile(
+    dir: &Path,
+    setting: &str,
+) -> Result<Option<std::path::PathBuf>, ModelError> {
+    match setting.trim() {
+        "none" => Ok(None),
+        "default" => {
+            let m = Manifest::load(dir)?;
+            if m.entry(Role::Profile).is_some() {
+                Ok(Some(m.verified_path(Role::Profile)?))
+            } else {
+                Ok(None)
+            }
+        }
+        path => Ok(Some(std::path::PathBuf::from(path))),
+    }
 }
 
 impl Models {
@@ -44,9 +67,17 @@ impl Models {
         let encoder = OnnxModel::load(&enc_path, Some(Role::SpeechEncoder), threads)?;
         let expression = OnnxModel::load(&expr_path, Some(Role::Expression), threads)?;
         ModelInfo::check_pair(&encoder.info, &expression.info, &expr_path)?;
+        let sha = |role| {
+            manifest
+                .entry(role)
+                .map(|e| e.sha256.to_ascii_lowercase())
+                .unwrap_or_default()
+        };
         Ok(Models {
             encoder,
             expression,
+            encoder_sha256: sha(Role::SpeechEncoder),
+            expression_sha256: sha(Role::Expression),
         })
     }
 }
@@ -55,7 +86,22 @@ impl Models {
 /// small overhead, short enough that the attention's quadratic cost stays small.
 pub const OFFLINE_BATCH_FRAMES: usize = 128;
 
+/// A profile switch for a running pipeline (see [`Pipeline::profile_sender`]).
+pub struct ProfileSwitch {
+    /// The expression adaptation; `None` = the base model's neutral style.
+    pub expression: Option<crate::profile::ExpressionProfile>,
+}
+
+/// Pending profile switches a running pipeline accepts; a sender finding the slot full gets
+/// `TrySendError::Full` (overflow policy: the newest request is refused, the caller retries or reports).
+pub const PROFILE_QUEUE: usize = 2;
+
 pub struct Pipeline {
+    expression_sha256: String,
+    profiles: (
+        crossbeam_channel::Sender<ProfileSwitch>,
+        crossbeam_channel::Receiver<ProfileSwitch>,
+    ),
     resampler: StreamResampler,
     encoder: EncoderStage,
     expression: ExpressionStage,
@@ -126,6 +172,8 @@ impl Pipeline {
             lookahead: expr_info.lookahead,
         };
         Ok(Pipeline {
+            expression_sha256: models.expression_sha256.clone(),
+            profiles: crossbeam_channel::bounded(PROFILE_QUEUE),
             resampler: StreamResampler::new(source_rate, MODEL_RATE)?,
             encoder: EncoderStage::new(models.encoder, enc_win),
             expression: ExpressionStage::new(models.expression, expr_win),
@@ -152,6 +200,41 @@ impl Pipeline {
         self.source_rate = rate;
         self.reset();
         Ok(self)
+    }
+
+    /// Where to send profile switches while the pipeline runs on another thread: applied at the start of the
+    /// next step, cross-faded, without a gap in the frames. Build the [`ProfileSwitch`] off the inference
+    /// thread (loading a merged model takes a while).
+    pub fn profile_sender(&self) -> crossbeam_channel::Sender<ProfileSwitch> {
+        self.profiles.0.clone()
+    }
+
+    /// Applies a profile now (before the stream starts, or from the thread that owns the pipeline).
+    pub fn set_profile(&mut self, switch: ProfileSwitch) {
+        self.expression.set_profile(switch.expression);
+    }
+
+    /// What binding a profile needs of this pipeline's base expression model; bind with
+    /// [`crate::profile::Profile::expression_for`] on any thread, then send the switch.
+    pub fn expression_base(&self) -> crate::profile::ExpressionBase {
+        let m = self.expression.base_model();
+        crate::profile::ExpressionBase {
+            info: m.info.clone(),
+            path: m.path.clone(),
+            sha256: self.expression_sha256.clone(),
+        }
+    }
+
+    /// Reads a profile file, binds it to this pipeline's models and applies it now; returns its name.
+    pub fn apply_profile_file(&mut self, path: &Path, threads: usize) -> Result<String, Error> {
+        let p = crate::profile::Profile::read(path).map_err(|e| Error::Pipeline(e.to_string()))?;
+        let expression = p
+            .expression_for(&self.expression_base(), threads)
+            .map_err(|e| Error::Pipeline(e.to_string()))?;
+        self.set_profile(ProfileSwitch { expression });
+        // The start of a stream needs no cross-fade.
+        self.expression.end_fade();
+        Ok(p.name())
     }
 
     pub fn source_rate(&self) -> u32 {
@@ -208,6 +291,9 @@ impl StreamingStage for Pipeline {
     type Output = PipelineFrame;
 
     fn step(&mut self, input: &[f32], out: &mut Vec<PipelineFrame>) -> Result<(), Error> {
+        while let Ok(switch) = self.profiles.1.try_recv() {
+            self.set_profile(switch);
+        }
         self.s16.clear();
         self.resampler.push(input, &mut self.s16)?;
         if self.s16.is_empty() {

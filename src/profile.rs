@@ -1,0 +1,286 @@
+//! Personal profiles: the expression adaptation made by the toolkit (`python -m adamesh_train.expression
+//! adapt`) and the pose style retrieved for the person (`adamesh profile create`), in one checksummed
+//! [`Container`] file. Loading a profile never executes code.
+//!
+//! Tensors (all optional unless marked):
+//! - `identity` f32 [I], `style` f32 [S] (required for an expression adaptation): the values of the expression
+//!   model's `identity` / `style` inputs (offsets from the model's neutral zero points).
+//! - `expression_model` u8: a complete expression ONNX with the person's MoLoRA branches merged, with the base
+//!   model's inputs, outputs and zero points; absent = the base model with this identity/style.
+//! - `style_sequence` f32 [T, 52]: the reference track (kept for inspection and re-adaptation).
+//! - `pose_style` f32 [E]: the pose style embedding fed to Pose GPT (the retrieved database entry's).
+//! - `pose_style_index` i64 [1]: the retrieved database entry; `pose_style_clusters` i64 [K] and
+//!   `pose_style_vectors` f32 [K, dz]: the reference's own semantic-aware pose style matrix (observed clusters).
+//!
+//! Meta: `name`, `base_model_sha256` (the expression model it was adapted from), `encoder_sha256`, and
+//! `pose_db_sha256` for the pose part.
+
+use crate::container::{Container, ContainerError, Tensor};
+use crate::error::ModelError;
+use crate::model::{OnnxModel, Role};
+use std::collections::BTreeMap;
+use std::path::{Path, PathBuf};
+
+#[derive(Debug, thiserror::Error)]
+pub enum ProfileError {
+    #[error(transparent)]
+    Container(#[from] ContainerError),
+    #[error("profile {path}: {reason}")]
+    Invalid { path: PathBuf, reason: String },
+    #[error("profile {path}: its merged expression model does not load: {source}")]
+    Model {
+        path: PathBuf,
+        #[source]
+        source: ModelError,
+    },
+}
+
+/// The pose part of a profile.
+#[derive(Debug, Clone, PartialEq)]
+pub struct PoseStyle {
+    pub embedding: Vec<f32>,
+    pub index: i64,
+    pub clusters: Vec<i64>,
+    pub vectors: Vec<f32>,
+}
+
+/// A profile file as read (validated, not yet bound to models).
+#[derive(Debug, Clone)]
+pub struct Profile {
+    pub container: Container,
+}
+
+impl Profile {
+    pub fn read(path: &Path) -> Result<Profile, ProfileError> {
+        let container = Container::read(path)?;
+        let p = Profile { container };
+        if p.container.has("expression_model") && !p.has_expression() {
+            return Err(p.invalid("has `expression_model` without `identity`/`style`"));
+        }
+        if !p.has_expression() && !p.container.has("pose_style") {
+            return Err(p.invalid("holds neither an expression adaptation nor a pose style"));
+        }
+        Ok(p)
+    }
+
+    fn invalid(&self, reason: impl Into<String>) -> ProfileError {
+        ProfileError::Invalid {
+            path: self.container.path.clone(),
+            reason: reason.into(),
+        }
+    }
+
+    pub fn path(&self) -> &Path {
+        &self.container.path
+    }
+
+    pub fn name(&self) -> String {
+        self.container
+            .meta_str("name")
+            .map(str::to_string)
+            .unwrap_or_else(|| {
+                self.path()
+                    .file_stem()
+                    .map(|s| s.to_string_lossy().into_owned())
+                    .unwrap_or_default()
+            })
+    }
+
+    pub fn has_expression(&self) -> bool {
+        self.container.has("identity") || self.container.has("style")
+    }
+
+    pub fn pose_style(&self) -> Result<Option<PoseStyle>, ProfileError> {
+        if !self.container.has("pose_style") {
+            return Ok(None);
+        }
+        let c = &self.container;
+        let (_, emb) = c.f32("pose_style")?;
+        let index = c.i64("pose_style_index")?.1.first().copied().unwrap_or(-1);
+        let clusters = if c.has("pose_style_clusters") {
+            c.i64("pose_style_clusters")?.1.to_vec()
+        } else {
+            Vec::new()
+        };
+        let vectors = if c.has("pose_style_vectors") {
+            c.f32("pose_style_vectors")?.1.to_vec()
+        } else {
+            Vec::new()
+        };
+        Ok(Some(PoseStyle {
+            embedding: emb.to_vec(),
+            index,
+            clusters,
+            vectors,
+        }))
+    }
+
+    /// Binds the expression part to the loaded base model: checks the widths of `identity` / `style` against the
+    /// model's inputs and the base sha256, and loads the merged model if there is one (slow: do it off the
+    /// inference thread).
+    pub fn expression_for(
+        &self,
+        base: &ExpressionBase,
+        threads: usize,
+    ) -> Result<Option<ExpressionProfile>, ProfileError> {
+        let base_sha256 = base.sha256.as_str();
+        if !self.has_expression() {
+            return Ok(None);
+        }
+        if let Some(s) = self.container.meta_str("base_model_sha256") {
+            if !base_sha256.is_empty() && s != base_sha256 {
+                return Err(self.invalid(format!(
+                    "was adapted from expression model sha256 {s}, but the loaded model {} is {base_sha256}; \
+                     adapt it again for this model",
+                    base.path.display()
+                )));
+            }
+        }
+        let mut conditioning = BTreeMap::new();
+        for (name, &width) in &base.info.conditioning {
+            let v = self.container.f32_len(name, width)?;
+            if v.iter().any(|x| !x.is_finite()) {
+                return Err(self.invalid(format!("`{name}` has non-finite values")));
+            }
+            conditioning.insert(name.clone(), v.to_vec());
+        }
+        let model = if self.container.has("expression_model") {
+            let bytes = self.container.u8("expression_model")?;
+            let label = self.path().join("expression_model");
+            let m = OnnxModel::load_bytes(&label, bytes, Some(Role::Expression), threads).map_err(
+                |source| ProfileError::Model {
+                    path: self.path().to_path_buf(),
+                    source,
+                },
+            )?;
+            if m.info.context != base.info.context
+                || m.info.feature_dim != base.info.feature_dim
+                || m.info.conditioning != base.info.conditioning
+            {
+                return Err(self.invalid(
+                    "its merged expression model's contract (context, feature width, conditioning) differs \
+                     from the base model's",
+                ));
+            }
+            Some(m)
+        } else {
+            None
+        };
+        Ok(Some(ExpressionProfile {
+            name: self.name(),
+            conditioning,
+            model,
+        }))
+    }
+
+    /// Writes a profile that holds `pose` and, when given, the tensors of an expression profile from the
+    /// toolkit (kept byte for byte).
+    pub fn write_combined(
+        path: &Path,
+        name: &str,
+        expression: Option<&Profile>,
+        pose: &PoseStyle,
+        dz: usize,
+        pose_meta: serde_json::Map<String, serde_json::Value>,
+    ) -> Result<(), ProfileError> {
+        let mut c = match expression {
+            Some(p) => {
+                let mut c = p.container.clone();
+                for k in [
+                    "pose_style",
+                    "pose_style_index",
+                    "pose_style_clusters",
+                    "pose_style_vectors",
+                ] {
+                    c.tensors.remove(k);
+                }
+                c
+            }
+            None => Container::new(serde_json::Map::new()),
+        };
+        c.meta.insert("name".into(), name.into());
+        for (k, v) in pose_meta {
+            c.meta.insert(k, v);
+        }
+        c.insert(
+            "pose_style",
+            Tensor::f32(vec![pose.embedding.len()], pose.embedding.clone()),
+        );
+        c.insert("pose_style_index", Tensor::i64(vec![1], vec![pose.index]));
+        c.insert(
+            "pose_style_clusters",
+            Tensor::i64(vec![pose.clusters.len()], pose.clusters.clone()),
+        );
+        c.insert(
+            "pose_style_vectors",
+            Tensor::f32(vec![pose.clusters.len(), dz], pose.vectors.clone()),
+        );
+        c.write(path)?;
+        Ok(())
+    }
+
+    /// A human-readable summary (`adamesh profile show`).
+    pub fn describe(&self) -> String {
+        let c = &self.container;
+        let mut s = format!(
+            "profile {}\n  name: {}\n",
+            self.path().display(),
+            self.name()
+        );
+        for (k, v) in &c.meta {
+            if k != "name" {
+                let v = v.to_string();
+                let v = if v.len() > 100 {
+                    format!("{}…", &v[..100])
+                } else {
+                    v
+                };
+                s.push_str(&format!("  meta {k}: {v}\n"));
+            }
+        }
+        s.push_str(&format!(
+            "  expression: {}\n",
+            if !self.has_expression() {
+                "none (the base model's neutral style)".to_string()
+            } else if c.has("expression_model") {
+                format!(
+                    "identity + style + merged MoLoRA model ({} bytes)",
+                    c.len_of("expression_model")
+                )
+            } else {
+                "identity + style offsets (base model weights)".to_string()
+            }
+        ));
+        match self.pose_style() {
+            Ok(Some(p)) => s.push_str(&format!(
+                "  pose: database entry {} (embedding width {}, reference observed {} of 512 clusters)\n",
+                p.index,
+                p.embedding.len(),
+                p.clusters.len()
+            )),
+            Ok(None) => s.push_str("  pose: none (the default pose style)\n"),
+            Err(e) => s.push_str(&format!("  pose: unreadable: {e}\n")),
+        }
+        for (name, t) in &c.tensors {
+            s.push_str(&format!("  tensor {name}: {:?}\n", t.shape));
+        }
+        s
+    }
+}
+
+/// What binding a profile needs to know of the base expression model (cheap to clone, `Send`).
+#[derive(Debug, Clone)]
+pub struct ExpressionBase {
+    pub info: crate::model::ModelInfo,
+    pub path: PathBuf,
+    pub sha256: String,
+}
+
+/// The expression part of a profile, bound to the loaded base model: what the expression stage needs.
+pub struct ExpressionProfile {
+    pub name: String,
+    /// Values for the model's conditioning inputs (`identity`, `style`).
+    pub conditioning: BTreeMap<String, Vec<f32>>,
+    /// The merged per-person model; `None` = the base model.
+    pub model: Option<OnnxModel>,
+}
