@@ -143,7 +143,7 @@ impl OnnxModel {
         &mut self,
         inputs: &[Input<'_>],
         outputs: &[&str],
-    ) -> Result<Vec<(Vec<usize>, Vec<f32>)>, ModelError> {
+    ) -> Result<Vec<Output>, ModelError> {
         let mut values: Vec<(String, ort::session::SessionInputValue<'_>)> =
             Vec::with_capacity(inputs.len());
         for input in inputs {
@@ -183,6 +183,9 @@ impl OnnxModel {
         Ok(result)
     }
 }
+
+/// One output tensor: shape and values.
+pub type Output = (Vec<usize>, Vec<f32>);
 
 /// One named input tensor: (name, shape, data).
 pub enum Input<'a> {

@@ -269,3 +269,37 @@ def test_profile_embeds_merged_model_equal_to_export_profile(tmp_path):
     (tmp_path / "bad.profile").write_bytes(bytes(raw))
     with pytest.raises(ProfileError, match="checksum"):
         read_profile(tmp_path / "bad.profile")
+
+
+def test_lip_loss_and_sealed_mask():
+    from adamesh_train.arkit import INDEX
+    from adamesh_train.expression.train import expression_loss, sealed_mask
+
+    jaw, close = INDEX["jawOpen"], INDEX["mouthClose"]
+    t = torch.full((1, 10, 52), 0.1)
+    t[0, 4, close] = 0.1  # sealed on frame 4 (gap 0), open elsewhere
+    t[0, :, close] = torch.where(torch.arange(10) == 4, 0.1, 0.0)
+    bil = torch.zeros(1, 10, dtype=torch.bool); bil[0, 4] = True
+    assert sealed_mask(t)[0].tolist() == bil[0].tolist()
+    l0, p0 = expression_loss(t.clone(), t, bilabial=bil, lip_weight=1.0)
+    assert p0["lip"] == 0.0 and float(l0) == 0.0
+    open_ = t.clone(); open_[0, 4, close] = 0.0          # the prediction misses the closure
+    late = t.clone(); late[0, 6, close] = 0.1            # the same error on a non-p/b/m frame
+    _, pa = expression_loss(open_, t, bilabial=bil, lip_weight=1.0)
+    _, pb = expression_loss(late, t, bilabial=bil, lip_weight=1.0)
+    assert pa["lip"] > 5 * pb["lip"] > 0
+    _, pc = expression_loss(open_, t)                     # v1.0.0 loss: no lip term
+    assert "lip" not in pc
+
+
+def test_ablation_flags_zero_the_encoders():
+    m = tiny(use_style=False)
+    a, b = torch.rand(1, 30, 52), torch.rand(1, 30, 52)
+    i1, s1 = m.encode_reference(a, a)
+    i2, s2 = m.encode_reference(a, b)
+    assert torch.equal(s1, torch.zeros_like(s1)) and torch.equal(s1, s2) and torch.equal(i1, i2)
+    m = tiny(use_identity=False)
+    i1, s1 = m.encode_reference(a, a)
+    assert torch.equal(i1, torch.zeros_like(i1)) and s1.abs().sum() > 0
+    cfg = ExpressionConfig.from_json({**TINY})  # old checkpoints (no flags) load with both encoders on
+    assert cfg.use_style and cfg.use_identity
