@@ -1,0 +1,106 @@
+"""python -m adamesh_train.pose <train-vq|train-gpt|build-db|export|evaluate|golden|fixtures> [options]
+
+    train-vq   --corpus data/corpus --out data/checkpoints/pose_vq [--codebook 256 --w 4 --dz 32 --steps 3000]
+    train-gpt  --vq data/checkpoints/pose_vq/best.pt --out data/checkpoints/pose_gpt [--variant full|mel_only|regress]
+    build-db   --vq ... --gpt ... --out models/pose_styles.amdb [--entries persona|sequence]
+    export     --vq ... --gpt ... --out models
+    evaluate   --vq ... --gpt ... --db models/pose_styles.amdb --out models/pose.eval.json [--plots models]
+    golden     --out tests/fixtures/golden [--models models]
+    fixtures   --out tests/fixtures/models
+"""
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+from pathlib import Path
+
+from .common import log
+
+
+def main(argv=None):
+    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    sub = ap.add_subparsers(dest="cmd", required=True)
+    a = sub.add_parser("train-vq")
+    a.add_argument("--corpus", default="data/corpus")
+    a.add_argument("--features", default="data/features")
+    a.add_argument("--out", default="data/checkpoints/pose_vq")
+    a.add_argument("--codebook", type=int, default=256)
+    a.add_argument("--w", type=int, default=4)
+    a.add_argument("--dz", type=int, default=32)
+    a.add_argument("--steps", type=int, default=3000)
+    a.add_argument("--seed", type=int, default=0)
+    a.add_argument("--time-limit", type=float, default=None)
+    a.add_argument("--a-vel", type=float, default=2.0)
+    a.add_argument("--a-acc", type=float, default=2.0)
+    g = sub.add_parser("train-gpt")
+    g.add_argument("--corpus", default="data/corpus")
+    g.add_argument("--features", default="data/features")
+    g.add_argument("--vq", default="data/checkpoints/pose_vq/best.pt")
+    g.add_argument("--out", default="data/checkpoints/pose_gpt")
+    g.add_argument("--variant", default="full", choices=["full", "mel_only", "regress"])
+    g.add_argument("--steps", type=int, default=4000)
+    g.add_argument("--seed", type=int, default=0)
+    g.add_argument("--time-limit", type=float, default=None)
+    b = sub.add_parser("build-db")
+    b.add_argument("--corpus", default="data/corpus")
+    b.add_argument("--features", default="data/features")
+    b.add_argument("--vq", default="data/checkpoints/pose_vq/best.pt")
+    b.add_argument("--gpt", default="data/checkpoints/pose_gpt/best.pt")
+    b.add_argument("--out", default="models/pose_styles.amdb")
+    b.add_argument("--entries", default="persona", choices=["persona", "sequence"])
+    e = sub.add_parser("export")
+    e.add_argument("--vq", default="data/checkpoints/pose_vq/best.pt")
+    e.add_argument("--gpt", default="data/checkpoints/pose_gpt/best.pt")
+    e.add_argument("--out", default="models")
+    e.add_argument("--version", default="1.0.0")
+    v = sub.add_parser("evaluate")
+    v.add_argument("--corpus", default="data/corpus")
+    v.add_argument("--features", default="data/features")
+    v.add_argument("--models", default="models")
+    v.add_argument("--vq", default="data/checkpoints/pose_vq/best.pt")
+    v.add_argument("--gpt", default="data/checkpoints/pose_gpt/best.pt")
+    v.add_argument("--gpt-mel", default="data/checkpoints/pose_gpt_mel/best.pt")
+    v.add_argument("--gpt-regress", default="data/checkpoints/pose_gpt_regress/best.pt")
+    v.add_argument("--out", default="models/pose.eval.json")
+    v.add_argument("--plots", default="models")
+    v.add_argument("--seed", type=int, default=0)
+    o = sub.add_parser("golden")
+    o.add_argument("--out", default="tests/fixtures/golden")
+    o.add_argument("--models", default="models")
+    o.add_argument("--corpus", default="data/corpus")
+    f = sub.add_parser("fixtures")
+    f.add_argument("--out", default="tests/fixtures/models")
+    a_ = ap.parse_args(argv)
+
+    if a_.cmd == "train-vq":
+        from .data import load_items
+        from .vq import VQConfig, train_vq
+        tr = load_items(a_.corpus, ["train"], a_.w, a_.features, log=log)
+        va = load_items(a_.corpus, ["val"], a_.w, a_.features, log=log)
+        log(f"train {len(tr)} val {len(va)}")
+        cfg = VQConfig(w=a_.w, dz=a_.dz, codebook_size=a_.codebook, a_vel=a_.a_vel, a_acc=a_.a_acc)
+        _, ev = train_vq(tr, va, cfg, Path(a_.out), steps=a_.steps, seed=a_.seed, time_limit=a_.time_limit)
+        log(f"final val {ev}")
+    elif a_.cmd == "train-gpt":
+        from .gpt import train_gpt_cli
+        train_gpt_cli(a_)
+    elif a_.cmd == "build-db":
+        from .style import build_db_cli
+        build_db_cli(a_)
+    elif a_.cmd == "export":
+        from .export import export_all
+        print(json.dumps(export_all(a_.vq, a_.gpt, Path(a_.out), a_.version), indent=1))
+    elif a_.cmd == "evaluate":
+        from .evaluate import evaluate_cli
+        evaluate_cli(a_)
+    elif a_.cmd == "golden":
+        from .golden import make_golden
+        print(json.dumps(make_golden(Path(a_.out), Path(a_.models), Path(a_.corpus)), indent=1))
+    elif a_.cmd == "fixtures":
+        from .fixtures import make_pose_fixtures
+        print(json.dumps(make_pose_fixtures(Path(a_.out)), indent=1))
+
+
+if __name__ == "__main__":
+    main(sys.argv[1:])

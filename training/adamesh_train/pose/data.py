@@ -1,0 +1,73 @@
+"""Pose adapter data: per utterance the 25 fps pose track, the cached 50 Hz encoder features, the log-mel (pose/mel.py),
+the persona, its pose archetype (the style family) and the split.
+
+Alignment: n = min(F // 2, T, M // 2) 25 fps frames (F encoder frames, M mel frames, T pose frames), truncated to a
+multiple of w: N = n // w tokens, pose[: N w], features[: 2 N w], mel[: 2 N w]. Token n covers pose frames
+[n w, (n + 1) w) = encoder / mel frames [2 n w, 2 (n + 1) w).
+"""
+from __future__ import annotations
+
+import json
+import os
+from pathlib import Path
+
+import numpy as np
+
+from ..corpus.audio import read_wav
+from ..expression.data import corpus_rows
+from .mel import N_MELS, log_mel
+
+ENCODER_SHA = "ae8dd876eda9e984d2b5b506f1090ef1afb034c0271114b7a372aaa8ed1de13b"
+
+
+def persona_table(corpus: Path | str) -> dict:
+    p = json.loads((Path(corpus) / "personas.json").read_text())["personas"]
+    if isinstance(p, list):
+        p = {x["id"]: x for x in p}
+    return p
+
+
+def archetype_of(persona: dict) -> str:
+    ps = persona.get("pose_style") or persona.get("pose") or {}
+    return ps.get("archetype", "?")
+
+
+def load_items(corpus, splits, w: int, feature_root="data/features", mel_cache="data/checkpoints/pose/mel",
+               encoder_sha=ENCODER_SHA, log=None, limit=None) -> list[dict]:
+    corpus = Path(corpus)
+    fdir = Path(feature_root) / encoder_sha[:16]
+    mdir = Path(mel_cache) if mel_cache else None
+    if mdir:
+        mdir.mkdir(parents=True, exist_ok=True)
+    rows = corpus_rows(corpus, splits)
+    if limit:
+        rows = rows[:limit]
+    items = []
+    for k, r in enumerate(rows):
+        fp = fdir / f"{r['id']}.npy"
+        if not fp.exists():
+            continue
+        f = np.load(fp, allow_pickle=False)
+        mp = mdir / f"{r['id']}.npy" if mdir else None
+        if mp is not None and mp.exists():
+            m = np.load(mp)
+        else:
+            x, sr = read_wav(corpus / r["wav"])
+            m = log_mel(x, N_MELS)
+            if mp is not None:
+                tmp = mp.with_suffix(f".{os.getpid()}.tmp.npy")
+                np.save(tmp, m)
+                os.replace(tmp, mp)
+        with np.load(corpus / r["npz"], allow_pickle=False) as z:
+            pose = z["pose"].astype(np.float32)
+        n = min(f.shape[0] // 2, pose.shape[0], m.shape[0] // 2)
+        N = n // w
+        if N < 4:
+            continue
+        items.append({"id": r["id"], "persona": r["persona"], "split": r["split"],
+                      "archetype": r.get("pose_archetype", "?"), "pose": pose[: N * w],
+                      "features": f[: 2 * N * w].astype(np.float32), "mel": m[: 2 * N * w], "wav": r["wav"],
+                      "n_samples": r["n_samples"]})
+        if log and (k + 1) % 500 == 0:
+            log(f"data: {k + 1}/{len(rows)}")
+    return items

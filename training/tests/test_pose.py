@@ -1,0 +1,149 @@
+"""Pose adapter: mel definition, VQ decoder causality, rolled-cache step graph == full forward (past max_context),
+style matrix / retrieval rule, fixtures and golden files."""
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+import pytest
+import torch
+
+from adamesh_train.expression.profile import read_profile
+from adamesh_train.pose import mel as M
+from adamesh_train.pose.export import export_gpt, export_vq, ort_rollout, ort_session
+from adamesh_train.pose.gpt import GPTConfig, PoseGPT, generate
+from adamesh_train.pose.style import distance, latent_labels, retrieve, style_matrix
+from adamesh_train.pose.vq import PoseVQ, VQConfig
+
+ROOT = Path(__file__).resolve().parents[2]
+GOLDEN = ROOT / "tests" / "fixtures" / "golden"
+
+
+def test_mel_matches_direct_definition():
+    rng = np.random.default_rng(0)
+    x = (0.3 * rng.standard_normal(400 + 320 * 3 + 17)).astype(np.float32)
+    m = M.log_mel(x)
+    assert m.shape == (4, M.N_MELS) and M.n_frames(399) == 0 and M.n_frames(400) == 1
+    # direct DFT and explicit triangles, frame 2
+    t = 2
+    fr = x[320 * t: 320 * t + 400].astype(np.float64) * (0.5 - 0.5 * np.cos(2 * np.pi * np.arange(400) / 400))
+    k = np.arange(257)
+    dft = (fr[None, :] * np.exp(-2j * np.pi * k[:, None] * np.arange(400)[None] / 512)).sum(1)
+    p = np.abs(dft) ** 2
+    mel = lambda f: 2595 * np.log10(1 + f / 700)  # noqa: E731
+    pts = 700 * (10 ** (np.linspace(0, mel(8000), M.N_MELS + 2) / 2595) - 1)
+    fk = k * 16000 / 512
+    ref = []
+    for j in range(M.N_MELS):
+        wgt = np.maximum(0, np.minimum((fk - pts[j]) / (pts[j + 1] - pts[j]), (pts[j + 2] - fk) / (pts[j + 2] - pts[j + 1])))
+        ref.append(np.log(max((wgt * p).sum(), 1e-10)))
+    np.testing.assert_allclose(m[t], np.array(ref), atol=1e-4)
+    assert np.all(M.log_mel(np.zeros(800)) == np.float32(np.log(1e-10)))
+
+
+def test_vq_decoder_causal_in_codes_and_window_exact(tmp_path):
+    torch.manual_seed(0)
+    cfg = VQConfig(w=4, dz=8, codebook_size=16, channels=16)
+    vq = PoseVQ(cfg).eval()
+    ctx = cfg.context_codes()
+    codes = torch.randint(0, 16, (1, 30))
+    with torch.no_grad():
+        full = vq.decode(codes)
+        c2 = codes.clone()
+        c2[0, 20:] = (c2[0, 20:] + 1) % 16
+        assert torch.equal(vq.decode(c2)[0, :80], full[0, :80])  # frames of codes < 20 unchanged
+    export_vq(vq, tmp_path, "t")
+    dec = ort_session(tmp_path / "pose_vq_decoder.onnx")
+    enc = ort_session(tmp_path / "pose_vq_encoder.onnx")
+    meta = dec.get_modelmeta().custom_metadata_map
+    assert int(meta["context_codes"]) == ctx and meta["role"] == "pose_vq_decoder" and meta["frame_rate"] == "25"
+    y = dec.run(None, {"codes": codes.numpy()})[0]
+    np.testing.assert_allclose(y, full.numpy(), atol=1e-4)
+    for n in range(ctx, 30):
+        yw = dec.run(None, {"codes": codes[:, n - ctx:n + 1].numpy()})[0][0, -4:]
+        np.testing.assert_allclose(yw, y[0, 4 * n:4 * n + 4], atol=1e-4)
+    lat = enc.run(None, {"pose": np.random.default_rng(0).standard_normal((1, 24, 3)).astype(np.float32)})[0]
+    assert lat.shape == (1, 6, 8)
+
+
+def test_gpt_step_graph_equals_full_forward_past_max_context(tmp_path):
+    torch.manual_seed(0)
+    cfg = GPTConfig(codebook_size=16, n_styles=5, style_dim=8, d=32, layers=2, heads=2, max_context=6, frame_dim=16,
+                    dropout=0.0)
+    m = PoseGPT(cfg, np.random.default_rng(1).standard_normal(40), np.full(40, 2.0)).eval()
+    N = 20  # > 3 x max_context: the cache rolls
+    prev = torch.randint(0, 16, (1, N))
+    prev[0, 0] = cfg.bos_id
+    f, mel = torch.randn(1, N, 8, 256), torch.randn(1, N, 8, 40)
+    with torch.no_grad():
+        st = m.style_embedding(torch.tensor([3]))
+        full = m(prev, f, mel, st)[0].numpy()
+    export_gpt(m, tmp_path / "step.onnx", "t")
+    s = ort_session(tmp_path / "step.onnx")
+    meta = s.get_modelmeta().custom_metadata_map
+    for k in ("bos_id", "max_context", "layers", "heads", "head_dim", "mel_bins", "mel_n_fft", "mel_hop", "mel_win",
+              "mel_fmin", "mel_fmax", "mel_log_floor", "temperature", "top_k", "encoder_sha256", "frames_per_code"):
+        assert k in meta, k
+    lo = ort_rollout(s, meta, f[0].numpy(), mel[0].numpy(), st.numpy(), prev[0].numpy())
+    np.testing.assert_allclose(lo, full, atol=2e-4)
+    # torch generate (the runtime's procedure) is deterministic for a seed
+    feats = np.random.default_rng(2).standard_normal((8 * 10, 256)).astype(np.float32)
+    mels = np.random.default_rng(3).standard_normal((8 * 10, 40)).astype(np.float32)
+    a = generate(m, feats, mels, st[0].numpy(), seed=5)
+    b = generate(m, feats, mels, st[0].numpy(), seed=5)
+    assert np.array_equal(a, b) and a.shape == (10,)
+
+
+def test_style_matrix_and_retrieval_rule():
+    # mode labels, ties -> lowest id
+    fr = np.array([5, 5, 7, 7, 7, 1, 1, 1, 3, 3, 4, 4, 9, 9, 2, 2])  # w = 4 -> 2 codes of 8 frames
+    assert latent_labels(fr, 2, 4).tolist() == [1, 2]  # code 0: 7 and 1 tie (3 each) -> 1
+    z = np.arange(12, dtype=np.float32).reshape(4, 3)
+    c, v, n = style_matrix(z, np.array([3, 1, 3, 8]))
+    assert c.tolist() == [1, 3, 8] and n.tolist() == [1, 2, 1]
+    np.testing.assert_allclose(v[1], (z[0] + z[2]) / 2)
+    db = {"offsets": np.array([0, 2, 4, 5]), "clusters": np.array([1, 3, 3, 8, 100]),
+          "vectors": np.array([[0, 0, 0], [0, 0, 0], [6, 7, 8], [9, 10, 11], [0, 0, 0]], np.float32),
+          "counts": np.ones(5, np.int64)}
+    # entry 0: common {1, 3}; entry 1: common {3, 8} exact; entry 2: no common cluster -> inf
+    # entry 1: cluster 3 row (3,4,5) vs (6,7,8) -> 9, cluster 8 exact -> 0; mean 4.5. entry 0: (12 + 12) / 2 = 12
+    assert distance(c, v, db["clusters"][2:4], db["vectors"][2:4]) == pytest.approx(4.5)
+    assert distance(c, v, db["clusters"][0:2], db["vectors"][0:2]) == pytest.approx(12.0)
+    i, d = retrieve(db, c, v, n)
+    assert i == 1 and np.isinf(d[2])
+    # fallback when nothing is shared: L1 of the mean latents
+    i2, d2 = retrieve(db, np.array([200]), np.array([[0.1, 0, 0]], np.float32), np.array([1]))
+    assert np.isinf(d2).all() and i2 == 0  # entries 0 and 2 both have mean 0: tie -> lowest index
+
+
+def test_fixtures(tmp_path):
+    from adamesh_train.pose.fixtures import make_pose_fixtures
+    info = make_pose_fixtures(tmp_path)
+    assert set(info) == {"fixture_pose_vq_encoder.onnx", "fixture_pose_vq_decoder.onnx", "fixture_pose_gpt_step.onnx",
+                         "fixture_pose_styles.amdb"}
+    s = ort_session(tmp_path / "fixture_pose_gpt_step.onnx")
+    assert [i.name for i in s.get_inputs()] == ["code", "position", "features", "mel", "style", "past_key",
+                                                "past_value", "past_length"]
+    assert [o.name for o in s.get_outputs()] == ["logits", "present_key", "present_value"]
+    meta = s.get_modelmeta().custom_metadata_map
+    assert meta["role"] == "pose_gpt" and meta["fixture"] == "true"
+    t, m = read_profile(tmp_path / "fixture_pose_styles.amdb")
+    assert t["embeddings"].shape == (4, int(meta["style_dim"])) and t["offsets"][-1] == t["clusters"].shape[0]
+    committed = ROOT / "tests" / "fixtures" / "models" / "fixture_pose_gpt_step.onnx"
+    if committed.exists():  # the committed fixtures are what make_pose_fixtures writes
+        assert committed.read_bytes() == (tmp_path / "fixture_pose_gpt_step.onnx").read_bytes()
+
+
+@pytest.mark.skipif(not (GOLDEN / "pose_mel.amdb").exists(), reason="golden files not generated")
+def test_golden_files_consistent():
+    t, meta = read_profile(GOLDEN / "pose_mel.amdb")
+    np.testing.assert_allclose(M.log_mel(t["audio"], int(meta["mel_bins"])), t["mel"], atol=1e-5)
+    g, gm = read_profile(GOLDEN / "pose_gpt.amdb")
+    assert g["codes"].shape[0] > int(gm["max_context"])
+    assert np.array_equal(g["logits"].argmax(1), g["codes"])
+    v, vm = read_profile(GOLDEN / "pose_vq.amdb")
+    ctx, w = int(vm["context_codes"]), int(vm["frames_per_code"])
+    np.testing.assert_allclose(v["dec_window_pose"].reshape(-1, 3), v["dec_pose"][0, ctx * w:], atol=1e-4)
+    r, _ = read_profile(GOLDEN / "pose_retrieval.amdb")
+    assert int(r["retrieved"][0]) == int(np.nanargmin(np.where(np.isfinite(r["distances"]), r["distances"], np.inf)))
+    assert sum(p.stat().st_size for p in GOLDEN.glob("pose_*.amdb")) < 2_000_000
