@@ -9,8 +9,33 @@ pub struct Config {
     pub models: ModelsConfig,
     pub audio: AudioConfig,
     pub stream: StreamConfig,
+    pub pose: PoseConfig,
     pub scheduler: SchedulerConfig,
     pub runtime: RuntimeConfig,
+}
+
+#[derive(Debug, Clone, PartialEq, serde::Deserialize, serde::Serialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct PoseConfig {
+    /// Run the pose adapter when the manifest lists pose models (false = neutral head).
+    pub enabled: bool,
+    /// Sampling temperature; None = the Pose GPT's metadata default. <= 0 = greedy.
+    pub temperature: Option<f32>,
+    /// Top-k; None = the model's default; 1 = greedy.
+    pub top_k: Option<usize>,
+    /// Sampling seed (the same seed and audio give the same head motion).
+    pub seed: u64,
+}
+
+impl Default for PoseConfig {
+    fn default() -> Self {
+        Self {
+            enabled: true,
+            temperature: None,
+            top_k: None,
+            seed: 0,
+        }
+    }
 }
 
 #[derive(Debug, Clone, PartialEq, serde::Deserialize, serde::Serialize)]
@@ -157,6 +182,14 @@ impl Config {
                 "models.profile",
                 "is empty (use \"default\", \"none\" or a file path)",
             ));
+        }
+        if let Some(t) = self.pose.temperature {
+            if !t.is_finite() || t > 10.0 {
+                return Err(invalid(
+                    "pose.temperature",
+                    format!("{t} must be finite and at most 10"),
+                ));
+            }
         }
         let a = &self.audio;
         if !(0.1..=30.0).contains(&a.ring_seconds) {

@@ -15,6 +15,7 @@ pub mod latency;
 pub mod live;
 pub mod model;
 pub mod pipeline;
+pub mod pose;
 pub mod profile;
 pub mod rt;
 pub mod scheduler;

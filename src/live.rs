@@ -206,6 +206,7 @@ pub fn run_live(
     };
     let models = Models::load(&cfg.models.dir, cfg.runtime.intra_threads)?;
     let mut pipeline = Pipeline::new(models, rate, &cfg.stream)?;
+    pipeline.configure_pose(&cfg.pose);
     if let Some(path) = crate::pipeline::resolve_profile(&cfg.models.dir, &cfg.models.profile)? {
         let name = pipeline.apply_profile_file(&path, cfg.runtime.intra_threads)?;
         log::info!("profile {name} ({})", path.display());

@@ -464,6 +464,7 @@ fn render(
     } else {
         Pipeline::offline(models, audio.sample_rate, &cfg.stream)?
     };
+    pipeline.configure_pose(&cfg.pose);
     if let Some(path) = adamesh::pipeline::resolve_profile(&cfg.models.dir, &cfg.models.profile)? {
         let name = pipeline
             .apply_profile_file(&path, cfg.runtime.intra_threads)

@@ -102,6 +102,7 @@ fn switching_profiles_mid_stream_cross_fades_without_losing_frames() {
     let profile = Profile::read(&other).unwrap();
     let mut switch = Some(adamesh::pipeline::ProfileSwitch {
         expression: profile.expression_for(&p.expression_base(), 1).unwrap(),
+        pose_style: None,
     });
     let hop = rate as usize / 25;
     let mut got = Vec::new();

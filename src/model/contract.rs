@@ -35,29 +35,58 @@ pub enum Role {
     Expression,
     /// The bundled default profile (a container file, not ONNX).
     Profile,
+    PoseVqEncoder,
+    PoseVqDecoder,
+    PoseGpt,
+    /// The pose style database (container file).
+    PoseStyles,
+    /// The 512 k-means centroids of the speech encoder's features (.npy), for pose style matrices.
+    SpeechClusters,
 }
+
+const ROLES: [(Role, &str); 8] = [
+    (Role::SpeechEncoder, "speech_encoder"),
+    (Role::Expression, "expression"),
+    (Role::Profile, "profile"),
+    (Role::PoseVqEncoder, "pose_vq_encoder"),
+    (Role::PoseVqDecoder, "pose_vq_decoder"),
+    (Role::PoseGpt, "pose_gpt"),
+    (Role::PoseStyles, "pose_styles"),
+    (Role::SpeechClusters, "speech_clusters"),
+];
 
 impl Role {
     pub fn as_str(self) -> &'static str {
-        match self {
-            Role::SpeechEncoder => "speech_encoder",
-            Role::Expression => "expression",
-            Role::Profile => "profile",
-        }
+        ROLES
+            .iter()
+            .find(|(r, _)| *r == self)
+            .map_or("unknown", |(_, n)| n)
+    }
+
+    /// Roles whose files are ONNX models.
+    pub fn is_onnx(self) -> bool {
+        matches!(
+            self,
+            Role::SpeechEncoder
+                | Role::Expression
+                | Role::PoseVqEncoder
+                | Role::PoseVqDecoder
+                | Role::PoseGpt
+        )
     }
 }
 
 impl FromStr for Role {
     type Err = String;
     fn from_str(s: &str) -> Result<Self, String> {
-        match s {
-            "speech_encoder" => Ok(Role::SpeechEncoder),
-            "expression" => Ok(Role::Expression),
-            "profile" => Ok(Role::Profile),
-            other => Err(format!(
-                "unknown role {other:?} (known: speech_encoder, expression, profile)"
-            )),
-        }
+        ROLES
+            .iter()
+            .find(|(_, n)| *n == s)
+            .map(|(r, _)| *r)
+            .ok_or_else(|| {
+                let known: Vec<&str> = ROLES.iter().map(|(_, n)| *n).collect();
+                format!("unknown role {s:?} (known: {})", known.join(", "))
+            })
     }
 }
 
@@ -110,7 +139,7 @@ impl ModelInfo {
                 .get("receptive_field_frames")
                 .and_then(|v| v.trim().parse::<usize>().ok())
                 .is_some_and(|rf| rf <= self.context),
-            Role::Profile => false,
+            _ => false,
         }
     }
 }
@@ -199,7 +228,190 @@ fn expect_tensor(
     Ok(())
 }
 
+/// Checks a tensor's dtype, rank and fixed dimensions.
+fn expect_typed(
+    t: &TensorDecl,
+    dtype: &str,
+    rank: usize,
+    fixed: &[(usize, i64)],
+    path: &Path,
+) -> Result<(), ModelError> {
+    if t.dtype != dtype {
+        return Err(mismatch(
+            path,
+            format!("`{}` has dtype {}, expected {dtype}", t.name, t.dtype),
+        ));
+    }
+    let as_f32 = TensorDecl {
+        dtype: "f32".into(),
+        ..t.clone()
+    };
+    expect_tensor(&as_f32, rank, fixed, path)
+}
+
+/// The pose models' contract (see `training/adamesh_train/pose/export.py`):
+/// - `pose_vq_encoder`: `pose` f32 [1, T, 3] (degrees) -> `latents` f32 [1, T/w, latent_dim];
+/// - `pose_vq_decoder`: `codes` i64 [1, N] -> `pose` f32 [1, N w, 3], causal in codes within `context_codes`;
+/// - `pose_gpt`: one token: `code` i64 [1, 1], `position` i64 [1], `features` f32 [1, 2w, feature_dim],
+///   `mel` f32 [1, 2w, mel_bins], `style` f32 [1, style_dim], `past_key`/`past_value` f32 [L, H, C, Dh],
+///   `past_length` i64 [1] -> `logits` f32 [1, codebook_size], `present_key`/`present_value` (rolled by one).
+fn validate_pose(
+    path: &Path,
+    role: Role,
+    version: String,
+    meta: &BTreeMap<String, String>,
+    inputs: &[TensorDecl],
+    outputs: &[TensorDecl],
+) -> Result<ModelInfo, ModelError> {
+    let w: usize = num(meta, "frames_per_code", path)?;
+    if w == 0 {
+        return Err(mismatch(path, "frames_per_code is 0"));
+    }
+    let frame_rate: u32 = num(meta, "frame_rate", path)?;
+    if frame_rate != 25 {
+        return Err(mismatch(
+            path,
+            format!("frame_rate is {frame_rate}, expected 25"),
+        ));
+    }
+    let mut info = ModelInfo {
+        role,
+        version,
+        sample_rate: 0,
+        frame_rate,
+        input_rate: 0,
+        feature_dim: 0,
+        hop: 0,
+        receptive_field: 0,
+        context: 0,
+        lookahead: 0,
+        output_names: Vec::new(),
+        conditioning: BTreeMap::new(),
+        metadata: meta.clone(),
+    };
+    match role {
+        Role::PoseVqEncoder => {
+            let dz: i64 = num(meta, "latent_dim", path)?;
+            expect_typed(
+                find(inputs, "pose", "input", path)?,
+                "f32",
+                3,
+                &[(0, 1), (2, 3)],
+                path,
+            )?;
+            expect_typed(
+                find(outputs, "latents", "output", path)?,
+                "f32",
+                3,
+                &[(0, 1), (2, dz)],
+                path,
+            )?;
+            info.feature_dim = dz as usize;
+        }
+        Role::PoseVqDecoder => {
+            let _: usize = num(meta, "codebook_size", path)?;
+            info.context = num(meta, "context_codes", path)?;
+            expect_typed(
+                find(inputs, "codes", "input", path)?,
+                "i64",
+                2,
+                &[(0, 1)],
+                path,
+            )?;
+            expect_typed(
+                find(outputs, "pose", "output", path)?,
+                "f32",
+                3,
+                &[(0, 1), (2, 3)],
+                path,
+            )?;
+        }
+        _ => {
+            let k: i64 = num(meta, "codebook_size", path)?;
+            let bos: i64 = num(meta, "bos_id", path)?;
+            if bos < k {
+                return Err(mismatch(
+                    path,
+                    format!("bos_id {bos} is inside the codebook (size {k})"),
+                ));
+            }
+            let c: i64 = num(meta, "max_context", path)?;
+            let l: i64 = num(meta, "layers", path)?;
+            let h: i64 = num(meta, "heads", path)?;
+            let dh: i64 = num(meta, "head_dim", path)?;
+            let d: i64 = num(meta, "feature_dim", path)?;
+            let e: i64 = num(meta, "style_dim", path)?;
+            let m: i64 = num(meta, "mel_bins", path)?;
+            let aw = 2 * w as i64;
+            let cache = [(0, l), (1, h), (2, c), (3, dh)];
+            expect_typed(
+                find(inputs, "code", "input", path)?,
+                "i64",
+                2,
+                &[(0, 1), (1, 1)],
+                path,
+            )?;
+            expect_typed(
+                find(inputs, "position", "input", path)?,
+                "i64",
+                1,
+                &[(0, 1)],
+                path,
+            )?;
+            expect_typed(
+                find(inputs, "past_length", "input", path)?,
+                "i64",
+                1,
+                &[(0, 1)],
+                path,
+            )?;
+            expect_typed(
+                find(inputs, "features", "input", path)?,
+                "f32",
+                3,
+                &[(0, 1), (1, aw), (2, d)],
+                path,
+            )?;
+            expect_typed(
+                find(inputs, "mel", "input", path)?,
+                "f32",
+                3,
+                &[(0, 1), (1, aw), (2, m)],
+                path,
+            )?;
+            expect_typed(
+                find(inputs, "style", "input", path)?,
+                "f32",
+                2,
+                &[(0, 1), (1, e)],
+                path,
+            )?;
+            for name in ["past_key", "past_value"] {
+                expect_typed(find(inputs, name, "input", path)?, "f32", 4, &cache, path)?;
+            }
+            for name in ["present_key", "present_value"] {
+                expect_typed(find(outputs, name, "output", path)?, "f32", 4, &cache, path)?;
+            }
+            expect_typed(
+                find(outputs, "logits", "output", path)?,
+                "f32",
+                2,
+                &[(0, 1), (1, k)],
+                path,
+            )?;
+            info.feature_dim = d as usize;
+            info.context = c as usize;
+        }
+    }
+    Ok(info)
+}
+
 impl ModelInfo {
+    /// A numeric metadata value (pose models keep their sizes there).
+    pub fn meta_num<T: FromStr>(&self, key: &str, path: &Path) -> Result<T, ModelError> {
+        num(&self.metadata, key, path)
+    }
+
     /// Validates metadata and declared tensors against the contract for the role in the metadata.
     pub fn validate(
         path: &Path,
@@ -217,6 +429,12 @@ impl ModelInfo {
             }
         }
         let version = get(meta, "version", path)?.to_string();
+        if matches!(
+            role,
+            Role::PoseVqEncoder | Role::PoseVqDecoder | Role::PoseGpt
+        ) {
+            return validate_pose(path, role, version, meta, inputs, outputs);
+        }
         let feature_dim: usize = num(meta, "feature_dim", path)?;
         if feature_dim == 0 {
             return Err(mismatch(path, "feature_dim is 0"));
@@ -336,10 +554,13 @@ impl ModelInfo {
                 let y = find(outputs, "blendshapes", "output", path)?;
                 expect_tensor(y, 3, &[(0, 1), (2, arkit::COUNT as i64)], path)?;
             }
-            Role::Profile => {
+            Role::PoseVqEncoder | Role::PoseVqDecoder | Role::PoseGpt => {
+                return validate_pose(path, role, info.version, meta, inputs, outputs)
+            }
+            Role::Profile | Role::PoseStyles | Role::SpeechClusters => {
                 return Err(mismatch(
                     path,
-                    "role `profile` is a profile file, not an ONNX model",
+                    format!("role `{role}` is a data file, not an ONNX model"),
                 ))
             }
         }

@@ -114,6 +114,14 @@ pub fn verify_file(path: &Path, bytes: u64, sha256: &str) -> Result<(), ModelErr
     Ok(())
 }
 
+/// Lowercase hex sha256 of bytes in memory.
+pub fn sha256_hex(bytes: &[u8]) -> String {
+    Sha256::digest(bytes)
+        .iter()
+        .map(|b| format!("{b:02x}"))
+        .collect()
+}
+
 pub fn sha256_file(path: &Path) -> Result<String, ModelError> {
     let mut f = std::fs::File::open(path).map_err(|e| ModelError::Load {
         path: path.to_path_buf(),

@@ -36,6 +36,8 @@ pub struct Models {
     /// The manifest's sha256 of each file (profiles name the model they were adapted from).
     pub encoder_sha256: String,
     pub expression_sha256: String,
+    /// The pose adapter, when the manifest lists one.
+    pub pose: Option<crate::pose::PoseModels>,
 }
 
 /// The profile file `setting` (config `models.profile`) selects for the models in `dir`: "none" = no
@@ -73,11 +75,40 @@ impl Models {
                 .map(|e| e.sha256.to_ascii_lowercase())
                 .unwrap_or_default()
         };
+        let pose = crate::pose::PoseModels::load(&manifest, threads)?;
+        if let Some(p) = &pose {
+            let want = p
+                .gpt
+                .info
+                .metadata
+                .get("encoder_sha256")
+                .map(String::as_str);
+            let have = sha(Role::SpeechEncoder);
+            if want.is_some_and(|w| !w.eq_ignore_ascii_case(&have)) {
+                return Err(ModelError::Contract {
+                    path: p.gpt.path.clone(),
+                    mismatch: format!(
+                        "was trained on speech encoder sha256 {}, but the manifest's encoder is {have}",
+                        want.unwrap_or_default()
+                    ),
+                });
+            }
+            if p.gpt.info.feature_dim != encoder.info.feature_dim {
+                return Err(ModelError::Contract {
+                    path: p.gpt.path.clone(),
+                    mismatch: format!(
+                        "expects {}-wide features, the speech encoder gives {}",
+                        p.gpt.info.feature_dim, encoder.info.feature_dim
+                    ),
+                });
+            }
+        }
         Ok(Models {
             encoder,
             expression,
             encoder_sha256: sha(Role::SpeechEncoder),
             expression_sha256: sha(Role::Expression),
+            pose,
         })
     }
 }
@@ -90,6 +121,8 @@ pub const OFFLINE_BATCH_FRAMES: usize = 128;
 pub struct ProfileSwitch {
     /// The expression adaptation; `None` = the base model's neutral style.
     pub expression: Option<crate::profile::ExpressionProfile>,
+    /// The pose style embedding for Pose GPT; `None` = the database's default style.
+    pub pose_style: Option<Vec<f32>>,
 }
 
 /// Pending profile switches a running pipeline accepts; a sender finding the slot full gets
@@ -98,6 +131,10 @@ pub const PROFILE_QUEUE: usize = 2;
 
 pub struct Pipeline {
     expression_sha256: String,
+    pose: Option<crate::pose::PoseStage>,
+    default_pose_style: Vec<f32>,
+    /// The last head pose attached to a frame (held if a pose frame is ever missing).
+    last_head: crate::frame::HeadPose,
     profiles: (
         crossbeam_channel::Sender<ProfileSwitch>,
         crossbeam_channel::Receiver<ProfileSwitch>,
@@ -171,8 +208,22 @@ impl Pipeline {
             step: hop_frames,
             lookahead: expr_info.lookahead,
         };
+        let (pose, default_pose_style) = match models.pose {
+            Some(p) => {
+                let style = p.db.embedding(p.db.default_entry()).to_vec();
+                let mel = crate::pose::mel::MelStream::new(p.mel()?);
+                let sampling = p.default_sampling(0);
+                let stage =
+                    crate::pose::PoseStage::new(p.gpt, p.decoder, mel, style.clone(), sampling)?;
+                (Some(stage), style)
+            }
+            None => (None, Vec::new()),
+        };
         Ok(Pipeline {
             expression_sha256: models.expression_sha256.clone(),
+            pose,
+            default_pose_style,
+            last_head: Default::default(),
             profiles: crossbeam_channel::bounded(PROFILE_QUEUE),
             resampler: StreamResampler::new(source_rate, MODEL_RATE)?,
             encoder: EncoderStage::new(models.encoder, enc_win),
@@ -209,9 +260,35 @@ impl Pipeline {
         self.profiles.0.clone()
     }
 
-    /// Applies a profile now (before the stream starts, or from the thread that owns the pipeline).
+    /// Applies a profile now (before the stream starts, or from the thread that owns the pipeline). A pose
+    /// style of the wrong width is refused with a log line (the previous style stays).
     pub fn set_profile(&mut self, switch: ProfileSwitch) {
         self.expression.set_profile(switch.expression);
+        if let Some(pose) = self.pose.as_mut() {
+            let style = switch
+                .pose_style
+                .as_deref()
+                .unwrap_or(&self.default_pose_style);
+            if let Err(e) = pose.set_style(style) {
+                log::warn!("profile switch: {e}");
+            }
+        }
+    }
+
+    /// Pose settings: off (neutral head), or the sampling temperature / top-k / seed.
+    pub fn configure_pose(&mut self, cfg: &crate::config::PoseConfig) {
+        if !cfg.enabled {
+            self.pose = None;
+            return;
+        }
+        if let Some(p) = self.pose.as_mut() {
+            p.configure_sampling(cfg.temperature, cfg.top_k, cfg.seed);
+        }
+    }
+
+    /// True when the pose adapter runs.
+    pub fn has_pose(&self) -> bool {
+        self.pose.is_some()
     }
 
     /// What binding a profile needs of this pipeline's base expression model; bind with
@@ -231,7 +308,24 @@ impl Pipeline {
         let expression = p
             .expression_for(&self.expression_base(), threads)
             .map_err(|e| Error::Pipeline(e.to_string()))?;
-        self.set_profile(ProfileSwitch { expression });
+        let pose_style = p
+            .pose_style()
+            .map_err(|e| Error::Pipeline(e.to_string()))?
+            .map(|s| s.embedding);
+        if let (Some(stage), Some(style)) = (&self.pose, &pose_style) {
+            if style.len() != stage.geometry().style_dim {
+                return Err(Error::Pipeline(format!(
+                    "profile {}: pose style is {} wide, the Pose GPT expects {} (made for other pose models?)",
+                    path.display(),
+                    style.len(),
+                    stage.geometry().style_dim
+                )));
+            }
+        }
+        self.set_profile(ProfileSwitch {
+            expression,
+            pose_style,
+        });
         // The start of a stream needs no cross-fade.
         self.expression.end_fade();
         Ok(p.name())
@@ -269,16 +363,35 @@ impl Pipeline {
         self.expression.non_finite_outputs()
     }
 
+    /// Feeds this step's audio and features to the pose stage; `finish_at` = the end of the stream (total
+    /// output frames), when known.
+    fn run_pose(&mut self, finish_at: Option<u64>) -> Result<(), Error> {
+        let Some(pose) = self.pose.as_mut() else {
+            return Ok(());
+        };
+        let rows: Vec<&[f32]> = self.feats.iter().map(|f| f.values.as_slice()).collect();
+        pose.push(&self.s16, &rows)?;
+        if let Some(total) = finish_at {
+            pose.finish(total)?;
+        }
+        Ok(())
+    }
+
     fn drain_exprs(&mut self, out: &mut Vec<PipelineFrame>) {
         for e in self.exprs.drain(..) {
             let newest = (((e.newest_sample + 1) as u128 * self.source_rate as u128)
                 .div_ceil(MODEL_RATE as u128) as u64)
                 .saturating_sub(1);
+            if let Some(p) = self.pose.as_mut() {
+                if let Some(h) = p.take(e.index) {
+                    self.last_head = h;
+                }
+            }
             out.push(PipelineFrame {
                 index: e.index,
                 face: FaceState {
                     weights: e.weights,
-                    head: Default::default(),
+                    head: self.last_head,
                 },
                 newest_source_sample: newest,
             });
@@ -301,6 +414,7 @@ impl StreamingStage for Pipeline {
         }
         self.feats.clear();
         self.encoder.step(&self.s16, &mut self.feats)?;
+        self.run_pose(None)?;
         if !self.feats.is_empty() {
             self.expression.step(&self.feats, &mut self.exprs)?;
             self.drain_exprs(out);
@@ -316,6 +430,8 @@ impl StreamingStage for Pipeline {
         self.encoder.finish(&mut self.feats)?;
         self.expression.step(&self.feats, &mut self.exprs)?;
         self.expression.finish(&mut self.exprs)?;
+        let total = self.exprs.last().map(|e| e.index + 1);
+        self.run_pose(total)?;
         self.drain_exprs(out);
         Ok(())
     }
@@ -325,6 +441,10 @@ impl StreamingStage for Pipeline {
         let _ = self.resampler.reset();
         self.encoder.reset();
         self.expression.reset();
+        if let Some(p) = self.pose.as_mut() {
+            p.reset();
+        }
+        self.last_head = Default::default();
         self.s16.clear();
         self.feats.clear();
         self.exprs.clear();

@@ -1,0 +1,412 @@
+//! The semantic-aware pose style matrix (AdaMesh eq. 3), the style database and L1 retrieval, as defined in
+//! `training/adamesh_train/pose/style.py`:
+//!
+//! 1. N = min(encoder frames / 2, pose frames) / w codes; pose frames [0, N w), encoder frames [0, 2 N w).
+//! 2. Encoder frame t's cluster: argmin over the 512 centroids of the squared Euclidean distance (f64,
+//!    lowest index on ties).
+//! 3. VQ-encoder latent n (continuous, before quantisation) covers encoder frames [2 n w, 2 (n+1) w); its label is
+//!    the mode of their clusters (ties: lowest cluster id).
+//! 4. Style matrix: the mean latent per observed cluster (clusters ascending, with counts).
+//! 5. Distance to an entry: mean over the clusters observed in both of the row L1 distance; no common cluster =
+//!    infinite. Retrieval = argmin (lowest index on ties); if every distance is infinite, the L1 distance of
+//!    the count-weighted mean latents decides.
+
+use crate::container::{Container, ContainerError};
+use std::path::{Path, PathBuf};
+
+pub const N_CLUSTERS: usize = 512;
+
+#[derive(Debug, thiserror::Error)]
+pub enum StyleError {
+    #[error(transparent)]
+    Container(#[from] ContainerError),
+    #[error("{path}: {reason}")]
+    Invalid { path: PathBuf, reason: String },
+}
+
+fn invalid(path: &Path, reason: impl Into<String>) -> StyleError {
+    StyleError::Invalid {
+        path: path.to_path_buf(),
+        reason: reason.into(),
+    }
+}
+
+/// A float32 little-endian C-order `.npy` file of rank 2 (the k-means centroids).
+pub fn read_npy_f32_2d(path: &Path) -> Result<(usize, usize, Vec<f32>), StyleError> {
+    let raw = std::fs::read(path).map_err(|e| invalid(path, format!("cannot read: {e}")))?;
+    if raw.len() < 10 || &raw[..6] != b"\x93NUMPY" {
+        return Err(invalid(path, "not a .npy file"));
+    }
+    let (hl, start) = match raw[6] {
+        1 => (u16::from_le_bytes([raw[8], raw[9]]) as usize, 10),
+        2 | 3 if raw.len() >= 12 => (
+            u32::from_le_bytes([raw[8], raw[9], raw[10], raw[11]]) as usize,
+            12,
+        ),
+        v => return Err(invalid(path, format!("unsupported .npy version {v}"))),
+    };
+    let header = raw
+        .get(start..start + hl)
+        .map(String::from_utf8_lossy)
+        .ok_or_else(|| invalid(path, "truncated .npy header"))?;
+    if !header.contains("'descr': '<f4'") || !header.contains("'fortran_order': False") {
+        return Err(invalid(
+            path,
+            format!("expected little-endian float32 in C order, header {header}"),
+        ));
+    }
+    let shape_txt = header
+        .split("'shape': (")
+        .nth(1)
+        .and_then(|r| r.split(')').next())
+        .ok_or_else(|| invalid(path, "no shape in the .npy header"))?;
+    let dims: Vec<usize> = shape_txt
+        .split(',')
+        .filter(|d| !d.trim().is_empty())
+        .map(|d| d.trim().parse::<usize>())
+        .collect::<Result<_, _>>()
+        .map_err(|_| invalid(path, format!("bad shape ({shape_txt})")))?;
+    if dims.len() != 2 {
+        return Err(invalid(
+            path,
+            format!("expected rank 2, shape ({shape_txt})"),
+        ));
+    }
+    let body = &raw[start + hl..];
+    if body.len() != dims[0] * dims[1] * 4 {
+        return Err(invalid(path, "data size does not match the shape"));
+    }
+    let v = body
+        .chunks_exact(4)
+        .map(|b| f32::from_le_bytes([b[0], b[1], b[2], b[3]]))
+        .collect();
+    Ok((dims[0], dims[1], v))
+}
+
+/// The speech encoder's k-means centroids.
+pub struct Clusters {
+    pub dim: usize,
+    centroids: Vec<f64>,
+    norms: Vec<f64>,
+}
+
+impl Clusters {
+    pub fn load(path: &Path, feature_dim: usize) -> Result<Clusters, StyleError> {
+        let (k, d, v) = read_npy_f32_2d(path)?;
+        if k != N_CLUSTERS || d != feature_dim {
+            return Err(invalid(
+                path,
+                format!("centroids are [{k}, {d}], expected [{N_CLUSTERS}, {feature_dim}] for this speech encoder"),
+            ));
+        }
+        Ok(Self::from_values(d, v))
+    }
+
+    pub fn from_values(dim: usize, v: Vec<f32>) -> Clusters {
+        let centroids: Vec<f64> = v.into_iter().map(f64::from).collect();
+        let norms = centroids
+            .chunks_exact(dim)
+            .map(|c| c.iter().map(|x| x * x).sum())
+            .collect();
+        Clusters {
+            dim,
+            centroids,
+            norms,
+        }
+    }
+
+    /// Nearest centroid of one feature frame (same arithmetic as the toolkit: |x|^2 - 2 x.c + |c|^2 in f64).
+    pub fn assign(&self, frame: &[f32]) -> usize {
+        let x: Vec<f64> = frame.iter().map(|&v| v as f64).collect();
+        let xx: f64 = x.iter().map(|v| v * v).sum();
+        let mut best = (f64::INFINITY, 0usize);
+        for (k, c) in self.centroids.chunks_exact(self.dim).enumerate() {
+            let dot: f64 = x.iter().zip(c).map(|(a, b)| a * b).sum();
+            let d = xx - 2.0 * dot + self.norms[k];
+            if d < best.0 {
+                best = (d, k);
+            }
+        }
+        best.1
+    }
+}
+
+/// A sparse style matrix: observed clusters ascending, their mean latents [M, dz], latent counts.
+#[derive(Debug, Clone, PartialEq)]
+pub struct StyleMatrix {
+    pub dz: usize,
+    pub clusters: Vec<i64>,
+    pub vectors: Vec<f32>,
+    pub counts: Vec<i64>,
+}
+
+/// Labels of each code's latent: the mode of its 2w frame clusters (ties: lowest id).
+pub fn latent_labels(frame_clusters: &[usize], n_codes: usize, w: usize) -> Vec<usize> {
+    (0..n_codes)
+        .map(|n| {
+            let mut count = [0u32; N_CLUSTERS];
+            for &c in frame_clusters.iter().skip(2 * w * n).take(2 * w) {
+                count[c.min(N_CLUSTERS - 1)] += 1;
+            }
+            let mut best = 0;
+            for (k, &c) in count.iter().enumerate() {
+                if c > count[best] {
+                    best = k;
+                }
+            }
+            best
+        })
+        .collect()
+}
+
+impl StyleMatrix {
+    /// Eq. 3 from latents [N, dz] and their labels.
+    pub fn from_latents(latents: &[f32], labels: &[usize], dz: usize) -> StyleMatrix {
+        let mut sums = vec![0.0f64; N_CLUSTERS * dz];
+        let mut counts = vec![0i64; N_CLUSTERS];
+        for (n, &k) in labels.iter().enumerate() {
+            counts[k] += 1;
+            for j in 0..dz {
+                sums[k * dz + j] += latents[n * dz + j] as f64;
+            }
+        }
+        let mut m = StyleMatrix {
+            dz,
+            clusters: Vec::new(),
+            vectors: Vec::new(),
+            counts: Vec::new(),
+        };
+        for k in 0..N_CLUSTERS {
+            if counts[k] > 0 {
+                m.clusters.push(k as i64);
+                m.counts.push(counts[k]);
+                for j in 0..dz {
+                    m.vectors.push((sums[k * dz + j] / counts[k] as f64) as f32);
+                }
+            }
+        }
+        m
+    }
+
+    fn mean(&self) -> Vec<f64> {
+        let mut m = vec![0.0f64; self.dz];
+        let total: i64 = self.counts.iter().sum();
+        for (r, &c) in self.counts.iter().enumerate() {
+            for j in 0..self.dz {
+                m[j] += self.vectors[r * self.dz + j] as f64 * c as f64;
+            }
+        }
+        m.iter_mut().for_each(|v| *v /= total.max(1) as f64);
+        m
+    }
+}
+
+/// Distance between two sparse matrices (see the module docs); `None` = no common cluster.
+pub fn distance(q: &StyleMatrix, e_clusters: &[i64], e_vectors: &[f32], dz: usize) -> Option<f64> {
+    let (mut i, mut j, mut n, mut sum) = (0usize, 0usize, 0usize, 0.0f64);
+    while i < q.clusters.len() && j < e_clusters.len() {
+        match q.clusters[i].cmp(&e_clusters[j]) {
+            std::cmp::Ordering::Less => i += 1,
+            std::cmp::Ordering::Greater => j += 1,
+            std::cmp::Ordering::Equal => {
+                let a = &q.vectors[i * dz..(i + 1) * dz];
+                let b = &e_vectors[j * dz..(j + 1) * dz];
+                sum += a
+                    .iter()
+                    .zip(b)
+                    .map(|(x, y)| (*x as f64 - *y as f64).abs())
+                    .sum::<f64>();
+                n += 1;
+                i += 1;
+                j += 1;
+            }
+        }
+    }
+    (n > 0).then(|| sum / n as f64)
+}
+
+/// The pose style database (`pose_styles.amdb`).
+pub struct StyleDb {
+    pub path: PathBuf,
+    pub dz: usize,
+    pub style_dim: usize,
+    offsets: Vec<i64>,
+    clusters: Vec<i64>,
+    vectors: Vec<f32>,
+    counts: Vec<i64>,
+    embeddings: Vec<f32>,
+    pub family: Vec<i64>,
+    pub families: Vec<String>,
+    pub sha256: String,
+}
+
+impl StyleDb {
+    pub fn load(path: &Path) -> Result<StyleDb, StyleError> {
+        let raw = std::fs::read(path).map_err(|e| invalid(path, format!("cannot read: {e}")))?;
+        let sha256 = crate::model::manifest::sha256_hex(&raw);
+        let c = Container::parse(path, &raw)?;
+        let (_, offsets) = c.i64("offsets")?;
+        let (_, clusters) = c.i64("clusters")?;
+        let (vshape, vectors) = c.f32("vectors")?;
+        let (_, counts) = c.i64("counts")?;
+        let (eshape, embeddings) = c.f32("embeddings")?;
+        let dz = vshape.get(1).copied().unwrap_or(0);
+        let style_dim = eshape.get(1).copied().unwrap_or(0);
+        let n = offsets.len().saturating_sub(1);
+        let m = clusters.len();
+        let ok = n > 0
+            && dz > 0
+            && style_dim > 0
+            && offsets[0] == 0
+            && offsets.windows(2).all(|w| w[0] <= w[1])
+            && offsets[n] as usize == m
+            && vectors.len() == m * dz
+            && counts.len() == m
+            && embeddings.len() == n * style_dim
+            && clusters
+                .iter()
+                .all(|&k| (0..N_CLUSTERS as i64).contains(&k));
+        if !ok {
+            return Err(invalid(
+                path,
+                "inconsistent database (offsets, clusters, vectors, counts, embeddings)",
+            ));
+        }
+        let family = if c.has("family") {
+            c.i64("family")?.1.to_vec()
+        } else {
+            Vec::new()
+        };
+        let families = c
+            .meta
+            .get("families")
+            .and_then(|v| v.as_array())
+            .map(|a| {
+                a.iter()
+                    .filter_map(|x| x.as_str().map(str::to_string))
+                    .collect()
+            })
+            .unwrap_or_default();
+        Ok(StyleDb {
+            path: path.to_path_buf(),
+            dz,
+            style_dim,
+            offsets: offsets.to_vec(),
+            clusters: clusters.to_vec(),
+            vectors: vectors.to_vec(),
+            counts: counts.to_vec(),
+            embeddings: embeddings.to_vec(),
+            family,
+            families,
+            sha256,
+        })
+    }
+
+    pub fn len(&self) -> usize {
+        self.offsets.len() - 1
+    }
+
+    pub fn is_empty(&self) -> bool {
+        self.len() == 0
+    }
+
+    pub fn embedding(&self, i: usize) -> &[f32] {
+        &self.embeddings[i * self.style_dim..(i + 1) * self.style_dim]
+    }
+
+    fn entry(&self, i: usize) -> StyleMatrix {
+        let (a, b) = (self.offsets[i] as usize, self.offsets[i + 1] as usize);
+        StyleMatrix {
+            dz: self.dz,
+            clusters: self.clusters[a..b].to_vec(),
+            vectors: self.vectors[a * self.dz..b * self.dz].to_vec(),
+            counts: self.counts[a..b].to_vec(),
+        }
+    }
+
+    /// The nearest entry to `q` and every distance (`None` = no common cluster).
+    pub fn retrieve(&self, q: &StyleMatrix) -> (usize, Vec<Option<f64>>) {
+        let d: Vec<Option<f64>> = (0..self.len())
+            .map(|i| {
+                let (a, b) = (self.offsets[i] as usize, self.offsets[i + 1] as usize);
+                distance(
+                    q,
+                    &self.clusters[a..b],
+                    &self.vectors[a * self.dz..b * self.dz],
+                    self.dz,
+                )
+            })
+            .collect();
+        let mut best: Option<(f64, usize)> = None;
+        for (i, v) in d.iter().enumerate() {
+            if let Some(v) = *v {
+                if best.is_none_or(|(b, _)| v < b) {
+                    best = Some((v, i));
+                }
+            }
+        }
+        if let Some((_, i)) = best {
+            return (i, d);
+        }
+        let qm = q.mean();
+        let mut fb = (f64::INFINITY, 0usize);
+        for i in 0..self.len() {
+            let em = self.entry(i).mean();
+            let l1: f64 = qm.iter().zip(&em).map(|(a, b)| (a - b).abs()).sum();
+            if l1 < fb.0 {
+                fb = (l1, i);
+            }
+        }
+        (fb.1, d)
+    }
+
+    /// The default style when no profile gives one: the entry whose embedding is nearest (L1) to the mean
+    /// embedding of the database (an average style that the model has seen).
+    pub fn default_entry(&self) -> usize {
+        let n = self.len();
+        let e = self.style_dim;
+        let mut mean = vec![0.0f64; e];
+        for i in 0..n {
+            for (m, v) in mean.iter_mut().zip(self.embedding(i)) {
+                *m += *v as f64 / n as f64;
+            }
+        }
+        let mut best = (f64::INFINITY, 0usize);
+        for i in 0..n {
+            let d: f64 = mean
+                .iter()
+                .zip(self.embedding(i))
+                .map(|(m, v)| (m - *v as f64).abs())
+                .sum();
+            if d < best.0 {
+                best = (d, i);
+            }
+        }
+        best.1
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn style_matrix_and_distance_follow_the_definition() {
+        // 3 latents (dz 2) labelled 5, 2, 5.
+        let m = StyleMatrix::from_latents(&[1.0, 2.0, 10.0, 0.0, 3.0, 4.0], &[5, 2, 5], 2);
+        assert_eq!(m.clusters, vec![2, 5]);
+        assert_eq!(m.vectors, vec![10.0, 0.0, 2.0, 3.0]);
+        assert_eq!(m.counts, vec![1, 2]);
+        // Entry with clusters 5 and 9: only 5 is common.
+        let d = distance(&m, &[5, 9], &[0.0, 0.0, 100.0, 100.0], 2).unwrap();
+        assert!((d - 5.0).abs() < 1e-12);
+        assert!(distance(&m, &[7], &[0.0, 0.0], 2).is_none());
+    }
+
+    #[test]
+    fn mode_labels_take_the_lowest_id_on_ties() {
+        // w = 2: 4 frames per code.
+        let labels = latent_labels(&[7, 3, 7, 3, 1, 1, 1, 9], 2, 2);
+        assert_eq!(labels, vec![3, 1]);
+    }
+}
