@@ -20,6 +20,7 @@ pub mod profile;
 pub mod rt;
 pub mod scheduler;
 pub mod sink;
+pub mod track;
 pub mod video;
 pub mod viewer;
 

@@ -133,6 +133,25 @@ enum Command {
 enum ProfileCommand {
     /// Print what a profile holds (and check its checksums).
     Show { file: PathBuf },
+    /// Make a profile from ~10 s of reference speech and its face track: the pose style is retrieved here
+    /// (semantic-aware pose style matrix, nearest stored style by L1); the expression adaptation comes from
+    /// the toolkit (`python -m adamesh_train.expression adapt ... --out me.expr.profile`) via --expression.
+    Create {
+        /// Reference speech (WAV, any rate/channels).
+        #[arg(long)]
+        audio: PathBuf,
+        /// Its face track: LiveLink Face CSV or the project's JSONL (head pose is what matters here).
+        #[arg(long)]
+        track: PathBuf,
+        /// The toolkit's expression profile for the same person, stored together with the pose style.
+        #[arg(long)]
+        expression: Option<PathBuf>,
+        /// Profile name (default: the output file's stem).
+        #[arg(long)]
+        name: Option<String>,
+        #[arg(short, long)]
+        output: PathBuf,
+    },
 }
 
 fn load_config(cli: &Cli) -> Result<Config> {
@@ -401,6 +420,20 @@ fn run(cli: Cli) -> Result<()> {
                 print!("{}", p.describe());
                 Ok(())
             }
+            ProfileCommand::Create {
+                audio,
+                track,
+                expression,
+                name,
+                output,
+            } => profile_create(
+                &cfg,
+                audio,
+                track,
+                expression.as_deref(),
+                name.as_deref(),
+                output,
+            ),
         },
     }
 }
@@ -519,6 +552,100 @@ fn render(
         );
     }
     Ok(faces)
+}
+
+fn profile_create(
+    cfg: &Config,
+    audio: &Path,
+    track: &Path,
+    expression: Option<&Path>,
+    name: Option<&str>,
+    output: &Path,
+) -> Result<()> {
+    use adamesh::audio::resample::StreamResampler;
+    let t = Instant::now();
+    let a = wav::read_wav(audio)?;
+    if !a.report.is_clean() {
+        eprintln!("warning: {}: {}", audio.display(), a.report.describe());
+    }
+    let mono = a.to_mono();
+    let mut r = StreamResampler::new(a.sample_rate, MODEL_RATE)?;
+    let mut s16 = Vec::with_capacity(mono.len() * 16000 / a.sample_rate as usize + 1024);
+    r.push(&mono, &mut s16)?;
+    r.finish(&mut s16)?;
+    let tr = adamesh::track::Track::read(track)?;
+    let expr = match expression {
+        Some(p) => {
+            let prof = adamesh::profile::Profile::read(p)?;
+            if !prof.has_expression() {
+                bail!("{}: holds no expression adaptation", p.display());
+            }
+            let m = Manifest::load(&cfg.models.dir)?;
+            if let (Some(want), Some(e)) = (
+                prof.container.meta_str("base_model_sha256"),
+                m.entry(adamesh::model::Role::Expression),
+            ) {
+                if !want.eq_ignore_ascii_case(&e.sha256) {
+                    bail!(
+                        "{} was adapted from expression model {want}, but {} lists {}; adapt it again",
+                        p.display(),
+                        cfg.models.dir.join("manifest.toml").display(),
+                        e.sha256
+                    );
+                }
+            }
+            Some(prof)
+        }
+        None => None,
+    };
+    let ret = adamesh::pose::reference::retrieve_pose_style(
+        &cfg.models.dir,
+        &s16,
+        &tr,
+        cfg.runtime.intra_threads,
+    )?;
+    let name = name.map(str::to_string).unwrap_or_else(|| {
+        output
+            .file_stem()
+            .map(|s| s.to_string_lossy().into_owned())
+            .unwrap_or_else(|| "profile".into())
+    });
+    let mut meta = serde_json::Map::new();
+    meta.insert("pose_db_sha256".into(), ret.db_sha256.clone().into());
+    meta.insert(
+        "pose_distance".into(),
+        ret.distance.map_or(serde_json::Value::Null, Into::into),
+    );
+    meta.insert("pose_reference_codes".into(), ret.codes.into());
+    meta.insert(
+        "created_by".into(),
+        format!("adamesh {} profile create", env!("CARGO_PKG_VERSION")).into(),
+    );
+    if let Some(dir) = output.parent().filter(|d| !d.as_os_str().is_empty()) {
+        std::fs::create_dir_all(dir).with_context(|| format!("creating {}", dir.display()))?;
+    }
+    adamesh::profile::Profile::write_combined(
+        output,
+        &name,
+        expr.as_ref(),
+        &ret.style,
+        ret.dz,
+        meta,
+    )?;
+    eprintln!(
+        "profile {name} -> {}: pose style = database entry {} of {}{} (L1 {}), from {} codes over {} of 512 \
+         clusters; expression: {}; {:.2} s",
+        output.display(),
+        ret.style.index,
+        ret.db_entries,
+        ret.family.map(|f| format!(", family {f}")).unwrap_or_default(),
+        ret.distance.map_or("n/a".into(), |d| format!("{d:.3}")),
+        ret.codes,
+        ret.style.clusters.len(),
+        if expr.is_some() { "from the toolkit profile" } else { "none (neutral)" },
+        t.elapsed().as_secs_f64()
+    );
+    Ok(())
 }
 
 fn doctor(cfg: &Config) -> Result<()> {

@@ -279,3 +279,126 @@ fn style_matrix_and_retrieval_match_the_toolkit() {
         }
     }
 }
+
+#[test]
+fn full_stack_with_pose_moves_the_head_and_batching_keeps_the_frames() {
+    let dir = models_with_fixture_pose();
+    let (mono, rate) = demo_mono();
+    let mono = &mono[..rate as usize * 6];
+    let (batched, stream, is_batched) = render_both(dir.path(), mono, rate);
+    assert!(is_batched);
+    assert_eq!(batched.len(), stream.len());
+    let heads: Vec<[f32; 3]> = stream
+        .iter()
+        .map(|f| [f.face.head.pitch, f.face.head.yaw, f.face.head.roll])
+        .collect();
+    assert!(heads.iter().all(|h| h.iter().all(|v| v.is_finite())));
+    assert!(
+        heads.windows(2).any(|w| w[0] != w[1]),
+        "the head never moves"
+    );
+    // Same features up to float rounding -> the same codes -> the same head (sampling is seeded).
+    let mut worst = 0.0f32;
+    for (a, b) in stream.iter().zip(&batched) {
+        worst = worst.max((a.face.head.yaw - b.face.head.yaw).abs());
+    }
+    assert!(
+        worst < 1e-2,
+        "head yaw differs by {worst} degrees between batched and live windows"
+    );
+}
+
+#[test]
+fn profile_create_retrieves_a_style_and_the_runtime_uses_it() {
+    let dir = models_with_fixture_pose();
+    let work = tempfile::tempdir().unwrap();
+    // A reference: 4 s of the demo and a JSONL track whose head nods.
+    let (mono, rate) = demo_mono();
+    let wav = work.path().join("ref.wav");
+    let spec = hound::WavSpec {
+        channels: 1,
+        sample_rate: rate,
+        bits_per_sample: 16,
+        sample_format: hound::SampleFormat::Int,
+    };
+    write_wav(&wav, spec, &mono[..rate as usize * 4]);
+    let track = work.path().join("ref.jsonl");
+    let mut t = String::from(
+        "{\"format\":\"adamesh-animation\",\"version\":1,\"fps\":25.0,\"blendshape_names\":[",
+    );
+    t.push_str(
+        &adamesh::arkit::NAMES
+            .iter()
+            .map(|n| format!("\"{n}\""))
+            .collect::<Vec<_>>()
+            .join(","),
+    );
+    t.push_str("],\"head_units\":\"degrees\"}\n");
+    for i in 0..100 {
+        let pitch = 8.0 * (i as f32 * 0.4).sin();
+        t.push_str(&format!(
+            "{{\"frame\":{i},\"time\":{},\"blendshapes\":[{}],\"head\":{{\"pitch\":{pitch},\"yaw\":1.0,\"roll\":0.0}}}}\n",
+            i as f64 / 25.0,
+            vec!["0.1"; 52].join(",")
+        ));
+    }
+    std::fs::write(&track, t).unwrap();
+    let out = work.path().join("me.profile");
+    let run = std::process::Command::new(env!("CARGO_BIN_EXE_adamesh"))
+        .args([
+            "--models",
+            dir.path().to_str().unwrap(),
+            "profile",
+            "create",
+            "--audio",
+        ])
+        .arg(&wav)
+        .arg("--track")
+        .arg(&track)
+        .arg("-o")
+        .arg(&out)
+        .output()
+        .unwrap();
+    let err = String::from_utf8_lossy(&run.stderr);
+    assert!(run.status.success(), "{err}");
+    assert!(err.contains("database entry"), "{err}");
+    let p = adamesh::profile::Profile::read(&out).unwrap();
+    let pose = p.pose_style().unwrap().unwrap();
+    let db = StyleDb::load(&dir.path().join("styles.amdb")).unwrap();
+    assert!((pose.index as usize) < db.len());
+    assert_eq!(pose.embedding, db.embedding(pose.index as usize));
+    assert!(!pose.clusters.is_empty());
+    let show = std::process::Command::new(env!("CARGO_BIN_EXE_adamesh"))
+        .args(["profile", "show"])
+        .arg(&out)
+        .output()
+        .unwrap();
+    assert!(
+        String::from_utf8_lossy(&show.stdout).contains(&format!("database entry {}", pose.index))
+    );
+    // Rendering with the profile uses its pose style: the head differs from the default style's (unless
+    // the retrieved entry is the default one).
+    let render = |profile: &str| {
+        let o = work.path().join(format!("{}.jsonl", profile.len()));
+        let r = std::process::Command::new(env!("CARGO_BIN_EXE_adamesh"))
+            .args([
+                "--models",
+                dir.path().to_str().unwrap(),
+                "--profile",
+                profile,
+                "render",
+            ])
+            .arg(&wav)
+            .arg("-o")
+            .arg(&o)
+            .output()
+            .unwrap();
+        assert!(r.status.success(), "{}", String::from_utf8_lossy(&r.stderr));
+        std::fs::read_to_string(o).unwrap()
+    };
+    let with = render(out.to_str().unwrap());
+    let without = render("none");
+    if pose.index as usize != db.default_entry() {
+        assert_ne!(with, without);
+    }
+}

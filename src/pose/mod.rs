@@ -3,6 +3,7 @@
 //! and the semantic-aware pose style matrix with L1 retrieval for profiles.
 
 pub mod mel;
+pub mod reference;
 pub mod sampler;
 pub mod stage;
 pub mod style;

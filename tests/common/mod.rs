@@ -104,3 +104,62 @@ pub fn write_wav(path: &Path, spec: hound::WavSpec, samples: &[f32]) {
     }
     w.finalize().unwrap();
 }
+
+/// A models folder with the shipped speech encoder, expression model and k-means plus the random-weight pose
+/// fixtures (plumbing tests of the whole stack with pose; the fixture Pose GPT takes the shipped encoder's
+/// 256-wide features).
+pub fn models_with_fixture_pose() -> tempfile::TempDir {
+    use adamesh::model::manifest::sha256_file;
+    let dir = tempfile::tempdir().expect("tempdir");
+    let shipped = bundled_models_dir();
+    let fx = fixture_models();
+    let files: [(&str, PathBuf, &str); 7] = [
+        (
+            "speech_encoder",
+            shipped.join("speech_encoder.onnx"),
+            "speech_encoder.onnx",
+        ),
+        (
+            "expression",
+            shipped.join("expression.onnx"),
+            "expression.onnx",
+        ),
+        (
+            "speech_clusters",
+            shipped.join("speech_encoder.kmeans512.npy"),
+            "kmeans.npy",
+        ),
+        (
+            "pose_gpt",
+            fx.join("fixture_pose_gpt_step.onnx"),
+            "gpt.onnx",
+        ),
+        (
+            "pose_vq_encoder",
+            fx.join("fixture_pose_vq_encoder.onnx"),
+            "vq_enc.onnx",
+        ),
+        (
+            "pose_vq_decoder",
+            fx.join("fixture_pose_vq_decoder.onnx"),
+            "vq_dec.onnx",
+        ),
+        (
+            "pose_styles",
+            fx.join("fixture_pose_styles.amdb"),
+            "styles.amdb",
+        ),
+    ];
+    let mut toml = String::from("format = 1\n");
+    for (role, src, name) in files {
+        let dst = dir.path().join(name);
+        std::fs::copy(&src, &dst).unwrap_or_else(|e| panic!("copy {}: {e}", src.display()));
+        let bytes = std::fs::metadata(&dst).unwrap().len();
+        let sha = sha256_file(&dst).unwrap();
+        toml.push_str(&format!(
+            "\n[[models]]\nrole = \"{role}\"\nfile = \"{name}\"\nbytes = {bytes}\nsha256 = \"{sha}\"\n"
+        ));
+    }
+    std::fs::write(dir.path().join("manifest.toml"), toml).unwrap();
+    dir
+}

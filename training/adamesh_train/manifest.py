@@ -1,6 +1,9 @@
-"""Writes models/manifest.toml for the runtime: role (read from each ONNX file's metadata), file, size, sha256.
+"""Writes models/manifest.toml for the runtime: role, file, size, sha256. ONNX files carry their role in their
+metadata; data files are given as ROLE=FILE (pose_styles, speech_clusters, profile).
 
-    python -m adamesh_train.manifest --dir models speech_encoder.int8.onnx expression.onnx
+    python -m adamesh_train.manifest --dir models speech_encoder.onnx expression.onnx pose_gpt_step.onnx \
+        pose_vq_encoder.onnx pose_vq_decoder.onnx pose_styles=pose_styles.amdb \
+        speech_clusters=speech_encoder.kmeans512.npy profile=profiles/default.profile
 """
 
 from __future__ import annotations
@@ -11,7 +14,8 @@ from pathlib import Path
 
 import onnx
 
-ROLES = ("speech_encoder", "expression")
+ROLES = ("speech_encoder", "expression", "pose_vq_encoder", "pose_vq_decoder", "pose_gpt")
+DATA_ROLES = ("pose_styles", "speech_clusters", "profile")
 
 
 def role_of(path: Path) -> str:
@@ -27,9 +31,17 @@ def build(dir: Path, files: list[str], header: str = "") -> str:
     lines = [f"# {header}" if header else "# Models the runtime loads. Made by: python -m adamesh_train.manifest",
              "format = 1", ""]
     seen: set[str] = set()
-    for name in files:
+    for spec in files:
+        if "=" in spec:
+            role, name = spec.split("=", 1)
+            if role not in DATA_ROLES:
+                raise SystemExit(f"{spec}: data role {role!r} is not one of {DATA_ROLES}")
+        else:
+            name, role = spec, None
         p = dir / name
-        role = role_of(p)
+        if not p.is_file():
+            raise SystemExit(f"{p}: no such file")
+        role = role or role_of(p)
         if role in seen:
             raise SystemExit(f"role {role} given twice")
         seen.add(role)
@@ -42,7 +54,7 @@ def build(dir: Path, files: list[str], header: str = "") -> str:
 def main(argv=None) -> None:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--dir", type=Path, default=Path("models"))
-    ap.add_argument("files", nargs="+", help="ONNX file names inside --dir, one per role")
+    ap.add_argument("files", nargs="+", help="ONNX file names inside --dir, or ROLE=FILE for data files; one per role")
     a = ap.parse_args(argv)
     text = build(a.dir, a.files)
     (a.dir / "manifest.toml").write_text(text)
