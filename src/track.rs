@@ -213,7 +213,7 @@ fn parse_csv(path: &Path, text: &str) -> Result<(Vec<f64>, Vec<Row>), TrackError
             .collect(),
         None => (0..rows.len()).map(|i| i as f64 / fps).collect(),
     };
-    if times.windows(2).any(|w| !(w[1] > w[0])) || times.iter().any(|t| !t.is_finite()) {
+    if times.iter().any(|t| !t.is_finite()) || times.windows(2).any(|w| w[1] <= w[0]) {
         times = (0..rows.len()).map(|i| i as f64 / fps).collect();
     }
     Ok((times, rows))

@@ -54,6 +54,39 @@ fn batched_offline_render_equals_stream_windows() {
 }
 
 #[test]
+fn incremental_encoder_equals_the_whole_window_encoder() {
+    // The bundled manifest lists the split encoder graphs: the live pipeline runs the conv front-end on new
+    // samples only. Its frames must equal those of the whole-window encoder (a manifest without the split).
+    use adamesh::pipeline::{Models, Pipeline};
+    let plain = bundled_subset(&["speech_encoder", "expression"]);
+    let (mono, rate) = demo_mono();
+    let mono = &mono[..rate as usize * 4];
+    let cfg = adamesh::config::Config::default();
+    let run = |dir: &std::path::Path| {
+        let models = Models::load(dir, 1).unwrap();
+        let split = models.encoder_split.is_some();
+        let mut p = Pipeline::new(models, rate, &cfg.stream).unwrap();
+        let mut out = Vec::new();
+        adamesh::pipeline::offline::render_mono(&mut p, mono, 640, |f| {
+            out.push(*f);
+            Ok(())
+        }, |_, _| {})
+        .unwrap();
+        (out, split)
+    };
+    let (inc, split) = run(&bundled_models_dir());
+    let (whole, no_split) = run(plain.path());
+    assert!(split && !no_split);
+    assert_eq!(inc.len(), whole.len());
+    let worst = inc
+        .iter()
+        .zip(&whole)
+        .flat_map(|(a, b)| a.face.weights.iter().zip(&b.face.weights).map(|(x, y)| (x - y).abs()))
+        .fold(0.0f32, f32::max);
+    assert!(worst < 1e-4, "incremental encoder frames differ by {worst}");
+}
+
+#[test]
 fn models_with_full_attention_render_in_live_windows() {
     // The fixture encoder is a stock HubertModel (full attention): its frames depend on the window, so
     // offline rendering must not batch, and gives the live frames exactly.

@@ -42,9 +42,15 @@ pub enum Role {
     PoseStyles,
     /// The 512 k-means centroids of the speech encoder's features (.npy), for pose style matrices.
     SpeechClusters,
+    /// The speech encoder's conv front-end (`input_values` -> `frame_features`), for incremental streaming.
+    SpeechEncoderFrontend,
+    /// The rest of the speech encoder (`frame_features` -> `last_hidden_state`).
+    SpeechEncoderContext,
 }
 
-const ROLES: [(Role, &str); 8] = [
+const ROLES: [(Role, &str); 10] = [
+    (Role::SpeechEncoderFrontend, "speech_encoder_frontend"),
+    (Role::SpeechEncoderContext, "speech_encoder_context"),
     (Role::SpeechEncoder, "speech_encoder"),
     (Role::Expression, "expression"),
     (Role::Profile, "profile"),
@@ -68,6 +74,8 @@ impl Role {
         matches!(
             self,
             Role::SpeechEncoder
+                | Role::SpeechEncoderFrontend
+                | Role::SpeechEncoderContext
                 | Role::Expression
                 | Role::PoseVqEncoder
                 | Role::PoseVqDecoder
@@ -130,7 +138,7 @@ impl ModelInfo {
     /// rendering may batch. A model with full attention (e.g. a stock HuBERT) depends on its window length.
     pub fn window_independent(&self) -> bool {
         match self.role {
-            Role::SpeechEncoder => {
+            Role::SpeechEncoder | Role::SpeechEncoderContext => {
                 self.metadata.contains_key("attention_left")
                     && self.metadata.contains_key("attention_right")
             }
@@ -458,7 +466,7 @@ impl ModelInfo {
             metadata: meta.clone(),
         };
         match role {
-            Role::SpeechEncoder => {
+            Role::SpeechEncoder | Role::SpeechEncoderFrontend | Role::SpeechEncoderContext => {
                 info.sample_rate = num(meta, "sample_rate", path)?;
                 info.hop = num(meta, "hop", path)?;
                 info.receptive_field = num(meta, "receptive_field", path)?;
@@ -486,9 +494,18 @@ impl ModelInfo {
                 if info.receptive_field < info.hop {
                     return Err(mismatch(path, "receptive_field is smaller than hop"));
                 }
-                let x = find(inputs, "input_values", "input", path)?;
-                expect_tensor(x, 2, &[(0, 1)], path)?;
-                let y = find(outputs, "last_hidden_state", "output", path)?;
+                let (input, output) = match role {
+                    Role::SpeechEncoderFrontend => ("input_values", "frame_features"),
+                    Role::SpeechEncoderContext => ("frame_features", "last_hidden_state"),
+                    _ => ("input_values", "last_hidden_state"),
+                };
+                let x = find(inputs, input, "input", path)?;
+                if input == "input_values" {
+                    expect_tensor(x, 2, &[(0, 1)], path)?;
+                } else {
+                    expect_tensor(x, 3, &[(0, 1), (2, feature_dim as i64)], path)?;
+                }
+                let y = find(outputs, output, "output", path)?;
                 expect_tensor(y, 3, &[(0, 1), (2, feature_dim as i64)], path)?;
             }
             Role::Expression => {

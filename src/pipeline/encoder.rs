@@ -13,8 +13,25 @@ pub struct EncoderWindow {
     pub lookahead: usize,
 }
 
+/// The incremental form of the encoder: the conv front-end runs once per new frame, on new samples only; the
+/// context graph (position conv + band-limited transformer) runs on the window of cached frame features.
+pub struct SplitEncoder {
+    pub frontend: OnnxModel,
+    pub context: OnnxModel,
+}
+
+struct SplitState {
+    frontend: OnnxModel,
+    context: OnnxModel,
+    /// Frame-feature rows from `rows_start` on; `rows_done` frames computed so far.
+    rows: Vec<f32>,
+    rows_start: u64,
+    rows_done: u64,
+}
+
 pub struct EncoderStage {
     model: OnnxModel,
+    split: Option<SplitState>,
     win: EncoderWindow,
     hop: usize,
     rf: usize,
@@ -34,6 +51,7 @@ impl EncoderStage {
         let rf = model.info.receptive_field;
         Self {
             model,
+            split: None,
             win: EncoderWindow {
                 step: win.step.max(1),
                 ..win
@@ -46,6 +64,68 @@ impl EncoderStage {
             next_frame: 0,
             finished: false,
         }
+    }
+
+    /// Runs incrementally with the split graphs (same features up to float rounding; tested).
+    pub fn with_split(mut self, split: SplitEncoder) -> Self {
+        self.split = Some(SplitState {
+            frontend: split.frontend,
+            context: split.context,
+            rows: Vec::with_capacity(64 * self.model.info.feature_dim),
+            rows_start: 0,
+            rows_done: 0,
+        });
+        self
+    }
+
+    pub fn is_incremental(&self) -> bool {
+        self.split.is_some()
+    }
+
+    /// Front-end rows for every frame up to `upto` (exclusive) whose samples are in the buffer.
+    fn frontend_rows(&mut self, upto: u64) -> Result<(), Error> {
+        let (hop, rf, d) = (self.hop as u64, self.rf as u64, self.model.info.feature_dim);
+        let Some(sp) = self.split.as_mut() else {
+            return Ok(());
+        };
+        if upto <= sp.rows_done {
+            return Ok(());
+        }
+        let (f0, f1) = (sp.rows_done, upto);
+        let (a, b) = (f0 * hop - self.buf_start, (f1 - 1) * hop + rf - self.buf_start);
+        let seg = &self.buf[a as usize..b as usize];
+        let (shape, data) = sp.frontend.run(
+            &[("input_values", &[1, seg.len()], seg)],
+            "frame_features",
+        )?;
+        let n = (f1 - f0) as usize;
+        if shape.get(1).copied() != Some(n) || data.len() != n * d {
+            return Err(Error::Pipeline(format!(
+                "speech encoder front-end {} returned shape {shape:?} for {} samples; expected [1, {n}, {d}]",
+                sp.frontend.path.display(),
+                seg.len()
+            )));
+        }
+        sp.rows.extend_from_slice(&data);
+        sp.rows_done = f1;
+        Ok(())
+    }
+
+    /// The context graph on rows [w_frame, last + lookahead]; returns [T, D].
+    fn context_window(&mut self, w_frame: u64, end_frame: u64) -> Result<(Vec<usize>, Vec<f32>), Error> {
+        self.frontend_rows(end_frame)?;
+        let d = self.model.info.feature_dim;
+        let Some(sp) = self.split.as_mut() else {
+            return Err(Error::Pipeline("speech encoder: no split graphs".into()));
+        };
+        let a = (w_frame - sp.rows_start) as usize * d;
+        let b = (end_frame - sp.rows_start) as usize * d;
+        let rows = &sp.rows[a..b];
+        let t = (end_frame - w_frame) as usize;
+        let r = sp
+            .context
+            .run(&[("frame_features", &[1, t, d], rows)], "last_hidden_state")?;
+        Ok(r)
     }
 
     pub fn feature_dim(&self) -> usize {
@@ -78,11 +158,18 @@ impl EncoderStage {
         let w_end = self.needed_end(last);
         let from = (w_start - self.buf_start) as usize;
         let to = (w_end - self.buf_start) as usize;
-        let window = &self.buf[from..to];
-        let (shape, data) = self.model.run(
-            &[("input_values", &[1, window.len()], window)],
-            "last_hidden_state",
-        )?;
+        let window_len = to - from;
+        let (shape, data) = if self.split.is_some() {
+            // Frames [w_frame, last + lookahead]: the last one ends at w_end.
+            let end_frame = (w_end - self.rf as u64) / self.hop as u64 + 1;
+            self.context_window(w_frame, end_frame)?
+        } else {
+            let window = &self.buf[from..to];
+            self.model.run(
+                &[("input_values", &[1, window.len()], window)],
+                "last_hidden_state",
+            )?
+        };
         let (t, d) = (
             shape.get(1).copied().unwrap_or(0),
             shape.get(2).copied().unwrap_or(0),
@@ -92,7 +179,7 @@ impl EncoderStage {
             return Err(Error::Pipeline(format!(
                 "speech encoder {} returned shape {shape:?} for {} samples; expected [1, >={}, {}]",
                 self.model.path.display(),
-                window.len(),
+                window_len,
                 offset + count,
                 self.model.info.feature_dim
             )));
@@ -112,6 +199,14 @@ impl EncoderStage {
             });
         }
         // Drop samples no later window needs.
+        if let Some(sp) = self.split.as_mut() {
+            let keep = (first + count as u64).saturating_sub(self.win.context as u64);
+            if keep > sp.rows_start {
+                let n = ((keep - sp.rows_start) as usize * self.model.info.feature_dim).min(sp.rows.len());
+                sp.rows.drain(..n);
+                sp.rows_start = keep;
+            }
+        }
         let keep_from =
             (first + count as u64).saturating_sub(self.win.context as u64) * self.hop as u64;
         if keep_from > self.buf_start {
@@ -178,6 +273,11 @@ impl StreamingStage for EncoderStage {
     }
 
     fn reset(&mut self) {
+        if let Some(sp) = self.split.as_mut() {
+            sp.rows.clear();
+            sp.rows_start = 0;
+            sp.rows_done = 0;
+        }
         self.buf.clear();
         self.buf_start = 0;
         self.received = 0;

@@ -38,6 +38,8 @@ pub struct Models {
     pub expression_sha256: String,
     /// The pose adapter, when the manifest lists one.
     pub pose: Option<crate::pose::PoseModels>,
+    /// The encoder's incremental graphs (front-end + context), when the manifest lists them for this encoder.
+    pub encoder_split: Option<encoder::SplitEncoder>,
 }
 
 /// The profile file `setting` (config `models.profile`) selects for the models in `dir`: "none" = no
@@ -60,6 +62,48 @@ pub fn resolve_profile(
     }
 }
 
+/// The split encoder graphs, if the manifest lists both and they were cut from this encoder file.
+fn load_split(
+    manifest: &Manifest,
+    encoder: &OnnxModel,
+    encoder_sha: &str,
+    threads: usize,
+) -> Result<Option<encoder::SplitEncoder>, ModelError> {
+    let (Some(_), Some(_)) = (
+        manifest.entry(Role::SpeechEncoderFrontend),
+        manifest.entry(Role::SpeechEncoderContext),
+    ) else {
+        return Ok(None);
+    };
+    let load = |role| -> Result<OnnxModel, ModelError> {
+        let path = manifest.verified_path(role)?;
+        let m = OnnxModel::load(&path, Some(role), threads)?;
+        let parent = m.info.metadata.get("parent_sha256").map(String::as_str);
+        if parent.is_none_or(|p| !p.eq_ignore_ascii_case(encoder_sha)) {
+            return Err(ModelError::Contract {
+                path,
+                mismatch: format!(
+                    "was cut from speech encoder {}, but the manifest's encoder {} is {encoder_sha} \
+                     (rerun `python -m adamesh_train.encoder split`)",
+                    parent.unwrap_or("?"),
+                    encoder.path.display()
+                ),
+            });
+        }
+        if m.info.feature_dim != encoder.info.feature_dim || m.info.hop != encoder.info.hop {
+            return Err(ModelError::Contract {
+                path,
+                mismatch: "feature width or hop differ from the speech encoder's".into(),
+            });
+        }
+        Ok(m)
+    };
+    Ok(Some(encoder::SplitEncoder {
+        frontend: load(Role::SpeechEncoderFrontend)?,
+        context: load(Role::SpeechEncoderContext)?,
+    }))
+}
+
 impl Models {
     /// Loads and verifies the models listed in `<dir>/manifest.toml`.
     pub fn load(dir: &Path, threads: usize) -> Result<Models, ModelError> {
@@ -75,6 +119,7 @@ impl Models {
                 .map(|e| e.sha256.to_ascii_lowercase())
                 .unwrap_or_default()
         };
+        let encoder_split = load_split(&manifest, &encoder, &sha(Role::SpeechEncoder), threads)?;
         let pose = crate::pose::PoseModels::load(&manifest, threads)?;
         if let Some(p) = &pose {
             let want = p
@@ -109,6 +154,7 @@ impl Models {
             encoder_sha256: sha(Role::SpeechEncoder),
             expression_sha256: sha(Role::Expression),
             pose,
+            encoder_split,
         })
     }
 }
@@ -226,7 +272,10 @@ impl Pipeline {
             last_head: Default::default(),
             profiles: crossbeam_channel::bounded(PROFILE_QUEUE),
             resampler: StreamResampler::new(source_rate, MODEL_RATE)?,
-            encoder: EncoderStage::new(models.encoder, enc_win),
+            encoder: match models.encoder_split {
+                Some(split) => EncoderStage::new(models.encoder, enc_win).with_split(split),
+                None => EncoderStage::new(models.encoder, enc_win),
+            },
             expression: ExpressionStage::new(models.expression, expr_win),
             source_rate,
             s16: Vec::with_capacity(4096),

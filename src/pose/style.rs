@@ -191,9 +191,9 @@ impl StyleMatrix {
     fn mean(&self) -> Vec<f64> {
         let mut m = vec![0.0f64; self.dz];
         let total: i64 = self.counts.iter().sum();
-        for (r, &c) in self.counts.iter().enumerate() {
-            for j in 0..self.dz {
-                m[j] += self.vectors[r * self.dz + j] as f64 * c as f64;
+        for (row, &c) in self.vectors.chunks_exact(self.dz).zip(&self.counts) {
+            for (acc, &v) in m.iter_mut().zip(row) {
+                *acc += v as f64 * c as f64;
             }
         }
         m.iter_mut().for_each(|v| *v /= total.max(1) as f64);

@@ -163,3 +163,32 @@ pub fn models_with_fixture_pose() -> tempfile::TempDir {
     std::fs::write(dir.path().join("manifest.toml"), toml).unwrap();
     dir
 }
+
+/// A models folder with only the given roles of the bundled manifest (files copied).
+pub fn bundled_subset(roles: &[&str]) -> tempfile::TempDir {
+    let dir = tempfile::tempdir().expect("tempdir");
+    let src = bundled_models_dir();
+    let text = std::fs::read_to_string(src.join("manifest.toml")).expect("manifest");
+    let mut out = String::from("format = 1\n");
+    for block in text.split("[[models]]").skip(1) {
+        let field = |k: &str| {
+            block
+                .lines()
+                .find_map(|l| l.strip_prefix(&format!("{k} = ")))
+                .map(|v| v.trim().trim_matches('"').to_string())
+                .unwrap_or_default()
+        };
+        if roles.contains(&field("role").as_str()) {
+            let file = field("file");
+            let dst = dir.path().join(&file);
+            if let Some(p) = dst.parent() {
+                std::fs::create_dir_all(p).unwrap();
+            }
+            std::fs::copy(src.join(&file), &dst).unwrap();
+            out.push_str("\n[[models]]");
+            out.push_str(block);
+        }
+    }
+    std::fs::write(dir.path().join("manifest.toml"), out).unwrap();
+    dir
+}

@@ -4,6 +4,7 @@ weights and synthetic data only: fast (< 1 min on 2 cores)."""
 from __future__ import annotations
 
 import json
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -188,3 +189,23 @@ def test_training_runs_checkpoints_and_resumes(tmp_path):
     assert "resumed from" in (ck / "train_log.txt").read_text()
     model, _ = load_checkpoint(ck / "best.pt")
     assert model.cfg == TINY
+
+
+def test_split_graphs_equal_the_parent(tmp_path):
+    """The runtime's incremental encoder graphs (front-end on new samples + context on cached frame features)
+    reproduce the parent encoder; the split carries the contract metadata and the parent's sha256."""
+    import hashlib
+    import shutil
+
+    from adamesh_train.encoder.onnx_io import read_metadata
+    from adamesh_train.encoder.split import split
+
+    src = Path(__file__).resolve().parents[2] / "tests/fixtures/models/fixture_speech_encoder.onnx"
+    model = tmp_path / "enc.onnx"
+    shutil.copy(src, model)
+    front, ctx, rep = split(model)
+    assert rep["split_vs_parent_max_abs"] < 1e-4 and rep["frontend_chunked_vs_whole_max_abs"] < 1e-5
+    sha = hashlib.sha256(model.read_bytes()).hexdigest()
+    for p, role in ((front, "speech_encoder_frontend"), (ctx, "speech_encoder_context")):
+        m = read_metadata(p)
+        assert m["role"] == role and m["parent_sha256"] == sha and m["hop"] == "320"

@@ -60,6 +60,14 @@ def cmd_export_hubert(a) -> int:
     return 0
 
 
+def cmd_split(a) -> int:
+    from .split import split
+
+    front, ctx, rep = split(Path(a.model), Path(a.out) if a.out else None)
+    print(f"{front}\n{ctx}\n{rep}")
+    return 0
+
+
 def cmd_bench(a) -> int:
     from .onnx_io import bench_window, read_metadata
 
@@ -120,6 +128,10 @@ def main(argv=None) -> int:
     h.add_argument("--lookahead", type=int, default=4)
     h.add_argument("--random-init", action="store_true", help="random weights from the model's config (tests)")
     h.set_defaults(func=cmd_export_hubert)
+    sp = sub.add_parser("split", help="frontend + context graphs for the runtime's incremental encoder")
+    sp.add_argument("--model", default="models/speech_encoder.onnx")
+    sp.add_argument("--out", default=None, help="folder (default: beside the model)")
+    sp.set_defaults(func=cmd_split)
     b = sub.add_parser("bench", help="cost of the runtime window on N threads")
     b.add_argument("--onnx", required=True)
     b.add_argument("--context", type=int)
