@@ -152,6 +152,19 @@ pub fn run_live(
     sinks: Vec<Box<dyn FrameSink + Send>>,
     opts: &LiveOptions,
 ) -> Result<LiveReport, Error> {
+    run_live_with_stats(cfg, source, sinks, opts, None)
+}
+
+/// [`run_live`], also publishing the scheduler's counters and capture -> shown latency into `stats` a few
+/// times a second (for the viewer's HUD).
+pub fn run_live_with_stats(
+    cfg: &Config,
+    source: LiveSource,
+    sinks: Vec<Box<dyn FrameSink + Send>>,
+    opts: &LiveOptions,
+    stats: Option<Arc<crate::viewer::LiveStatsCell>>,
+) -> Result<LiveReport, Error> {
+    let mut publisher = stats.map(crate::viewer::StatsPublisher::new);
     let started = Instant::now();
     let writer = SinkWriter::spawn(sinks)?;
     let clock = MonotonicClock::new();
@@ -252,6 +265,10 @@ pub fn run_live(
                 first_frame = Some(started.elapsed().as_secs_f64());
             }
             writer.send(out);
+        }
+        if let Some(p) = publisher.as_mut() {
+            let worker_dropped = worker.counters.frames_dropped.load(Ordering::Relaxed);
+            p.maybe_publish(now, &sched, worker_dropped);
         }
         if worker.is_finished() {
             while let Ok(f) = worker.frames.try_recv() {

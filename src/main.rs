@@ -4,7 +4,7 @@ use adamesh::audio::raw::RawFormat;
 use adamesh::audio::{capture, wav, MODEL_RATE};
 use adamesh::config::Config;
 use adamesh::frame::FaceState;
-use adamesh::live::{run_live, LiveOptions, LiveSource};
+use adamesh::live::{run_live, run_live_with_stats, LiveOptions, LiveSource};
 use adamesh::model::{manifest, Manifest, OnnxModel};
 use adamesh::pipeline::{offline, Models, Pipeline};
 use adamesh::sink::{open_file_sink, FrameSink};
@@ -95,6 +95,9 @@ enum Command {
         /// Window with a pure green background for chroma keying.
         #[arg(long)]
         chroma_key: bool,
+        /// Show the HUD (fps, capture->shown latency p50/p99, late frames) from the start; key H toggles it.
+        #[arg(long, conflicts_with = "headless")]
+        hud: bool,
         /// Avatar file (.amav) for the window.
         #[arg(long)]
         avatar: Option<PathBuf>,
@@ -201,6 +204,7 @@ fn run(cli: Cli) -> Result<()> {
             headless,
             overlay,
             chroma_key,
+            hud,
             avatar,
             output,
             duration,
@@ -286,16 +290,26 @@ fn run(cli: Cli) -> Result<()> {
                         stop: opts.stop.clone(),
                         stats: opts.stats,
                     };
+                    let hud_stats = adamesh::viewer::LiveStatsCell::new();
+                    let live_stats = hud_stats.clone();
                     let live = std::thread::Builder::new()
                         .name("adamesh-live".into())
                         .spawn(move || {
-                            let r = run_live(&live_cfg, source, sinks, &live_opts);
+                            let r = run_live_with_stats(
+                                &live_cfg,
+                                source,
+                                sinks,
+                                &live_opts,
+                                Some(live_stats),
+                            );
                             let _ = done_tx.send(());
                             r
                         })
                         .context("starting the live thread")?;
                     let wopts = adamesh::viewer::WindowOptions {
                         mode,
+                        hud: *hud,
+                        stats: Some(hud_stats),
                         ..Default::default()
                     };
                     let shown = adamesh::viewer::window::run(

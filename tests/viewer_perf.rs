@@ -1,10 +1,12 @@
 //! Render time per frame at 640x480 offscreen, MSAA 4x and 1x (run with `--nocapture` to see the numbers;
 //! `--release` for representative ones). Reports wall time and the process's CPU time per frame (lavapipe
-//! renders on the CPU, so on a shared machine the CPU time is the steadier number). Fails only on gross
-//! slowness. `ADAMESH_PERF_FRAMES` sets the frames timed per mode (default 20).
+//! renders on the CPU, so on a shared machine the CPU time is the steadier number), and the same with the HUD
+//! shown. Fails only on gross slowness. `ADAMESH_PERF_FRAMES` sets the frames timed per mode (default 20).
+//! Run: `cargo test --release --test viewer_perf -- --nocapture`.
 
 use adamesh::arkit::idx;
 use adamesh::frame::FaceState;
+use adamesh::viewer::hud::{HudState, LiveStats, LiveStatsCell};
 use adamesh::viewer::{Avatar, Deformer, OffscreenRenderer, RenderOptions};
 use std::time::Instant;
 
@@ -37,7 +39,16 @@ fn cpu_seconds() -> f64 {
     }
 }
 
-fn measure(avatar: &Avatar, sample_count: u32) -> (u32, f64, f64, f64) {
+struct Timings {
+    msaa: u32,
+    wall: f64,
+    cpu: f64,
+    readback: f64,
+    hud_wall: f64,
+    hud_cpu: f64,
+}
+
+fn measure(avatar: &Avatar, sample_count: u32) -> Timings {
     let options = RenderOptions {
         sample_count,
         ..Default::default()
@@ -62,8 +73,29 @@ fn measure(avatar: &Avatar, sample_count: u32) -> (u32, f64, f64, f64) {
         r.render(&animated(i)).expect("frame");
     }
     let readback = t.elapsed().as_secs_f64() * 1000.0 / n as f64;
+    let cell = LiveStatsCell::new();
+    cell.publish(LiveStats {
+        shown_p50_ms: Some(150.0),
+        shown_p99_ms: Some(180.0),
+        ..Default::default()
+    });
+    r.set_hud(Some(HudState::new(true, Some(cell))));
+    r.render_only(&animated(0)).expect("HUD warm-up frame");
+    let (t, c) = (Instant::now(), cpu_seconds());
+    for i in 0..n {
+        r.render_only(&animated(i)).expect("frame with HUD");
+    }
+    let hud_wall = t.elapsed().as_secs_f64() * 1000.0 / n as f64;
+    let hud_cpu = (cpu_seconds() - c) * 1000.0 / n as f64;
     eprintln!("adapter: {}", r.gpu().describe());
-    (r.renderer().options().sample_count, wall, cpu, readback)
+    Timings {
+        msaa: r.renderer().options().sample_count,
+        wall,
+        cpu,
+        readback,
+        hud_wall,
+        hud_cpu,
+    }
 }
 
 #[test]
@@ -78,11 +110,23 @@ fn render_time_640x480() {
     let blend_ms = t.elapsed().as_secs_f64() * 1000.0 / n_cpu as f64;
     println!("viewer perf: blendshapes + normals on the CPU {blend_ms:.3} ms/frame");
     for wanted in [4, 1] {
-        let (msaa, wall, cpu, readback) = measure(&avatar, wanted);
+        let Timings {
+            msaa,
+            wall,
+            cpu,
+            readback,
+            hud_wall,
+            hud_cpu,
+        } = measure(&avatar, wanted);
         println!(
             "viewer perf: 640x480 MSAA {msaa}x: {wall:.2} ms/frame wall, {cpu:.2} ms/frame process CPU, \
-             {readback:.2} ms/frame wall with RGBA readback"
+             {readback:.2} ms/frame wall with RGBA readback; with the HUD shown {hud_wall:.2} ms/frame wall, \
+             {hud_cpu:.2} ms/frame process CPU"
         );
         assert!(wall < 500.0, "frame too slow: {wall:.1} ms");
+        assert!(
+            hud_wall < 500.0,
+            "frame with HUD too slow: {hud_wall:.1} ms"
+        );
     }
 }

@@ -56,6 +56,7 @@ fn window_chroma_key_resize_and_screenshot() {
         mode: WindowMode::ChromaKey,
         sample_count: 4,
         max_fps: 240.0,
+        ..Default::default()
     };
     let source = Box::new(|t: f64| {
         let mut f = FaceState::NEUTRAL;

@@ -1,7 +1,8 @@
 //! The overlay window (transparent, undecorated, always on top) under Xvfb. Xvfb has no compositor, so this
 //! checks that the window opens with a transparent-capable surface, renders and is screenshot (by window name)
-//! with the face on a dark (alpha 0) background. Needs `Xvfb`, `import` and a wgpu adapter; fails clearly
-//! without them.
+//! with the face on a dark (alpha 0) background and the HUD (shown from the start) at the top left. Needs
+//! `Xvfb`, `import` and a wgpu adapter; fails clearly without them. The alpha handed to the surface is checked
+//! by `tests/viewer_window_overlay_alpha.rs` (Vulkan) and `tests/viewer_hud.rs` (offscreen).
 //!
 //! With lavapipe's Vulkan X11 swapchain a window with the 32-bit ARGB visual that transparency needs stays
 //! black under Xvfb (seen with Mesa 22/LLVM 15); the overlay then falls back to wgpu's GL backend by itself,
@@ -45,6 +46,8 @@ fn overlay_window_renders() {
         mode: WindowMode::Overlay,
         sample_count: 4,
         max_fps: 240.0,
+        hud: true,
+        ..Default::default()
     };
     let (shot2, display2) = (shot.clone(), display.clone());
     let result = window::run(
@@ -79,5 +82,13 @@ fn overlay_window_renders() {
     assert!(
         centre[0] > 90 && centre[0] > centre[2],
         "face expected at the centre: {centre:?}"
+    );
+    let white = (6..200)
+        .flat_map(|x| (6..37).map(move |y| (x, y)))
+        .filter(|&(x, y)| img.pixel(x, y).iter().take(3).all(|&c| c > 220))
+        .count();
+    assert!(
+        white > 150,
+        "HUD text at the top left: {white} white pixels"
     );
 }

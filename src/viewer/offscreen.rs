@@ -1,6 +1,7 @@
 //! Offscreen rendering: a headless wgpu device, a render-target texture, readback to RGBA8 and PNG files.
 
 use super::avatar::Avatar;
+use super::hud::{Hud, HudState};
 use super::render::{supported_sample_count, AvatarRenderer, RenderError, RenderOptions};
 use crate::frame::FaceState;
 use std::io::BufWriter;
@@ -169,6 +170,9 @@ pub struct OffscreenRenderer {
     width: u32,
     height: u32,
     padded_row: u32,
+    hud: Option<Hud>,
+    /// Seconds given to the HUD (its refresh clock) for the next frame.
+    hud_time: f64,
 }
 
 impl OffscreenRenderer {
@@ -227,7 +231,34 @@ impl OffscreenRenderer {
             width,
             height,
             padded_row,
+            hud: None,
+            hud_time: 0.0,
         })
+    }
+
+    /// Draws `hud` over every frame from now on (None removes it). Its refresh clock is the frame count
+    /// times 1/25 s, so the text refreshes every few frames as in a window.
+    pub fn set_hud(&mut self, hud: Option<HudState>) {
+        self.hud = hud.map(|state| Hud::new(&self.gpu.device, FORMAT, state));
+    }
+
+    pub fn hud_mut(&mut self) -> Option<&mut HudState> {
+        self.hud.as_mut().map(|h| &mut h.state)
+    }
+
+    fn encode_hud(&mut self, enc: &mut wgpu::CommandEncoder) {
+        if let Some(hud) = &mut self.hud {
+            hud.encode(
+                &self.gpu.queue,
+                enc,
+                &self.view,
+                self.width,
+                self.height,
+                self.hud_time,
+            );
+            hud.state.frame_presented();
+            self.hud_time += 1.0 / 25.0;
+        }
     }
 
     pub fn gpu(&self) -> &Gpu {
@@ -253,6 +284,8 @@ impl OffscreenRenderer {
         self.renderer.prepare(&g.device, &g.queue, face, w, h)?;
         let mut enc = g.device.create_command_encoder(&Default::default());
         self.renderer.encode(&mut enc, &self.view);
+        self.encode_hud(&mut enc);
+        let g = &self.gpu;
         enc.copy_texture_to_buffer(
             wgpu::TexelCopyTextureInfo {
                 texture: &self.texture,
@@ -307,14 +340,13 @@ impl OffscreenRenderer {
     /// Renders one frame without readback and waits for the GPU (for timing the renderer alone).
     pub fn render_only(&mut self, face: &FaceState) -> Result<(), OffscreenError> {
         let g = &self.gpu;
-        self.renderer.render(
-            &g.device,
-            &g.queue,
-            &self.view,
-            self.width,
-            self.height,
-            face,
-        )?;
+        self.renderer
+            .prepare(&g.device, &g.queue, face, self.width, self.height)?;
+        let mut enc = g.device.create_command_encoder(&Default::default());
+        self.renderer.encode(&mut enc, &self.view);
+        self.encode_hud(&mut enc);
+        let g = &self.gpu;
+        g.queue.submit([enc.finish()]);
         g.device
             .poll(wgpu::PollType::wait_indefinitely())
             .map_err(|e| OffscreenError::Readback(e.to_string()))?;

@@ -1,5 +1,8 @@
 //! A winit window showing the avatar: normal, overlay (transparent, undecorated, always on top) and
-//! chroma-key modes. Handles resizes, zero-size (minimised) windows and lost or outdated surfaces.
+//! chroma-key modes. Handles resizes, zero-size (minimised) windows and lost or outdated surfaces through
+//! [`super::surface::SurfaceState`]. Key H (or [`WindowHandle::toggle_hud`]) shows and hides the HUD
+//! ([`super::hud`]): measured fps and, with [`WindowOptions::stats`], the live pipeline's capture -> shown
+//! latency and late frames.
 //!
 //! The face shown each frame comes from a caller-supplied source closure, called with the seconds since the
 //! window opened (wire it to the frame scheduler's latest output, e.g. with [`latest_from`]). [`run`] blocks
@@ -7,19 +10,23 @@
 //!
 //! Overlay transparency needs a compositor. With Mesa lavapipe (Vulkan) a window with the 32-bit ARGB visual
 //! stays black under Xvfb, so on a CPU Vulkan adapter the overlay switches to wgpu's GL backend (llvmpipe
-//! through EGL) unless `WGPU_BACKEND` is set.
+//! through EGL) unless `WGPU_BACKEND` is set. wgpu's GL backend offers only an opaque alpha mode, so there the
+//! transparency rests on the compositor reading the ARGB visual's alpha (not verifiable without one).
 
 use super::avatar::Avatar;
+use super::hud::{Hud, HudState, LiveStatsCell};
+use super::offscreen::RgbaImage;
 use super::render::{
     supported_sample_count, AvatarRenderer, Background, RenderError, RenderOptions,
 };
+use super::surface::{Acquire, Next, PresentSurface, SurfaceError, SurfaceState};
 use crate::frame::FaceState;
-use std::sync::atomic::{AtomicU64, Ordering};
+use std::sync::atomic::{AtomicBool, AtomicU64, Ordering};
 use std::sync::Arc;
 use std::time::Instant;
 use winit::application::ApplicationHandler;
 use winit::dpi::PhysicalSize;
-use winit::event::WindowEvent;
+use winit::event::{ElementState, WindowEvent};
 use winit::event_loop::{ActiveEventLoop, ControlFlow, EventLoop, EventLoopProxy};
 use winit::window::{Window, WindowId, WindowLevel};
 
@@ -36,7 +43,7 @@ pub enum WindowMode {
 }
 
 /// Window settings.
-#[derive(Debug, Clone, PartialEq)]
+#[derive(Debug, Clone)]
 pub struct WindowOptions {
     pub title: String,
     pub width: u32,
@@ -47,6 +54,13 @@ pub struct WindowOptions {
     /// Redraws per second at most (the animation comes at 25 fps; drawing faster only burns the CPU that
     /// inference needs, especially on a CPU rasterizer).
     pub max_fps: f64,
+    /// Show the HUD from the start (key H toggles it).
+    pub hud: bool,
+    /// The live pipeline's statistics for the HUD (None: the HUD shows the fps only).
+    pub stats: Option<Arc<LiveStatsCell>>,
+    /// Let [`WindowHandle::capture`] read presented frames back (adds copy-source usage to the surface
+    /// where the adapter offers it).
+    pub allow_capture: bool,
 }
 
 impl Default for WindowOptions {
@@ -58,6 +72,9 @@ impl Default for WindowOptions {
             mode: WindowMode::Normal,
             sample_count: 0,
             max_fps: 30.0,
+            hud: false,
+            stats: None,
+            allow_capture: false,
         }
     }
 }
@@ -77,20 +94,30 @@ pub enum WindowError {
     Device(#[from] wgpu::RequestDeviceError),
     #[error("the surface cannot be configured for this adapter")]
     SurfaceUnsupported,
-    #[error("surface validation error")]
-    SurfaceValidation,
+    #[error(transparent)]
+    Surface(#[from] SurfaceError),
     #[error(transparent)]
     Render(#[from] RenderError),
     #[error("the window was initialised twice")]
     AlreadyStarted,
 }
 
+/// What [`WindowHandle::capture`] gets back.
+type CaptureReply = crossbeam_channel::Sender<Result<RgbaImage, String>>;
+
 /// Commands from other threads.
-#[derive(Debug, Clone, Copy, PartialEq)]
+#[derive(Debug, Clone)]
 pub enum Command {
     Stop,
     /// Ask the window system for a new inner size (physical pixels).
     Resize(u32, u32),
+    /// Show (true) or hide the window (X11: map / unmap).
+    SetVisible(bool),
+    /// Show or hide the HUD.
+    SetHud(bool),
+    ToggleHud,
+    /// Read the next presented frame back.
+    Capture(CaptureReply),
 }
 
 /// Controls a running window from another thread.
@@ -98,6 +125,7 @@ pub enum Command {
 pub struct WindowHandle {
     proxy: EventLoopProxy<Command>,
     frames: Arc<AtomicU64>,
+    hud_visible: Arc<AtomicBool>,
 }
 
 impl WindowHandle {
@@ -110,6 +138,37 @@ impl WindowHandle {
         self.proxy
             .send_event(Command::Resize(width, height))
             .is_ok()
+    }
+
+    /// Shows or hides the window.
+    pub fn set_visible(&self, visible: bool) -> bool {
+        self.proxy.send_event(Command::SetVisible(visible)).is_ok()
+    }
+
+    pub fn set_hud(&self, visible: bool) -> bool {
+        self.proxy.send_event(Command::SetHud(visible)).is_ok()
+    }
+
+    /// What key H does.
+    pub fn toggle_hud(&self) -> bool {
+        self.proxy.send_event(Command::ToggleHud).is_ok()
+    }
+
+    /// The next frame presented, as handed to the surface (colour and alpha, before any compositor), read
+    /// back. Needs [`WindowOptions::allow_capture`] and a surface that can be copied from; waits up to
+    /// `timeout` for a frame to be drawn.
+    pub fn capture(&self, timeout: std::time::Duration) -> Result<RgbaImage, String> {
+        let (tx, rx) = crossbeam_channel::bounded(1);
+        self.proxy
+            .send_event(Command::Capture(tx))
+            .map_err(|_| "the window is closed".to_string())?;
+        rx.recv_timeout(timeout)
+            .map_err(|e| format!("no frame captured: {e}"))?
+    }
+
+    /// Whether the HUD is shown now.
+    pub fn hud_visible(&self) -> bool {
+        self.hud_visible.load(Ordering::Relaxed)
     }
 
     /// Frames presented so far.
@@ -126,6 +185,12 @@ pub struct WindowStats {
     pub configures: u64,
     /// Frames skipped because the surface was lost, outdated, timed out, occluded or zero-sized.
     pub skipped: u64,
+    /// Of those, frames skipped because the window had a zero size.
+    pub zero_size: u64,
+    /// Surfaces recreated after being lost.
+    pub recreations: u64,
+    /// How the surface's alpha is composited (overlay: premultiplied or postmultiplied where offered).
+    pub alpha_mode: wgpu::CompositeAlphaMode,
 }
 
 /// Source of the face to show; called once per frame with the seconds since the window opened.
@@ -143,15 +208,56 @@ pub fn latest_from(rx: crossbeam_channel::Receiver<FaceState>) -> FaceSource {
     })
 }
 
-struct Gfx {
+/// The window's wgpu surface as a [`PresentSurface`].
+struct Presenter {
+    instance: wgpu::Instance,
     window: Arc<Window>,
     surface: wgpu::Surface<'static>,
     device: wgpu::Device,
-    queue: wgpu::Queue,
     config: wgpu::SurfaceConfiguration,
+}
+
+impl PresentSurface for Presenter {
+    type Frame = wgpu::SurfaceTexture;
+
+    fn configure(&mut self, width: u32, height: u32) {
+        // Beyond the device's limit configure would fail validation (and panic): clamp.
+        let max = self.device.limits().max_texture_dimension_2d;
+        self.config.width = width.min(max);
+        self.config.height = height.min(max);
+        self.surface.configure(&self.device, &self.config);
+    }
+
+    fn recreate(&mut self) -> Result<(), SurfaceError> {
+        log::warn!("window: surface lost; recreating it");
+        self.surface = self
+            .instance
+            .create_surface(self.window.clone())
+            .map_err(|e| SurfaceError::Recreate(e.to_string()))?;
+        Ok(())
+    }
+
+    fn acquire(&mut self) -> Acquire<wgpu::SurfaceTexture> {
+        match self.surface.get_current_texture() {
+            wgpu::CurrentSurfaceTexture::Success(f) => Acquire::Ok(f),
+            wgpu::CurrentSurfaceTexture::Suboptimal(f) => Acquire::Suboptimal(f),
+            wgpu::CurrentSurfaceTexture::Timeout => Acquire::Timeout,
+            wgpu::CurrentSurfaceTexture::Occluded => Acquire::Occluded,
+            wgpu::CurrentSurfaceTexture::Outdated => Acquire::Outdated,
+            wgpu::CurrentSurfaceTexture::Lost => Acquire::Lost,
+            wgpu::CurrentSurfaceTexture::Validation => Acquire::Validation,
+        }
+    }
+}
+
+struct Gfx {
+    present: Presenter,
+    queue: wgpu::Queue,
     renderer: AvatarRenderer,
-    /// The last frame was suboptimal: reconfigure before the next.
-    stale: bool,
+    hud: Hud,
+    surface: SurfaceState,
+    /// Pending [`WindowHandle::capture`] requests, answered with the next frame.
+    captures: Vec<CaptureReply>,
 }
 
 struct App {
@@ -162,6 +268,7 @@ struct App {
     error: Option<WindowError>,
     stats: WindowStats,
     frames: Arc<AtomicU64>,
+    hud_visible: Arc<AtomicBool>,
     t0: Instant,
     next_redraw: Instant,
 }
@@ -183,9 +290,11 @@ pub fn run(
     let event_loop = builder.build()?;
     event_loop.set_control_flow(ControlFlow::Poll);
     let frames = Arc::new(AtomicU64::new(0));
+    let hud_visible = Arc::new(AtomicBool::new(options.hud));
     on_start(WindowHandle {
         proxy: event_loop.create_proxy(),
         frames: frames.clone(),
+        hud_visible: hud_visible.clone(),
     });
     let mut app = App {
         avatar: Some(avatar),
@@ -195,6 +304,7 @@ pub fn run(
         error: None,
         stats: WindowStats::default(),
         frames,
+        hud_visible,
         t0: Instant::now(),
         next_redraw: Instant::now(),
     };
@@ -218,15 +328,16 @@ impl App {
                 .with_window_level(WindowLevel::AlwaysOnTop);
         }
         let window = Arc::new(el.create_window(attrs)?);
-        let (surface, adapter) = surface_and_adapter(el, &window, None)?;
+        let (instance, surface, adapter) = surface_and_adapter(el, &window, None)?;
         // lavapipe's Vulkan X11 swapchain shows nothing in a 32-bit (transparent) window: use GL there.
         let info = adapter.get_info();
-        let (surface, adapter) = if o.mode == WindowMode::Overlay
+        let (instance, surface, adapter) = if o.mode == WindowMode::Overlay
             && info.device_type == wgpu::DeviceType::Cpu
             && info.backend == wgpu::Backend::Vulkan
             && std::env::var_os("WGPU_BACKEND").is_none()
         {
             drop(surface);
+            drop(instance);
             match surface_and_adapter(el, &window, Some(wgpu::Backends::GL)) {
                 Ok(gl) => gl,
                 Err(e) => {
@@ -235,7 +346,7 @@ impl App {
                 }
             }
         } else {
-            (surface, adapter)
+            (instance, surface, adapter)
         };
         let (device, queue) =
             pollster::block_on(adapter.request_device(&wgpu::DeviceDescriptor {
@@ -247,6 +358,13 @@ impl App {
             .get_default_config(&adapter, size.width.max(1), size.height.max(1))
             .ok_or(WindowError::SurfaceUnsupported)?;
         let caps = surface.get_capabilities(&adapter);
+        if o.allow_capture {
+            if caps.usages.contains(wgpu::TextureUsages::COPY_SRC) {
+                config.usage |= wgpu::TextureUsages::COPY_SRC;
+            } else {
+                log::warn!("window: this surface cannot be read back; captures will fail");
+            }
+        }
         if o.mode == WindowMode::Overlay {
             let wanted = [
                 wgpu::CompositeAlphaMode::PreMultiplied,
@@ -272,6 +390,11 @@ impl App {
         };
         let avatar = self.avatar.take().ok_or(WindowError::AlreadyStarted)?;
         let renderer = AvatarRenderer::new(&device, config.format, avatar, options)?;
+        let hud = Hud::new(
+            &device,
+            config.format,
+            HudState::new(o.hud, o.stats.clone()),
+        );
         let info = adapter.get_info();
         log::info!(
             "window: adapter {} ({:?}), surface {:?} {:?} {}x{}, MSAA {}",
@@ -284,61 +407,87 @@ impl App {
             options.sample_count
         );
         let mut gfx = Gfx {
-            window,
-            surface,
-            device,
+            present: Presenter {
+                instance,
+                window,
+                surface,
+                device,
+                config,
+            },
             queue,
-            config,
             renderer,
-            stale: false,
+            hud,
+            surface: SurfaceState::new(),
+            captures: Vec::new(),
         };
-        if size.width > 0 && size.height > 0 {
-            configure(&mut gfx, &mut self.stats);
-        }
-        gfx.window.request_redraw();
+        self.stats.alpha_mode = gfx.present.config.alpha_mode;
+        gfx.surface
+            .resize(&mut gfx.present, size.width, size.height);
+        gfx.present.window.request_redraw();
         self.gfx = Some(gfx);
+        self.sync_stats();
         Ok(())
     }
 
+    fn sync_stats(&mut self) {
+        if let Some(g) = &self.gfx {
+            let c = g.surface.counters;
+            self.stats.configures = c.configures;
+            self.stats.skipped = c.skipped;
+            self.stats.zero_size = c.zero_size;
+            self.stats.recreations = c.recreations;
+            self.hud_visible
+                .store(g.hud.state.visible(), Ordering::Relaxed);
+        }
+    }
+
     fn redraw(&mut self) -> Result<(), WindowError> {
+        let r = self.draw();
+        self.sync_stats();
+        r
+    }
+
+    fn draw(&mut self) -> Result<(), WindowError> {
         let Some(g) = self.gfx.as_mut() else {
             return Ok(());
         };
-        let size = g.window.inner_size();
-        if size.width == 0 || size.height == 0 {
-            // Minimised or zero-sized: nothing to draw until the next resize.
-            self.stats.skipped += 1;
-            return Ok(());
-        }
-        if g.stale || (size.width, size.height) != (g.config.width, g.config.height) {
-            configure(g, &mut self.stats);
-        }
-        let frame = match g.surface.get_current_texture() {
-            wgpu::CurrentSurfaceTexture::Success(f) => f,
-            wgpu::CurrentSurfaceTexture::Suboptimal(f) => {
-                // Draw this one, reconfigure before the next.
-                g.stale = true;
-                f
-            }
-            wgpu::CurrentSurfaceTexture::Outdated | wgpu::CurrentSurfaceTexture::Lost => {
-                configure(g, &mut self.stats);
-                self.stats.skipped += 1;
-                g.window.request_redraw();
-                return Ok(());
-            }
-            wgpu::CurrentSurfaceTexture::Timeout | wgpu::CurrentSurfaceTexture::Occluded => {
-                self.stats.skipped += 1;
-                g.window.request_redraw();
-                return Ok(());
-            }
-            wgpu::CurrentSurfaceTexture::Validation => return Err(WindowError::SurfaceValidation),
+        let size = g.present.window.inner_size();
+        let frame = match g.surface.acquire(&mut g.present, size.width, size.height)? {
+            Next::Draw(f) => f,
+            // Zero-sized: nothing to draw until the next resize (the paced redraws keep coming).
+            Next::Skip(_) => return Ok(()),
         };
-        let face = (self.source)(self.t0.elapsed().as_secs_f64());
+        let now = self.t0.elapsed().as_secs_f64();
+        let face = (self.source)(now);
         let view = frame.texture.create_view(&Default::default());
         let (w, h) = (frame.texture.width(), frame.texture.height());
-        g.renderer.render(&g.device, &g.queue, &view, w, h, &face)?;
-        g.window.pre_present_notify();
+        let device = &g.present.device;
+        g.renderer.prepare(device, &g.queue, &face, w, h)?;
+        let mut encoder = device.create_command_encoder(&wgpu::CommandEncoderDescriptor {
+            label: Some("window frame"),
+        });
+        g.renderer.encode(&mut encoder, &view);
+        g.hud.encode(&g.queue, &mut encoder, &view, w, h, now);
+        let readback = if g.captures.is_empty() {
+            None
+        } else {
+            Some(copy_out(
+                device,
+                &mut encoder,
+                &frame.texture,
+                &g.present.config,
+            ))
+        };
+        g.queue.submit([encoder.finish()]);
+        g.present.window.pre_present_notify();
         g.queue.present(frame);
+        if let Some(r) = readback {
+            let image = r.and_then(|r| r.finish(device, g.present.config.format));
+            for reply in g.captures.drain(..) {
+                let _ = reply.send(image.clone());
+            }
+        }
+        g.hud.state.frame_presented();
         self.stats.frames += 1;
         self.frames.store(self.stats.frames, Ordering::Relaxed);
         // The next redraw is requested by about_to_wait at the paced time.
@@ -357,7 +506,7 @@ fn surface_and_adapter(
     el: &ActiveEventLoop,
     window: &Arc<Window>,
     backends: Option<wgpu::Backends>,
-) -> Result<(wgpu::Surface<'static>, wgpu::Adapter), WindowError> {
+) -> Result<(wgpu::Instance, wgpu::Surface<'static>, wgpu::Adapter), WindowError> {
     let mut desc = wgpu::InstanceDescriptor::new_with_display_handle_from_env(Box::new(
         el.owned_display_handle(),
     ));
@@ -371,19 +520,110 @@ fn surface_and_adapter(
         ..Default::default()
     }))
     .map_err(|e| WindowError::NoAdapter(e.to_string()))?;
-    Ok((surface, adapter))
+    Ok((instance, surface, adapter))
 }
 
-fn configure(g: &mut Gfx, stats: &mut WindowStats) {
-    let size = g.window.inner_size();
-    if size.width == 0 || size.height == 0 {
-        return;
+/// A frame's copy into a mappable buffer.
+struct Readback {
+    buffer: wgpu::Buffer,
+    width: u32,
+    height: u32,
+    padded_row: u32,
+}
+
+/// Records a copy of `texture` into a new buffer (captures only: not per frame).
+fn copy_out(
+    device: &wgpu::Device,
+    encoder: &mut wgpu::CommandEncoder,
+    texture: &wgpu::Texture,
+    config: &wgpu::SurfaceConfiguration,
+) -> Result<Readback, String> {
+    if !config.usage.contains(wgpu::TextureUsages::COPY_SRC) {
+        return Err("the surface cannot be read back (allow_capture is off or unsupported)".into());
     }
-    g.config.width = size.width;
-    g.config.height = size.height;
-    g.surface.configure(&g.device, &g.config);
-    g.stale = false;
-    stats.configures += 1;
+    if !matches!(
+        config.format.remove_srgb_suffix(),
+        wgpu::TextureFormat::Rgba8Unorm | wgpu::TextureFormat::Bgra8Unorm
+    ) {
+        return Err(format!(
+            "capture of {:?} surfaces is not supported",
+            config.format
+        ));
+    }
+    let (width, height) = (texture.width(), texture.height());
+    let align = wgpu::COPY_BYTES_PER_ROW_ALIGNMENT;
+    let padded_row = (width * 4).div_ceil(align) * align;
+    let buffer = device.create_buffer(&wgpu::BufferDescriptor {
+        label: Some("window capture"),
+        size: padded_row as u64 * height as u64,
+        usage: wgpu::BufferUsages::MAP_READ | wgpu::BufferUsages::COPY_DST,
+        mapped_at_creation: false,
+    });
+    encoder.copy_texture_to_buffer(
+        texture.as_image_copy(),
+        wgpu::TexelCopyBufferInfo {
+            buffer: &buffer,
+            layout: wgpu::TexelCopyBufferLayout {
+                offset: 0,
+                bytes_per_row: Some(padded_row),
+                rows_per_image: Some(height),
+            },
+        },
+        texture.size(),
+    );
+    Ok(Readback {
+        buffer,
+        width,
+        height,
+        padded_row,
+    })
+}
+
+impl Readback {
+    /// Waits for the copy and returns RGBA8 pixels (BGRA surfaces swizzled).
+    fn finish(
+        self,
+        device: &wgpu::Device,
+        format: wgpu::TextureFormat,
+    ) -> Result<RgbaImage, String> {
+        let slice = self.buffer.slice(..);
+        let (tx, rx) = std::sync::mpsc::channel();
+        slice.map_async(wgpu::MapMode::Read, move |r| {
+            let _ = tx.send(r);
+        });
+        device
+            .poll(wgpu::PollType::wait_indefinitely())
+            .map_err(|e| e.to_string())?;
+        rx.recv()
+            .map_err(|e| e.to_string())?
+            .map_err(|e| e.to_string())?;
+        let bgra = format.remove_srgb_suffix() == wgpu::TextureFormat::Bgra8Unorm;
+        let mut pixels = Vec::with_capacity((self.width * self.height * 4) as usize);
+        {
+            let data = slice.get_mapped_range().map_err(|e| e.to_string())?;
+            for row in data.chunks_exact(self.padded_row as usize) {
+                for p in row[..(self.width * 4) as usize].chunks_exact(4) {
+                    if bgra {
+                        pixels.extend_from_slice(&[p[2], p[1], p[0], p[3]]);
+                    } else {
+                        pixels.extend_from_slice(p);
+                    }
+                }
+            }
+        }
+        Ok(RgbaImage {
+            width: self.width,
+            height: self.height,
+            pixels,
+        })
+    }
+}
+
+/// Whether a key event is the HUD toggle: H (either case, any layout that types it), pressed, not a repeat.
+fn is_hud_toggle(key: &winit::keyboard::Key, state: ElementState, repeat: bool) -> bool {
+    state == ElementState::Pressed
+        && !repeat
+        && matches!(key, winit::keyboard::Key::Character(c) if c.eq_ignore_ascii_case("h"))
 }
 
 impl ApplicationHandler<Command> for App {
@@ -393,7 +633,7 @@ impl ApplicationHandler<Command> for App {
         let now = Instant::now();
         if now >= self.next_redraw {
             if let Some(g) = &self.gfx {
-                g.window.request_redraw();
+                g.present.window.request_redraw();
             }
             self.next_redraw = (self.next_redraw + period).max(now);
         }
@@ -410,15 +650,25 @@ impl ApplicationHandler<Command> for App {
     }
 
     fn user_event(&mut self, el: &ActiveEventLoop, cmd: Command) {
-        match cmd {
-            Command::Stop => el.exit(),
-            Command::Resize(w, h) => {
-                if let Some(g) = &self.gfx {
-                    let _ = g.window.request_inner_size(PhysicalSize::new(w, h));
-                    g.window.request_redraw();
-                }
-            }
+        if matches!(cmd, Command::Stop) {
+            el.exit();
+            return;
         }
+        let Some(g) = self.gfx.as_mut() else {
+            return;
+        };
+        match cmd {
+            Command::Stop => {}
+            Command::Resize(w, h) => {
+                let _ = g.present.window.request_inner_size(PhysicalSize::new(w, h));
+            }
+            Command::SetVisible(v) => g.present.window.set_visible(v),
+            Command::SetHud(v) => g.hud.state.set_visible(v),
+            Command::ToggleHud => g.hud.state.toggle(),
+            Command::Capture(reply) => g.captures.push(reply),
+        }
+        g.present.window.request_redraw();
+        self.sync_stats();
     }
 
     fn window_event(&mut self, el: &ActiveEventLoop, _id: WindowId, ev: WindowEvent) {
@@ -426,11 +676,19 @@ impl ApplicationHandler<Command> for App {
             WindowEvent::CloseRequested => el.exit(),
             WindowEvent::Resized(size) => {
                 if let Some(g) = self.gfx.as_mut() {
-                    if size.width > 0 && size.height > 0 {
-                        configure(g, &mut self.stats);
-                    }
-                    g.window.request_redraw();
+                    g.surface.resize(&mut g.present, size.width, size.height);
+                    g.present.window.request_redraw();
                 }
+                self.sync_stats();
+            }
+            WindowEvent::KeyboardInput { event, .. }
+                if is_hud_toggle(&event.logical_key, event.state, event.repeat) =>
+            {
+                if let Some(g) = self.gfx.as_mut() {
+                    g.hud.state.toggle();
+                    g.present.window.request_redraw();
+                }
+                self.sync_stats();
             }
             WindowEvent::RedrawRequested => {
                 if let Err(e) = self.redraw() {
@@ -459,5 +717,29 @@ mod tests {
         tx.send(b).unwrap();
         assert_eq!(src(0.1).head.yaw, 9.0);
         assert_eq!(src(0.2).head.yaw, 9.0, "holds the last state");
+    }
+
+    #[test]
+    fn h_toggles_the_hud() {
+        use winit::keyboard::{Key, NamedKey};
+        let h = Key::Character("h".into());
+        let big_h = Key::Character("H".into());
+        assert!(is_hud_toggle(&h, ElementState::Pressed, false));
+        assert!(is_hud_toggle(&big_h, ElementState::Pressed, false));
+        assert!(!is_hud_toggle(&h, ElementState::Released, false));
+        assert!(
+            !is_hud_toggle(&h, ElementState::Pressed, true),
+            "key repeat"
+        );
+        assert!(!is_hud_toggle(
+            &Key::Character("j".into()),
+            ElementState::Pressed,
+            false
+        ));
+        assert!(!is_hud_toggle(
+            &Key::Named(NamedKey::Home),
+            ElementState::Pressed,
+            false
+        ));
     }
 }
