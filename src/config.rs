@@ -9,8 +9,33 @@ pub struct Config {
     pub models: ModelsConfig,
     pub audio: AudioConfig,
     pub stream: StreamConfig,
+    pub pose: PoseConfig,
     pub scheduler: SchedulerConfig,
     pub runtime: RuntimeConfig,
+}
+
+#[derive(Debug, Clone, PartialEq, serde::Deserialize, serde::Serialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct PoseConfig {
+    /// Run the pose adapter when the manifest lists pose models (false = neutral head).
+    pub enabled: bool,
+    /// Sampling temperature; None = the Pose GPT's metadata default. <= 0 = greedy.
+    pub temperature: Option<f32>,
+    /// Top-k; None = the model's default; 1 = greedy.
+    pub top_k: Option<usize>,
+    /// Sampling seed (the same seed and audio give the same head motion).
+    pub seed: u64,
+}
+
+impl Default for PoseConfig {
+    fn default() -> Self {
+        Self {
+            enabled: true,
+            temperature: None,
+            top_k: None,
+            seed: 0,
+        }
+    }
 }
 
 #[derive(Debug, Clone, PartialEq, serde::Deserialize, serde::Serialize)]
@@ -18,6 +43,9 @@ pub struct Config {
 pub struct ModelsConfig {
     /// Folder with manifest.toml and the ONNX files.
     pub dir: PathBuf,
+    /// Personal profile: "default" = the profile the manifest lists (role `profile`; none listed = the
+    /// neutral style), "none" = the neutral style, anything else = a profile file's path.
+    pub profile: String,
 }
 
 #[derive(Debug, Clone, PartialEq, serde::Deserialize, serde::Serialize)]
@@ -77,6 +105,7 @@ impl Default for ModelsConfig {
     fn default() -> Self {
         Self {
             dir: PathBuf::from("models"),
+            profile: "default".into(),
         }
     }
 }
@@ -148,6 +177,20 @@ impl Config {
     }
 
     pub fn validate(&self) -> Result<(), ConfigError> {
+        if self.models.profile.trim().is_empty() {
+            return Err(invalid(
+                "models.profile",
+                "is empty (use \"default\", \"none\" or a file path)",
+            ));
+        }
+        if let Some(t) = self.pose.temperature {
+            if !t.is_finite() || t > 10.0 {
+                return Err(invalid(
+                    "pose.temperature",
+                    format!("{t} must be finite and at most 10"),
+                ));
+            }
+        }
         let a = &self.audio;
         if !(0.1..=30.0).contains(&a.ring_seconds) {
             return Err(invalid(

@@ -28,6 +28,9 @@ struct Cli {
     /// Models folder (overrides models.dir).
     #[arg(long, global = true)]
     models: Option<PathBuf>,
+    /// Personal profile file, "none" or "default" (overrides models.profile).
+    #[arg(long, global = true)]
+    profile: Option<String>,
     /// Encoder lookahead in ms, multiple of 20 (overrides stream.lookahead_ms).
     #[arg(long, global = true)]
     lookahead_ms: Option<u32>,
@@ -64,6 +67,10 @@ enum Command {
         /// Avatar file (.amav).
         #[arg(long)]
         avatar: Option<PathBuf>,
+        /// Run the models in the live pipeline's 40 ms windows (bit-identical to `live`) instead of 5 s
+        /// batches (equal up to float rounding, many times faster).
+        #[arg(long)]
+        stream_windows: bool,
     },
     /// Run live from a microphone (or a paced WAV file / raw PCM on stdin).
     Live {
@@ -118,6 +125,17 @@ enum Command {
     Doctor,
     /// List and validate the models in models/manifest.toml.
     Models,
+    /// Personal profiles: inspect them.
+    Profile {
+        #[command(subcommand)]
+        action: ProfileCommand,
+    },
+}
+
+#[derive(Subcommand)]
+enum ProfileCommand {
+    /// Print what a profile holds (and check its checksums).
+    Show { file: PathBuf },
 }
 
 fn load_config(cli: &Cli) -> Result<Config> {
@@ -127,6 +145,9 @@ fn load_config(cli: &Cli) -> Result<Config> {
     };
     if let Some(m) = &cli.models {
         cfg.models.dir = m.clone();
+    }
+    if let Some(p) = &cli.profile {
+        cfg.models.profile = p.clone();
     }
     if let Some(l) = cli.lookahead_ms {
         cfg.stream.lookahead_ms = l;
@@ -161,6 +182,7 @@ fn run(cli: Cli) -> Result<()> {
             video,
             size,
             avatar,
+            stream_windows,
         } => {
             let faces = render(
                 &cfg,
@@ -168,6 +190,7 @@ fn run(cli: Cli) -> Result<()> {
                 output,
                 *quiet,
                 png_dir.is_some() || video.is_some(),
+                *stream_windows,
             )?;
             if png_dir.is_some() || video.is_some() {
                 let (w, h) = parse_size(size)?;
@@ -386,6 +409,13 @@ fn run(cli: Cli) -> Result<()> {
         }
         Command::Doctor => doctor(&cfg),
         Command::Models => models(&cfg),
+        Command::Profile { action } => match action {
+            ProfileCommand::Show { file } => {
+                let p = adamesh::profile::Profile::read(file)?;
+                print!("{}", p.describe());
+                Ok(())
+            }
+        },
     }
 }
 
@@ -434,6 +464,7 @@ fn render(
     output: &Path,
     quiet: bool,
     keep: bool,
+    stream_windows: bool,
 ) -> Result<Vec<FaceState>> {
     let audio = wav::read_wav(speech)?;
     if !audio.report.is_clean() {
@@ -442,7 +473,20 @@ fn render(
     let mono = audio.to_mono();
     let models = Models::load(&cfg.models.dir, cfg.runtime.intra_threads)
         .with_context(|| format!("loading the models in {}", cfg.models.dir.display()))?;
-    let mut pipeline = Pipeline::new(models, audio.sample_rate, &cfg.stream)?;
+    let mut pipeline = if stream_windows {
+        Pipeline::new(models, audio.sample_rate, &cfg.stream)?
+    } else {
+        Pipeline::offline(models, audio.sample_rate, &cfg.stream)?
+    };
+    pipeline.configure_pose(&cfg.pose);
+    if let Some(path) = adamesh::pipeline::resolve_profile(&cfg.models.dir, &cfg.models.profile)? {
+        let name = pipeline
+            .apply_profile_file(&path, cfg.runtime.intra_threads)
+            .with_context(|| format!("profile {}", path.display()))?;
+        if !quiet {
+            eprintln!("profile {name} ({})", path.display());
+        }
+    }
     if let Some(dir) = output.parent().filter(|d| !d.as_os_str().is_empty()) {
         std::fs::create_dir_all(dir).with_context(|| format!("creating {}", dir.display()))?;
     }

@@ -16,7 +16,7 @@ use crate::error::{Error, ModelError};
 use crate::frame::FaceState;
 use crate::model::{Manifest, ModelInfo, OnnxModel, Role};
 pub use encoder::{EncoderStage, EncoderWindow};
-pub use expression::{ExpressionStage, ExpressionWindow};
+pub use expression::{ExpressionStage, ExpressionWindow, PROFILE_FADE_FRAMES};
 pub use stage::{ExpressionFrame, FeatureFrame, StreamingStage};
 use std::path::Path;
 
@@ -33,6 +33,31 @@ pub struct PipelineFrame {
 pub struct Models {
     pub encoder: OnnxModel,
     pub expression: OnnxModel,
+    /// The manifest's sha256 of each file (profiles name the model they were adapted from).
+    pub encoder_sha256: String,
+    pub expression_sha256: String,
+    /// The pose adapter, when the manifest lists one.
+    pub pose: Option<crate::pose::PoseModels>,
+}
+
+/// The profile file `setting` (config `models.profile`) selects for the models in `dir`: "none" = no
+/// profile; "default" = the manifest's `profile` entry (verified), if it lists one; otherwise a path.
+pub fn resolve_profile(
+    dir: &Path,
+    setting: &str,
+) -> Result<Option<std::path::PathBuf>, ModelError> {
+    match setting.trim() {
+        "none" => Ok(None),
+        "default" => {
+            let m = Manifest::load(dir)?;
+            if m.entry(Role::Profile).is_some() {
+                Ok(Some(m.verified_path(Role::Profile)?))
+            } else {
+                Ok(None)
+            }
+        }
+        path => Ok(Some(std::path::PathBuf::from(path))),
+    }
 }
 
 impl Models {
@@ -44,14 +69,76 @@ impl Models {
         let encoder = OnnxModel::load(&enc_path, Some(Role::SpeechEncoder), threads)?;
         let expression = OnnxModel::load(&expr_path, Some(Role::Expression), threads)?;
         ModelInfo::check_pair(&encoder.info, &expression.info, &expr_path)?;
+        let sha = |role| {
+            manifest
+                .entry(role)
+                .map(|e| e.sha256.to_ascii_lowercase())
+                .unwrap_or_default()
+        };
+        let pose = crate::pose::PoseModels::load(&manifest, threads)?;
+        if let Some(p) = &pose {
+            let want = p
+                .gpt
+                .info
+                .metadata
+                .get("encoder_sha256")
+                .map(String::as_str);
+            let have = sha(Role::SpeechEncoder);
+            if want.is_some_and(|w| !w.eq_ignore_ascii_case(&have)) {
+                return Err(ModelError::Contract {
+                    path: p.gpt.path.clone(),
+                    mismatch: format!(
+                        "was trained on speech encoder sha256 {}, but the manifest's encoder is {have}",
+                        want.unwrap_or_default()
+                    ),
+                });
+            }
+            if p.gpt.info.feature_dim != encoder.info.feature_dim {
+                return Err(ModelError::Contract {
+                    path: p.gpt.path.clone(),
+                    mismatch: format!(
+                        "expects {}-wide features, the speech encoder gives {}",
+                        p.gpt.info.feature_dim, encoder.info.feature_dim
+                    ),
+                });
+            }
+        }
         Ok(Models {
             encoder,
             expression,
+            encoder_sha256: sha(Role::SpeechEncoder),
+            expression_sha256: sha(Role::Expression),
+            pose,
         })
     }
 }
 
+/// Output frames per model call in offline rendering (5.12 s): long enough that the left context is a
+/// small overhead, short enough that the attention's quadratic cost stays small.
+pub const OFFLINE_BATCH_FRAMES: usize = 128;
+
+/// A profile switch for a running pipeline (see [`Pipeline::profile_sender`]).
+pub struct ProfileSwitch {
+    /// The expression adaptation; `None` = the base model's neutral style.
+    pub expression: Option<crate::profile::ExpressionProfile>,
+    /// The pose style embedding for Pose GPT; `None` = the database's default style.
+    pub pose_style: Option<Vec<f32>>,
+}
+
+/// Pending profile switches a running pipeline accepts; a sender finding the slot full gets
+/// `TrySendError::Full` (overflow policy: the newest request is refused, the caller retries or reports).
+pub const PROFILE_QUEUE: usize = 2;
+
 pub struct Pipeline {
+    expression_sha256: String,
+    pose: Option<crate::pose::PoseStage>,
+    default_pose_style: Vec<f32>,
+    /// The last head pose attached to a frame (held if a pose frame is ever missing).
+    last_head: crate::frame::HeadPose,
+    profiles: (
+        crossbeam_channel::Sender<ProfileSwitch>,
+        crossbeam_channel::Receiver<ProfileSwitch>,
+    ),
     resampler: StreamResampler,
     encoder: EncoderStage,
     expression: ExpressionStage,
@@ -62,23 +149,82 @@ pub struct Pipeline {
 }
 
 impl Pipeline {
-    /// Builds a pipeline for input at `source_rate` Hz.
+    /// Builds a pipeline for input at `source_rate` Hz, stepping `cfg.hop_frames` output frames at a time
+    /// (live streaming).
     pub fn new(models: Models, source_rate: u32, cfg: &StreamConfig) -> Result<Pipeline, Error> {
+        Self::with_hop(models, source_rate, cfg, cfg.hop_frames)
+    }
+
+    /// The pipeline for offline rendering: the same models, context and lookahead as live, but each model
+    /// call covers [`OFFLINE_BATCH_FRAMES`] output frames. Both models see exactly the context they see live
+    /// (band-limited attention), so the frames equal the live ones up to float rounding (tested); the context
+    /// is paid once per batch instead of once per 40 ms.
+    /// Models that do not declare a bounded receptive field ([`ModelInfo::window_independent`]) keep the
+    /// live windows, so the frames stay those of `live`.
+    pub fn offline(
+        models: Models,
+        source_rate: u32,
+        cfg: &StreamConfig,
+    ) -> Result<Pipeline, Error> {
+        let batch = models.encoder.info.window_independent()
+            && models.expression.info.window_independent()
+            && cfg.encoder_context_frames.is_none()
+            && cfg.expression_context_frames.is_none();
+        if !batch {
+            log::info!(
+                "offline render runs in the live windows: the models do not declare a bounded receptive field"
+            );
+        }
+        let hop = if batch {
+            OFFLINE_BATCH_FRAMES
+        } else {
+            cfg.hop_frames
+        };
+        Self::with_hop(models, source_rate, cfg, hop)
+    }
+
+    /// True when this pipeline runs batched windows (offline rendering of window-independent models).
+    pub fn is_batched(&self) -> bool {
+        self.expression.window().step >= OFFLINE_BATCH_FRAMES
+    }
+
+    fn with_hop(
+        models: Models,
+        source_rate: u32,
+        cfg: &StreamConfig,
+        hop_frames: usize,
+    ) -> Result<Pipeline, Error> {
         let enc_info = models.encoder.info.clone();
         let expr_info = models.expression.info.clone();
         let frame_ms = 1000 / enc_info.frame_rate.max(1) as u64;
         let lookahead_enc = (cfg.lookahead_ms as u64).div_ceil(frame_ms) as usize;
         let enc_win = EncoderWindow {
             context: cfg.encoder_context_frames.unwrap_or(enc_info.context),
-            step: 2 * cfg.hop_frames,
+            step: 2 * hop_frames,
             lookahead: lookahead_enc,
         };
         let expr_win = ExpressionWindow {
             context: cfg.expression_context_frames.unwrap_or(expr_info.context),
-            step: cfg.hop_frames,
+            step: hop_frames,
             lookahead: expr_info.lookahead,
         };
+        let (pose, default_pose_style) = match models.pose {
+            Some(p) => {
+                let style = p.db.embedding(p.db.default_entry()).to_vec();
+                let mel = crate::pose::mel::MelStream::new(p.mel()?);
+                let sampling = p.default_sampling(0);
+                let stage =
+                    crate::pose::PoseStage::new(p.gpt, p.decoder, mel, style.clone(), sampling)?;
+                (Some(stage), style)
+            }
+            None => (None, Vec::new()),
+        };
         Ok(Pipeline {
+            expression_sha256: models.expression_sha256.clone(),
+            pose,
+            default_pose_style,
+            last_head: Default::default(),
+            profiles: crossbeam_channel::bounded(PROFILE_QUEUE),
             resampler: StreamResampler::new(source_rate, MODEL_RATE)?,
             encoder: EncoderStage::new(models.encoder, enc_win),
             expression: ExpressionStage::new(models.expression, expr_win),
@@ -105,6 +251,84 @@ impl Pipeline {
         self.source_rate = rate;
         self.reset();
         Ok(self)
+    }
+
+    /// Where to send profile switches while the pipeline runs on another thread: applied at the start of the
+    /// next step, cross-faded, without a gap in the frames. Build the [`ProfileSwitch`] off the inference
+    /// thread (loading a merged model takes a while).
+    pub fn profile_sender(&self) -> crossbeam_channel::Sender<ProfileSwitch> {
+        self.profiles.0.clone()
+    }
+
+    /// Applies a profile now (before the stream starts, or from the thread that owns the pipeline). A pose
+    /// style of the wrong width is refused with a log line (the previous style stays).
+    pub fn set_profile(&mut self, switch: ProfileSwitch) {
+        self.expression.set_profile(switch.expression);
+        if let Some(pose) = self.pose.as_mut() {
+            let style = switch
+                .pose_style
+                .as_deref()
+                .unwrap_or(&self.default_pose_style);
+            if let Err(e) = pose.set_style(style) {
+                log::warn!("profile switch: {e}");
+            }
+        }
+    }
+
+    /// Pose settings: off (neutral head), or the sampling temperature / top-k / seed.
+    pub fn configure_pose(&mut self, cfg: &crate::config::PoseConfig) {
+        if !cfg.enabled {
+            self.pose = None;
+            return;
+        }
+        if let Some(p) = self.pose.as_mut() {
+            p.configure_sampling(cfg.temperature, cfg.top_k, cfg.seed);
+        }
+    }
+
+    /// True when the pose adapter runs.
+    pub fn has_pose(&self) -> bool {
+        self.pose.is_some()
+    }
+
+    /// What binding a profile needs of this pipeline's base expression model; bind with
+    /// [`crate::profile::Profile::expression_for`] on any thread, then send the switch.
+    pub fn expression_base(&self) -> crate::profile::ExpressionBase {
+        let m = self.expression.base_model();
+        crate::profile::ExpressionBase {
+            info: m.info.clone(),
+            path: m.path.clone(),
+            sha256: self.expression_sha256.clone(),
+        }
+    }
+
+    /// Reads a profile file, binds it to this pipeline's models and applies it now; returns its name.
+    pub fn apply_profile_file(&mut self, path: &Path, threads: usize) -> Result<String, Error> {
+        let p = crate::profile::Profile::read(path).map_err(|e| Error::Pipeline(e.to_string()))?;
+        let expression = p
+            .expression_for(&self.expression_base(), threads)
+            .map_err(|e| Error::Pipeline(e.to_string()))?;
+        let pose_style = p
+            .pose_style()
+            .map_err(|e| Error::Pipeline(e.to_string()))?
+            .map(|s| s.embedding);
+        if let (Some(stage), Some(style)) = (&self.pose, &pose_style) {
+            if style.len() != stage.geometry().style_dim {
+                return Err(Error::Pipeline(format!(
+                    "profile {}: pose style is {} wide, the Pose GPT expects {} (made for other pose models?)",
+                    path.display(),
+                    style.len(),
+                    stage.geometry().style_dim
+                )));
+            }
+        }
+        self.set_profile(ProfileSwitch {
+            expression,
+            pose_style,
+        });
+        // The start of a stream needs no cross-fade.
+        self.expression.end_fade();
+        Ok(p.name())
     }
 
     pub fn source_rate(&self) -> u32 {
@@ -139,16 +363,35 @@ impl Pipeline {
         self.expression.non_finite_outputs()
     }
 
+    /// Feeds this step's audio and features to the pose stage; `finish_at` = the end of the stream (total
+    /// output frames), when known.
+    fn run_pose(&mut self, finish_at: Option<u64>) -> Result<(), Error> {
+        let Some(pose) = self.pose.as_mut() else {
+            return Ok(());
+        };
+        let rows: Vec<&[f32]> = self.feats.iter().map(|f| f.values.as_slice()).collect();
+        pose.push(&self.s16, &rows)?;
+        if let Some(total) = finish_at {
+            pose.finish(total)?;
+        }
+        Ok(())
+    }
+
     fn drain_exprs(&mut self, out: &mut Vec<PipelineFrame>) {
         for e in self.exprs.drain(..) {
             let newest = (((e.newest_sample + 1) as u128 * self.source_rate as u128)
                 .div_ceil(MODEL_RATE as u128) as u64)
                 .saturating_sub(1);
+            if let Some(p) = self.pose.as_mut() {
+                if let Some(h) = p.take(e.index) {
+                    self.last_head = h;
+                }
+            }
             out.push(PipelineFrame {
                 index: e.index,
                 face: FaceState {
                     weights: e.weights,
-                    head: Default::default(),
+                    head: self.last_head,
                 },
                 newest_source_sample: newest,
             });
@@ -161,6 +404,9 @@ impl StreamingStage for Pipeline {
     type Output = PipelineFrame;
 
     fn step(&mut self, input: &[f32], out: &mut Vec<PipelineFrame>) -> Result<(), Error> {
+        while let Ok(switch) = self.profiles.1.try_recv() {
+            self.set_profile(switch);
+        }
         self.s16.clear();
         self.resampler.push(input, &mut self.s16)?;
         if self.s16.is_empty() {
@@ -168,6 +414,7 @@ impl StreamingStage for Pipeline {
         }
         self.feats.clear();
         self.encoder.step(&self.s16, &mut self.feats)?;
+        self.run_pose(None)?;
         if !self.feats.is_empty() {
             self.expression.step(&self.feats, &mut self.exprs)?;
             self.drain_exprs(out);
@@ -183,6 +430,8 @@ impl StreamingStage for Pipeline {
         self.encoder.finish(&mut self.feats)?;
         self.expression.step(&self.feats, &mut self.exprs)?;
         self.expression.finish(&mut self.exprs)?;
+        let total = self.exprs.last().map(|e| e.index + 1);
+        self.run_pose(total)?;
         self.drain_exprs(out);
         Ok(())
     }
@@ -192,6 +441,10 @@ impl StreamingStage for Pipeline {
         let _ = self.resampler.reset();
         self.encoder.reset();
         self.expression.reset();
+        if let Some(p) = self.pose.as_mut() {
+            p.reset();
+        }
+        self.last_head = Default::default();
         self.s16.clear();
         self.feats.clear();
         self.exprs.clear();
