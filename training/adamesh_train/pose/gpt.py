@@ -339,7 +339,7 @@ def load_gpt(path) -> PoseGPT:
     return m
 
 
-def train_gpt(train_items, val_items, vq, cfg: GPTConfig, out: Path, steps=4000, batch=24, L=96, lr=1e-3, seed=0,
+def train_gpt(train_items, val_items, vq, cfg: GPTConfig, out: Path, steps=4000, batch=16, L=96, lr=1e-3, seed=0,
               time_limit=None, vq_sha=None):
     one_thread()
     out = Path(out)
@@ -371,12 +371,16 @@ def train_gpt(train_items, val_items, vq, cfg: GPTConfig, out: Path, steps=4000,
 
     def state():
         return {"cfg": asdict(cfg), "model": model.state_dict(), "opt": opt.state_dict(), "step": step, "best": best,
-                "personas": personas, "vq_sha": vq_sha}
+                "personas": personas, "vq_sha": vq_sha, "elapsed": time.time() - t0}
 
+    t_prev = ck["elapsed"] if ck_path.exists() and "elapsed" in ck else 0.0
+    t0 -= t_prev
     while step < steps:
         model.train()
+        elapsed = time.time() - t0
+        prog = min(1.0, max(step / steps, elapsed / time_limit if time_limit else 0.0))  # schedule: steps or time
         for g in opt.param_groups:
-            g["lr"] = lr * min(1.0, (step + 1) / warm) * 0.5 * (1 + math.cos(math.pi * step / steps))
+            g["lr"] = lr * min(1.0, (step + 1) / warm) * 0.5 * (1 + math.cos(math.pi * prog))
         loss, info = loss_fn(model, make_batch(tr, rng, L, batch, cfg))
         opt.zero_grad()
         loss.backward()
@@ -385,7 +389,7 @@ def train_gpt(train_items, val_items, vq, cfg: GPTConfig, out: Path, steps=4000,
         step += 1
         if step % 50 == 0:
             log(f"step {step} loss {loss.item():.4f} {info} {time.time() - t0:.0f}s")
-        stop = time_limit and time.time() - t0 > time_limit
+        stop = bool(time_limit and time.time() - t0 > time_limit)
         if step % 250 == 0 or step == steps or stop:
             v = val_loss(model, va, cfg, L)
             log(f"step {step} val {v:.4f}")

@@ -120,6 +120,8 @@ def build_db(vq, gpt, items, kmeans, entries="persona"):
     offsets, cls, vecs, cnts, pidx, fam = [0], [], [], [], [], []
     for key in sorted(groups):
         its = sorted(groups[key], key=lambda x: x["id"])
+        if its[0]["persona"] not in personas:  # only in smoke tests with a partial GPT
+            continue
         c, v, n = query_from_clips(vq, [(it["pose"], it["features"]) for it in its], kmeans)
         cls.append(c)
         vecs.append(v)
