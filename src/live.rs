@@ -68,6 +68,63 @@ pub struct LiveOptions {
     pub stop: Arc<AtomicBool>,
     /// Print stats once a second to stderr.
     pub stats: bool,
+    /// Switch to the next of these profiles every `profile_period` while running (cross-faded; loading and
+    /// binding happen on a helper thread, never on the inference thread).
+    pub profile_cycle: Vec<std::path::PathBuf>,
+    pub profile_period: Option<Duration>,
+}
+
+/// Switches profiles on a timer: binds each profile off the inference thread and hands it over the
+/// pipeline's bounded profile queue (a full queue skips that switch and logs it).
+fn spawn_profile_cycler(
+    pipeline: &Pipeline,
+    paths: Vec<std::path::PathBuf>,
+    period: Duration,
+    threads: usize,
+    stop: Arc<AtomicBool>,
+) -> Result<(), Error> {
+    let sender = pipeline.profile_sender();
+    let base = pipeline.expression_base();
+    let pose_width = pipeline.pose_style_width();
+    std::thread::Builder::new()
+        .name("adamesh-profiles".into())
+        .spawn(move || {
+            let mut next = 0usize;
+            let mut due = std::time::Instant::now() + period;
+            while !stop.load(Ordering::SeqCst) {
+                if std::time::Instant::now() < due {
+                    std::thread::sleep(Duration::from_millis(20));
+                    continue;
+                }
+                due += period;
+                let path = &paths[next % paths.len()];
+                next += 1;
+                let bound = crate::profile::Profile::read(path).and_then(|p| {
+                    let expression = p.expression_for(&base, threads)?;
+                    let pose_style = p.pose_style()?.map(|s| s.embedding);
+                    Ok((p.name(), expression, pose_style))
+                });
+                match bound {
+                    Ok((name, expression, pose_style)) => {
+                        if pose_style.as_ref().is_some_and(|s| Some(s.len()) != pose_width) {
+                            log::warn!("profile {name}: pose style does not fit these pose models; skipped");
+                            continue;
+                        }
+                        let switch = crate::pipeline::ProfileSwitch {
+                            expression,
+                            pose_style,
+                        };
+                        match sender.try_send(switch) {
+                            Ok(()) => log::info!("switching to profile {name} ({})", path.display()),
+                            Err(_) => log::warn!("profile {name}: a switch is still pending; skipped"),
+                        }
+                    }
+                    Err(e) => log::warn!("profile switch skipped: {e}"),
+                }
+            }
+        })
+        .map_err(|e| Error::Pipeline(format!("starting the profile thread: {e}")))?;
+    Ok(())
 }
 
 fn spawn_feeder_paced(
@@ -225,6 +282,15 @@ pub fn run_live_with_stats(
         log::info!("profile {name} ({})", path.display());
     }
     pipeline.warm_up()?;
+    if let (false, Some(period)) = (opts.profile_cycle.is_empty(), opts.profile_period) {
+        spawn_profile_cycler(
+            &pipeline,
+            opts.profile_cycle.clone(),
+            period,
+            cfg.runtime.intra_threads,
+            opts.stop.clone(),
+        )?;
+    }
     let algorithmic = pipeline.algorithmic_latency();
     let max_backlog = (rate as u64 * cfg.audio.max_backlog_ms as u64 / 1000) as usize;
     let worker = spawn_worker(

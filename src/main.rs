@@ -120,6 +120,12 @@ enum Command {
         /// Write the run's measurements as JSON here at the end.
         #[arg(long)]
         report: Option<PathBuf>,
+        /// While running, switch to the next of these profiles (comma-separated) every --cycle-seconds,
+        /// cross-faded (e.g. to compare styles live).
+        #[arg(long, value_delimiter = ',')]
+        cycle_profiles: Vec<PathBuf>,
+        #[arg(long, default_value_t = 10.0)]
+        cycle_seconds: f64,
     },
     /// Check the installation: ONNX Runtime library, models, audio devices, GPU adapter.
     Doctor,
@@ -247,6 +253,8 @@ fn run(cli: Cli) -> Result<()> {
             overlay,
             chroma_key,
             hud,
+            cycle_profiles,
+            cycle_seconds,
             avatar,
             output,
             duration,
@@ -318,6 +326,8 @@ fn run(cli: Cli) -> Result<()> {
                 duration: duration.map(Duration::from_secs_f64),
                 stop,
                 stats: *stats || cfg.runtime.stats,
+                profile_cycle: cycle_profiles.clone(),
+                profile_period: Some(Duration::from_secs_f64(cycle_seconds.max(0.5))),
             };
             let r = match window {
                 None => run_live(&cfg, source, sinks, &opts)?,
@@ -331,6 +341,8 @@ fn run(cli: Cli) -> Result<()> {
                         duration: opts.duration,
                         stop: opts.stop.clone(),
                         stats: opts.stats,
+                        profile_cycle: opts.profile_cycle.clone(),
+                        profile_period: opts.profile_period,
                     };
                     let hud_stats = adamesh::viewer::LiveStatsCell::new();
                     let live_stats = hud_stats.clone();

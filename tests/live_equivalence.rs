@@ -44,6 +44,8 @@ fn live_paced_playback_equals_offline_render() {
         duration: Some(std::time::Duration::from_secs(10)),
         stop: Arc::new(AtomicBool::new(false)),
         stats: false,
+        profile_cycle: Vec::new(),
+        profile_period: None,
     };
     let report = run_live(&cfg, LiveSource::PacedAudio(audio), sinks, &opts).unwrap();
     let live = got.lock().unwrap().clone();

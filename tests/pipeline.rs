@@ -67,10 +67,16 @@ fn incremental_encoder_equals_the_whole_window_encoder() {
         let split = models.encoder_split.is_some();
         let mut p = Pipeline::new(models, rate, &cfg.stream).unwrap();
         let mut out = Vec::new();
-        adamesh::pipeline::offline::render_mono(&mut p, mono, 640, |f| {
-            out.push(*f);
-            Ok(())
-        }, |_, _| {})
+        adamesh::pipeline::offline::render_mono(
+            &mut p,
+            mono,
+            640,
+            |f| {
+                out.push(*f);
+                Ok(())
+            },
+            |_, _| {},
+        )
         .unwrap();
         (out, split)
     };
@@ -81,7 +87,13 @@ fn incremental_encoder_equals_the_whole_window_encoder() {
     let worst = inc
         .iter()
         .zip(&whole)
-        .flat_map(|(a, b)| a.face.weights.iter().zip(&b.face.weights).map(|(x, y)| (x - y).abs()))
+        .flat_map(|(a, b)| {
+            a.face
+                .weights
+                .iter()
+                .zip(&b.face.weights)
+                .map(|(x, y)| (x - y).abs())
+        })
         .fold(0.0f32, f32::max);
     assert!(worst < 1e-4, "incremental encoder frames differ by {worst}");
 }

@@ -195,3 +195,61 @@ fn bad_profiles_are_clear_errors() {
     p.step(&mono[..rate as usize], &mut out).unwrap();
     assert!(!out.is_empty());
 }
+
+struct Collect(std::sync::Arc<std::sync::Mutex<Vec<OutputFrame>>>);
+
+impl adamesh::sink::FrameSink for Collect {
+    fn write(&mut self, f: &OutputFrame) -> Result<(), adamesh::error::SinkError> {
+        self.0.lock().unwrap().push(*f);
+        Ok(())
+    }
+    fn finish(&mut self) -> Result<(), adamesh::error::SinkError> {
+        Ok(())
+    }
+}
+
+#[test]
+fn live_profile_cycling_switches_without_losing_frames() {
+    use adamesh::audio::{DecodeReport, DecodedAudio};
+    use adamesh::live::{run_live, LiveOptions, LiveSource};
+    let dir = tempfile::tempdir().unwrap();
+    let other = dir.path().join("other.profile");
+    write_profile(&other, vec![2.0; 16], None, None);
+    let mut cfg = fixture_config();
+    cfg.scheduler.playout_margin_ms = 300.0;
+    let (mono, rate) = demo_mono();
+    let mono: Vec<f32> = mono[..rate as usize * 3].to_vec();
+    let offline = offline_frames(&cfg, &mono, rate, 16000);
+    let got = std::sync::Arc::new(std::sync::Mutex::new(Vec::new()));
+    let opts = LiveOptions {
+        duration: Some(std::time::Duration::from_secs(10)),
+        stop: std::sync::Arc::new(std::sync::atomic::AtomicBool::new(false)),
+        stats: false,
+        profile_cycle: vec![other],
+        profile_period: Some(std::time::Duration::from_millis(700)),
+    };
+    let audio = DecodedAudio {
+        sample_rate: rate,
+        channels: 1,
+        samples: mono,
+        report: DecodeReport::default(),
+    };
+    let sinks: Vec<Box<dyn adamesh::sink::FrameSink + Send>> = vec![Box::new(Collect(got.clone()))];
+    let report = run_live(&cfg, LiveSource::PacedAudio(audio), sinks, &opts).unwrap();
+    assert_eq!(
+        report.frames_from_worker,
+        offline.len() as u64,
+        "no frame lost by the switch"
+    );
+    let live = got.lock().unwrap().clone();
+    let shown: Vec<&OutputFrame> = live.iter().filter(|f| f.latency.is_some()).collect();
+    // Before the first switch (0.7 s = frame 17) the frames are the neutral ones; later they differ.
+    assert!(shown
+        .iter()
+        .filter(|f| f.index < 10)
+        .all(|f| f.face == offline[f.index as usize].face));
+    assert!(shown
+        .iter()
+        .filter(|f| f.index > 40)
+        .any(|f| f.face != offline[f.index as usize].face));
+}

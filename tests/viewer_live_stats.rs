@@ -45,6 +45,8 @@ fn live_loop_publishes_stats_for_the_hud() {
         duration: Some(Duration::from_secs(10)),
         stop: Arc::new(AtomicBool::new(false)),
         stats: false,
+        profile_cycle: Vec::new(),
+        profile_period: None,
     };
     let report = run_live_with_stats(
         &cfg,

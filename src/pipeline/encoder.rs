@@ -92,12 +92,14 @@ impl EncoderStage {
             return Ok(());
         }
         let (f0, f1) = (sp.rows_done, upto);
-        let (a, b) = (f0 * hop - self.buf_start, (f1 - 1) * hop + rf - self.buf_start);
+        let (a, b) = (
+            f0 * hop - self.buf_start,
+            (f1 - 1) * hop + rf - self.buf_start,
+        );
         let seg = &self.buf[a as usize..b as usize];
-        let (shape, data) = sp.frontend.run(
-            &[("input_values", &[1, seg.len()], seg)],
-            "frame_features",
-        )?;
+        let (shape, data) = sp
+            .frontend
+            .run(&[("input_values", &[1, seg.len()], seg)], "frame_features")?;
         let n = (f1 - f0) as usize;
         if shape.get(1).copied() != Some(n) || data.len() != n * d {
             return Err(Error::Pipeline(format!(
@@ -112,7 +114,11 @@ impl EncoderStage {
     }
 
     /// The context graph on rows [w_frame, last + lookahead]; returns [T, D].
-    fn context_window(&mut self, w_frame: u64, end_frame: u64) -> Result<(Vec<usize>, Vec<f32>), Error> {
+    fn context_window(
+        &mut self,
+        w_frame: u64,
+        end_frame: u64,
+    ) -> Result<(Vec<usize>, Vec<f32>), Error> {
         self.frontend_rows(end_frame)?;
         let d = self.model.info.feature_dim;
         let Some(sp) = self.split.as_mut() else {
@@ -202,7 +208,8 @@ impl EncoderStage {
         if let Some(sp) = self.split.as_mut() {
             let keep = (first + count as u64).saturating_sub(self.win.context as u64);
             if keep > sp.rows_start {
-                let n = ((keep - sp.rows_start) as usize * self.model.info.feature_dim).min(sp.rows.len());
+                let n = ((keep - sp.rows_start) as usize * self.model.info.feature_dim)
+                    .min(sp.rows.len());
                 sp.rows.drain(..n);
                 sp.rows_start = keep;
             }

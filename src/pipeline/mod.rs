@@ -335,6 +335,11 @@ impl Pipeline {
         }
     }
 
+    /// The Pose GPT's style width, when the pose adapter runs.
+    pub fn pose_style_width(&self) -> Option<usize> {
+        self.pose.as_ref().map(|p| p.geometry().style_dim)
+    }
+
     /// True when the pose adapter runs.
     pub fn has_pose(&self) -> bool {
         self.pose.is_some()
