@@ -196,7 +196,7 @@ def cmd_table(a):
         r["pretrained_neutral"] = all_metrics(predictions(base, te), te, bil, vow, mesh)
         r["pretrained_reference"] = all_metrics(predictions(base, te, ref), te, bil, vow, mesh)
         log(f"{p} pretrained: {_short(r['pretrained_neutral'])} / ref {_short(r['pretrained_reference'])}")
-        for mode in a.modes.split(","):
+        for mode in [m for m in a.modes.split(",") if m]:
             r[mode] = adapted_metrics(a.model, clips, te, bil, vow, mesh, a, mode=mode)
             log(f"{p} {mode}: {_short(r[mode])} steps {r[mode]['adaptation']['steps']}")
         for name, ck in abl.items():
