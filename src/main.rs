@@ -120,6 +120,10 @@ enum Command {
         /// Write the run's measurements as JSON here at the end.
         #[arg(long)]
         report: Option<PathBuf>,
+        /// Also send every played-out frame over the VMC protocol (OSC/UDP) to HOST[:PORT] (default port 39540:
+        /// VSeeFace, VNyan, VMagicMirror as a face-tracking "assistant"; 39539 for a Marionette such as EVMC4U).
+        #[arg(long)]
+        vmc: Option<String>,
         /// While running, switch to the next of these profiles (comma-separated) every --cycle-seconds,
         /// cross-faded (e.g. to compare styles live).
         #[arg(long, value_delimiter = ',')]
@@ -255,6 +259,7 @@ fn run(cli: Cli) -> Result<()> {
             hud,
             cycle_profiles,
             cycle_seconds,
+            vmc,
             avatar,
             output,
             duration,
@@ -298,6 +303,11 @@ fn run(cli: Cli) -> Result<()> {
                         .with_context(|| format!("creating {}", dir.display()))?;
                 }
                 sinks.push(open_file_sink(out, cfg.scheduler.fps)?);
+            }
+            if let Some(target) = vmc {
+                let sink = adamesh::sink::vmc::VmcSink::connect(target)?;
+                eprintln!("sending VMC (OSC/UDP) to {target}");
+                sinks.push(Box::new(sink));
             }
             let window = if *headless {
                 None

@@ -3,6 +3,8 @@
 pub mod csv;
 pub mod face_channel;
 pub mod jsonl;
+pub mod osc;
+pub mod vmc;
 
 use crate::error::SinkError;
 use crate::frame::OutputFrame;
