@@ -743,6 +743,33 @@ fn check_models(cfg: &Config) -> Result<Vec<String>> {
     for e in &m.models {
         let path = m.dir.join(&e.file);
         manifest::verify_file(&path, e.bytes, &e.sha256)?;
+        if !e.role.is_onnx() {
+            let what = match e.role {
+                adamesh::model::Role::Profile => adamesh::profile::Profile::read(&path)
+                    .map(|p| format!("profile {}", p.name()))
+                    .map_err(anyhow::Error::from)?,
+                adamesh::model::Role::PoseStyles => adamesh::pose::StyleDb::load(&path)
+                    .map(|d| {
+                        format!(
+                            "{} pose styles, latent width {}, embedding width {}",
+                            d.len(),
+                            d.dz,
+                            d.style_dim
+                        )
+                    })
+                    .map_err(anyhow::Error::from)?,
+                _ => adamesh::pose::style::read_npy_f32_2d(&path)
+                    .map(|(k, d, _)| format!("{k} centroids of width {d}"))
+                    .map_err(anyhow::Error::from)?,
+            };
+            lines.push(format!(
+                "{} {} ({} bytes, sha256 ok): {what}",
+                e.role,
+                path.display(),
+                e.bytes
+            ));
+            continue;
+        }
         let model = OnnxModel::load(&path, Some(e.role), 1)?;
         let i = &model.info;
         lines.push(format!(
@@ -756,10 +783,20 @@ fn check_models(cfg: &Config) -> Result<Vec<String>> {
             m.dir.join(manifest::MANIFEST_FILE).display()
         );
     }
-    Models::load(&cfg.models.dir, 1)?;
+    let loaded = Models::load(&cfg.models.dir, 1)?;
     lines.push(format!(
-        "models in {} fit together (16 kHz -> {MODEL_RATE} Hz input)",
-        cfg.models.dir.display()
+        "models in {} fit together (16 kHz -> {MODEL_RATE} Hz input); encoder {}; pose adapter {}",
+        cfg.models.dir.display(),
+        if loaded.encoder_split.is_some() {
+            "incremental (split graphs)"
+        } else {
+            "whole-window"
+        },
+        if loaded.pose.is_some() {
+            "on"
+        } else {
+            "absent (still head)"
+        }
     ));
     Ok(lines)
 }
