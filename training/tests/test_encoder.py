@@ -209,3 +209,205 @@ def test_split_graphs_equal_the_parent(tmp_path):
     for p, role in ((front, "speech_encoder_frontend"), (ctx, "speech_encoder_context")):
         m = read_metadata(p)
         assert m["role"] == role and m["parent_sha256"] == sha and m["hop"] == "320"
+
+
+# --- masked prediction of MFCC k-means units (HuBERT's first iteration) ----------------------------------------
+from adamesh_train.encoder import mfcc as M  # noqa: E402
+
+
+def test_mfcc_frames_are_the_encoder_frames_at_twice_the_rate():
+    """MFCC frame j covers samples [160 j, 160 j + 400): the count follows the encoder's formula at hop 160, and
+    encoder frame t (samples [320 t, 320 t + 400)) is exactly MFCC frame 2 t."""
+    for n in (399, 400, 559, 560, 719, 720, 16000, 23456):
+        f = M.mfcc(_audio(n, n))
+        assert f.shape == (M.n_mfcc_frames(n), 39) == (max(0, (n - 400) // 160 + 1), 39)
+        t = n_frames(n)
+        j = M.mfcc_frame_of(M.encoder_frame_positions(t))
+        assert np.array_equal(j, 2 * np.arange(t)) and (t == 0 or j[-1] < len(f))
+    # timing: a click at sample s lifts c0 of exactly the frames whose window holds it (or its pre-emphasis echo)
+    s = 5000
+    x = np.zeros(16000, np.float32)
+    x[s] = 0.5
+    c0 = M.mfcc(x)[:, 0]
+    j = np.arange(len(c0))
+    holds = ((160 * j <= s) & (s < 160 * j + 400)) | ((160 * j <= s + 1) & (s + 1 < 160 * j + 400))
+    assert holds.sum() >= 2 and c0[holds].min() > c0[~holds].max() + 10
+
+
+def test_unit_targets_follow_the_crop_and_its_speed_change():
+    """Crop frame t gets the unit of the clean-audio MFCC frame nearest to its source centre
+    start + (320 t + 200) * speed: the same re-timing as the phone labels, within half an MFCC hop."""
+    import copy
+
+    u = _fake_utt(16000 * 3, 4)
+    u.units = np.arange(M.n_mfcc_frames(len(u.audio))).astype(np.int16)  # unit = MFCC frame index
+    for p_speed, seed in ((0.0, 1), (1.0, 2), (1.0, 3)):
+        aug = D.AugConfig(p_speed=p_speed, speed=(0.9, 1.1))
+        rng = np.random.default_rng(seed)
+        r = copy.deepcopy(rng)
+        f = float(r.uniform(0.9, 1.1)) if r.random() < p_speed else 1.0
+        start = int(r.integers(0, len(u.audio) - (int(np.ceil(16000 * f)) + 1) + 1))
+        x, y, z = D.sample_crop(u, 16000, rng, aug, with_units=True)
+        t = np.arange(n_frames(16000))
+        centre = start + (320 * t + 200) * f
+        assert z.shape == y.shape == t.shape
+        assert np.abs(160 * z + 200 - centre).max() <= 80 + 1e-6
+        assert np.array_equal(y, u.labels_at(np.round(centre).astype(np.int64)))
+        if f == 1.0 and start % 160 == 0:
+            assert np.array_equal(z, start // 160 + 2 * t)
+    # past the end of the audio (zero padding): no target
+    x, y, z = D.sample_crop(u, 16000 * 5, np.random.default_rng(0), None, with_units=True)
+    assert z[-1] == M.IGNORE and (z[: n_frames(len(u.audio)) - 1] != M.IGNORE).all()
+
+
+def test_mfcc_kmeans_fit_save_load_assign_round_trip(tmp_path):
+    r = np.random.default_rng(0)
+    centres = r.normal(0, 5, (6, 39))
+    lab = r.integers(0, 6, 3000)
+    feats = (centres[lab] + r.normal(0, 0.5, (3000, 39))).astype(np.float32)
+    u = M.fit_units(feats, k=6, seed=0)
+    a = u.assign_features(feats)
+    # the 6 blobs are recovered: every fitted unit is one blob
+    assert all(len(set(lab[a == k])) == 1 for k in range(6)) and len(set(a)) == 6
+    p = u.save(tmp_path / "units.npy")
+    raw = np.load(p, allow_pickle=False)
+    assert raw.dtype == np.float32 and raw.shape == (6 + 3, 39)
+    v = M.Units.load(p)
+    assert v.k == 6 and v.frames == 3000 and np.array_equal(v.assign_features(feats), a)
+    assert v.assign(_audio(16000)).shape == (M.n_mfcc_frames(16000),)
+    bad = raw.copy()
+    bad[-1, 3] = 320  # another hop
+    np.save(tmp_path / "bad.npy", bad)
+    with pytest.raises(ValueError):
+        M.Units.load(tmp_path / "bad.npy")
+
+
+def test_mfcc_kmeans_command_on_a_corpus(tmp_path, capsys):
+    from adamesh_train.encoder.__main__ import main
+
+    _fake_corpus(tmp_path / "c")
+    out = tmp_path / "km" / "mfcc_kmeans8.npy"
+    assert main(["mfcc-kmeans", "--corpus", str(tmp_path / "c"), "--out", str(out), "--frames", "500",
+                 "--k", "8"]) == 0
+    info = json.loads(capsys.readouterr().out.strip().splitlines()[-1])
+    assert info["frames_sampled"] == 500 and info["k"] == 8 and info["utterances"] == 4  # 3 train + 1 real
+    assert M.Units.load(out).k == 8
+
+
+def test_span_mask_statistics():
+    rng = np.random.default_rng(0)
+    t, p, span = 150, 0.08, 10
+    m = D.span_mask(rng, 2000, t, p, span)
+    # the masked fraction of HuBERT's scheme: about 1 - (1 - p) ** span, a bit less at the sequence edges
+    assert 0.50 < m.mean() < 1 - (1 - p) ** span + 0.01
+    runs = []
+    for row in m:
+        d = np.diff(np.r_[0, row.astype(np.int8), 0])
+        runs += list(np.flatnonzero(d == -1) - np.flatnonzero(d == 1))
+    runs = np.array(runs)
+    assert runs.min() >= span and np.bincount(runs).argmax() == span
+    assert not D.span_mask(rng, 4, 9, p, span).any() and not D.span_mask(rng, 4, t, 0.0, span).any()
+
+
+def test_masked_unit_loss_decreases_on_a_tiny_batch():
+    from dataclasses import replace
+
+    from adamesh_train.encoder.train import masked_unit_loss
+
+    torch.manual_seed(0)
+    cfg = replace(TINY, n_units=8, unit_dim=16)
+    model = StreamingHubert(cfg).train()
+    x = np.stack([_audio(16000, 11), _audio(16000, 12) * np.linspace(0, 1, 16000, dtype=np.float32)])
+    units = M.fit_units(np.concatenate([M.mfcc(a) for a in x]), k=8)
+    t = n_frames(16000)
+    z = torch.from_numpy(np.stack([D.Utt("u", "train", "v", a, np.zeros(1, np.int64), np.array([16000]),
+                                         units.assign(a)).units_at(M.encoder_frame_positions(t)) for a in x]))
+    x = torch.from_numpy(x)
+    rng = np.random.default_rng(0)
+    fixed = torch.from_numpy(D.span_mask(np.random.default_rng(1), 2, t, 0.08, 10))
+    opt = torch.optim.AdamW(model.parameters(), lr=3e-3)
+
+    def masked_ce():
+        model.eval()
+        with torch.no_grad():
+            return masked_unit_loss(model, model(x, fixed), z, fixed)[1]["masked"][0]
+
+    before = masked_ce()
+    for _ in range(20):
+        model.train()
+        m = torch.from_numpy(D.span_mask(rng, 2, t, 0.08, 10))
+        loss, st = masked_unit_loss(model, model(x, m), z, m, unmasked_weight=0.1)
+        opt.zero_grad()
+        loss.backward()
+        opt.step()
+    after = masked_ce()
+    assert after < 0.8 * before, (before, after)
+    # the mask embedding is used and learned; without a mask the features are the plain ones
+    assert model.hubert.masked_spec_embed.grad is not None
+    with torch.no_grad():
+        model.eval()
+        assert torch.equal(model(x), model(x, torch.zeros_like(fixed)))
+        assert not torch.allclose(model(x), model(x, fixed))
+
+
+def test_training_with_masked_prediction_resumes_a_checkpoint_without_the_head(tmp_path):
+    """A checkpoint made before the objective existed (no mask embedding / unit head in the state dict, a
+    one-group optimizer) resumes with --mask-weight: the new parameters are initialised, the others loaded."""
+    from adamesh_train.encoder.model import MASKED_PREDICTION_PARAMS
+    from adamesh_train.encoder.train import load_checkpoint, train
+
+    _fake_corpus(tmp_path / "c")
+    ck = tmp_path / "ck"
+    kw = dict(batch_size=2, crop_s=1.0, lr=1e-3, seed=0, threads=1, cfg=TINY, eval_every=100)
+    train([tmp_path / "c"], ck, 2, **kw)
+    st = torch.load(ck / "last.pt", weights_only=False)
+    # make it an old checkpoint: no masked prediction parameters, their (empty) optimizer group gone
+    st["model"] = {k: v for k, v in st["model"].items() if k not in MASKED_PREDICTION_PARAMS}
+    st["opt"]["param_groups"] = st["opt"]["param_groups"][:1]
+    st.pop("masked_prediction")
+    torch.save(st, ck / "last.pt")
+    old, _ = load_checkpoint(ck / "last.pt")  # the exporter's loader reads it too
+    x = torch.from_numpy(_audio(8000))[None]
+    units = M.fit_units(np.concatenate([M.mfcc(_audio(16000 * 2, i)) for i in range(3)]), k=TINY.n_units)
+    units.save(tmp_path / "units.npy")
+    train([tmp_path / "c"], ck, 4, mask_weight=1.0, units_path=tmp_path / "units.npy", **kw)
+    text = (ck / "train_log.txt").read_text()
+    assert "resumed from" in text and "initialised" in text and "masked unit CE" in text
+    st2 = torch.load(ck / "last.pt", weights_only=False)
+    assert st2["step"] == 4 and all(k in st2["model"] for k in MASKED_PREDICTION_PARAMS)
+    assert len(st2["opt"]["param_groups"]) == 2 and st2["masked_prediction"]["weight"] == 1.0
+    assert "unit_acc_masked" in text  # the final eval reports the masked prediction on val
+    new, _ = load_checkpoint(ck / "last.pt")
+    with torch.no_grad():
+        assert not torch.equal(old(x), new(x))  # it trained on from the loaded weights
+    # and a second resume of the new-format checkpoint works as well (here with the phone CE on a clean pass)
+    train([tmp_path / "c"], ck, 5, mask_weight=1.0, units_path=tmp_path / "units.npy", phone_input="clean", **kw)
+    assert torch.load(ck / "last.pt", weights_only=False)["step"] == 5
+
+
+def test_export_is_unchanged_by_the_masked_prediction_parameters(tmp_path):
+    """The ONNX file does not depend on the mask embedding or the unit head: changing them leaves it
+    byte-identical, and none of them is an initializer of the graph."""
+    import onnx
+
+    torch.manual_seed(0)
+    model = StreamingHubert(TINY).eval()
+    torch.manual_seed(1)
+    a = export_encoder(model, tmp_path / "a.onnx", "test-0")
+    with torch.no_grad():
+        model.hubert.masked_spec_embed.fill_(3.0)
+        model.unit_proj.weight.mul_(-2.0)
+        model.unit_emb.add_(1.0)
+    names = [n for n, _ in model.named_parameters()]
+    torch.manual_seed(1)
+    b = export_encoder(model, tmp_path / "b.onnx", "test-0")
+    assert a.read_bytes() == b.read_bytes()
+    assert [n for n, _ in model.named_parameters()] == names  # the detached parameters are back, in order
+    g = onnx.load(str(a)).graph
+    shapes = {tuple(i.dims) for i in g.initializer}
+    assert (TINY.n_units, TINY.unit_dim) not in shapes and (TINY.unit_dim, TINY.hidden) not in shapes
+    assert not any("mask" in i.name or "unit" in i.name for i in g.initializer)
+    x = _audio(16000, 5)
+    with torch.no_grad():
+        ref = model(torch.from_numpy(x)[None])[0].numpy()
+    assert np.abs(run(session(b), x) - ref).max() < 1e-4

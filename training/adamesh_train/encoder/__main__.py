@@ -2,6 +2,8 @@
 contract.
 
     python -m adamesh_train.encoder train  --corpus data/corpus [--corpus data/corpus-extra] --out data/checkpoints/encoder
+    python -m adamesh_train.encoder mfcc-kmeans --corpus data/corpus --out data/checkpoints/encoder/mfcc_kmeans100.npy --frames 50000
+    python -m adamesh_train.encoder train  ... --mask-weight 1.0 --mfcc-kmeans data/checkpoints/encoder/mfcc_kmeans100.npy
     python -m adamesh_train.encoder export --ckpt data/checkpoints/encoder/best.pt --corpus data/corpus --out models
     python -m adamesh_train.encoder export-hubert --model facebook/hubert-base-ls960 --out models/hubert_base.onnx
     python -m adamesh_train.encoder bench  --onnx models/speech_encoder.onnx
@@ -33,7 +35,33 @@ def cmd_train(a) -> int:
     aug = None if not a.no_aug else AugConfig(p_speed=0, p_reverb=0, p_band=0, p_noise=0, level_db=(-20, -20))
     train([Path(c) for c in a.corpus], Path(a.out), a.steps, a.batch, a.crop, a.lr, a.seed, a.threads, cfg,
           ckpt_minutes=a.ckpt_minutes, eval_every=a.eval_every, max_minutes=a.max_minutes, aug=aug,
-          reload_minutes=a.reload_minutes)
+          reload_minutes=a.reload_minutes, mask_weight=a.mask_weight,
+          units_path=Path(a.mfcc_kmeans) if a.mfcc_kmeans else None, mask_prob=a.mask_prob, mask_span=a.mask_span,
+          unmasked_weight=a.unmasked_weight, phone_input=a.phone_input)
+    return 0
+
+
+def cmd_mfcc_kmeans(a) -> int:
+    import time
+
+    import numpy as np
+    import torch
+
+    from .mfcc import fit_units, sample_training_frames
+
+    torch.set_num_threads(a.threads)
+    t0 = time.time()
+    feats, info = sample_training_frames([Path(c) for c in a.corpus], a.frames, a.seed)
+    t1 = time.time()
+    u = fit_units(feats, a.k, a.seed, a.iters)
+    path = u.save(Path(a.out))
+    counts = np.bincount(u.assign_features(feats), minlength=u.k)
+    p = counts / counts.sum()
+    info.update(k=u.k, mean_sq_dist=round(u.mean_sq_dist, 4), out=str(path), bytes=path.stat().st_size,
+                mfcc_s=round(t1 - t0, 1), kmeans_s=round(time.time() - t1, 1),
+                cluster_frames_min=int(counts.min()), cluster_frames_max=int(counts.max()),
+                unit_perplexity=round(float(np.exp(-(p[p > 0] * np.log(p[p > 0])).sum())), 1))
+    print(json.dumps(info))
     return 0
 
 
@@ -105,7 +133,25 @@ def main(argv=None) -> int:
     t.add_argument("--no-aug", action="store_true")
     t.add_argument("--reload-minutes", type=float, default=0.0,
                    help="re-scan the corpora for new utterances (a corpus still being generated) this often")
+    t.add_argument("--mask-weight", type=float, default=0.0,
+                   help="lambda of HuBERT's masked prediction loss (0 = phone CE only, as before)")
+    t.add_argument("--mfcc-kmeans", default=None, help="units file of `mfcc-kmeans` (needed with --mask-weight)")
+    t.add_argument("--mask-prob", type=float, default=0.08, help="span start probability per frame")
+    t.add_argument("--mask-span", type=int, default=10, help="span length, frames")
+    t.add_argument("--unmasked-weight", type=float, default=0.0,
+                   help="weight of the unit CE on unmasked frames, relative to the masked ones")
+    t.add_argument("--phone-input", choices=("masked", "clean"), default="masked",
+                   help="phone CE on the masked forward (one pass) or on a second, unmasked pass (2x compute)")
     t.set_defaults(func=cmd_train)
+    mk = sub.add_parser("mfcc-kmeans", help="MFCC k-means units: the targets of the masked prediction objective")
+    mk.add_argument("--corpus", action="append", required=True, help="corpus dir (repeatable): its training audio")
+    mk.add_argument("--out", default="data/checkpoints/encoder/mfcc_kmeans100.npy")
+    mk.add_argument("--frames", type=int, default=50000, help="frames sampled for the fit")
+    mk.add_argument("--k", type=int, default=100)
+    mk.add_argument("--iters", type=int, default=30)
+    mk.add_argument("--seed", type=int, default=0)
+    mk.add_argument("--threads", type=int, default=1)
+    mk.set_defaults(func=cmd_mfcc_kmeans)
     e = sub.add_parser("export", help="ONNX fp32 + int8, k-means, evaluation, plot")
     e.add_argument("--ckpt", default="data/checkpoints/encoder/best.pt")
     e.add_argument("--corpus", action="append", required=True, help="corpus dir(s) for evaluation and k-means")

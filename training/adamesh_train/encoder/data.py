@@ -54,6 +54,21 @@ class Utt:
     audio: np.ndarray       # float32, 16 kHz
     phone_id: np.ndarray    # int
     phone_end: np.ndarray   # samples, exclusive
+    units: np.ndarray | None = None  # MFCC k-means unit per 100 Hz frame of the clean audio (mfcc.py), lazily
+
+    def units_at(self, positions: np.ndarray) -> np.ndarray:
+        """Unit at (fractional) sample positions of the clean audio: that of the MFCC frame whose centre is
+        nearest; positions outside the audio get mfcc.IGNORE."""
+        from .mfcc import IGNORE, mfcc_frame_of
+
+        pos = np.asarray(positions, np.float64)
+        out = np.full(len(pos), IGNORE, np.int64)
+        if self.units is None or len(self.units) == 0:
+            return out
+        j = np.clip(mfcc_frame_of(pos), 0, len(self.units) - 1)
+        ok = (pos >= 0) & (pos < len(self.audio))
+        out[ok] = self.units[j[ok]]
+        return out
 
     def labels_at(self, positions: np.ndarray) -> np.ndarray:
         """Phone index at sample positions (positions past the end are silence)."""
@@ -155,8 +170,10 @@ class AugConfig:
     level_db: tuple = (-42.0, -12.0)
 
 
-def sample_crop(u: Utt, length: int, rng: np.random.Generator, aug: AugConfig | None):
-    """A crop of `length` samples (zero padded) and its frame labels; augmented if `aug`."""
+def sample_crop(u: Utt, length: int, rng: np.random.Generator, aug: AugConfig | None, with_units: bool = False):
+    """A crop of `length` samples (zero padded) and its frame labels; augmented if `aug`. With `with_units`
+    (u.units set) also the MFCC unit targets of its frames, re-timed like the labels (the units come from the
+    clean audio; the random draws are the same with or without them)."""
     f = 1.0
     if aug is not None and rng.random() < aug.p_speed:
         f = float(rng.uniform(*aug.speed))  # >1 = faster: the crop reads length*f source samples
@@ -175,6 +192,8 @@ def sample_crop(u: Utt, length: int, rng: np.random.Generator, aug: AugConfig | 
     y = u.labels_at(np.round(centres).astype(np.int64))
     if aug is not None:
         x = augment(x, rng, aug)
+    if with_units:
+        return x, y, u.units_at(centres)
     return x, y
 
 
@@ -195,7 +214,30 @@ def augment(x: np.ndarray, rng: np.random.Generator, aug: AugConfig) -> np.ndarr
 
 
 def batch(utts: list[Utt], size: int, length: int, rng: np.random.Generator, aug: AugConfig | None,
-          weights: np.ndarray | None = None):
+          weights: np.ndarray | None = None, units=None):
+    """(x [B, length], y [B, T]); with `units` (an mfcc.Units) also the unit targets z [B, T] (computed once per
+    utterance on its clean audio, cached in Utt.units)."""
     idx = rng.choice(len(utts), size=size, p=weights)
-    xs, ys = zip(*(sample_crop(utts[i], length, rng, aug) for i in idx))
-    return np.stack(xs), np.stack(ys)
+    if units is None:
+        xs, ys = zip(*(sample_crop(utts[i], length, rng, aug) for i in idx))
+        return np.stack(xs), np.stack(ys)
+    for i in idx:
+        if utts[i].units is None:
+            utts[i].units = units.assign(utts[i].audio)
+    xs, ys, zs = zip(*(sample_crop(utts[i], length, rng, aug, with_units=True) for i in idx))
+    return np.stack(xs), np.stack(ys), np.stack(zs)
+
+
+def span_mask(rng: np.random.Generator, batch_size: int, t: int, prob: float = 0.08, span: int = 10) -> np.ndarray:
+    """HuBERT/wav2vec 2.0 span masks [B, T] bool: per sequence round(prob * T) (stochastically) start frames drawn
+    without replacement from [0, T - span], each masking `span` frames; spans may overlap, so the expected masked
+    fraction is about 1 - (1 - prob) ** span (0.57 for 0.08 and 10)."""
+    m = np.zeros((batch_size, t), bool)
+    n_start = t - span + 1
+    if n_start <= 0 or prob <= 0:
+        return m
+    for b in range(batch_size):
+        k = min(n_start, int(prob * t + rng.random()))
+        for s in rng.choice(n_start, k, replace=False):
+            m[b, s:s + span] = True
+    return m

@@ -10,12 +10,18 @@ attends to frames [t - left[i], t + right[i]]; the position conv (kernel K, HuBE
 window of `context + step + lookahead` frames reproduces the full-utterance features of its `step` frames exactly
 (tested). The conv front-end has no padding and per-frame LayerNorm (feat_extract_norm="layer"), so frame t reads
 samples [320 t, 320 t + 400) only.
+
+Training only (never in the exported graph): a phone head, and HuBERT's masked prediction parts (the learned mask
+embedding that replaces span-masked projected conv features, a projection and unit embeddings scored by cosine
+similarity / 0.1 against MFCC k-means units, mfcc.py).
 """
 from __future__ import annotations
 
+from contextlib import contextmanager
 from dataclasses import asdict, dataclass, field
 
 import torch
+import torch.nn.functional as F
 from torch import nn
 
 HOP = 320
@@ -36,6 +42,8 @@ class EncoderConfig:
     right: tuple = (1, 1, 1)   # attention lookahead per layer (frames)
     dropout: float = 0.1
     n_phones: int = 40
+    n_units: int = 100        # masked prediction: number of k-means units (training only, not exported)
+    unit_dim: int = 128       # masked prediction: projection / cluster embedding size
 
     @property
     def layers(self) -> int:
@@ -90,8 +98,15 @@ def band_mask(t: int, left: int, right: int, device=None, dtype=torch.float32) -
     return torch.where(ok, zero, neg).unsqueeze(0).unsqueeze(0)
 
 
+# parameters added for the masked prediction objective; a checkpoint without them loads (they are initialised)
+MASKED_PREDICTION_PARAMS = ("hubert.masked_spec_embed", "unit_proj.weight", "unit_proj.bias", "unit_emb")
+UNIT_TEMPERATURE = 0.1
+
+
 class StreamingHubert(nn.Module):
-    """input_values [B, S] at 16 kHz -> last_hidden_state [B, T, D] at 50 Hz; plus a phone head for training."""
+    """input_values [B, S] at 16 kHz -> last_hidden_state [B, T, D] at 50 Hz; plus, for training only, a phone head
+    and HuBERT's masked prediction parts: the learned mask embedding (HubertModel's `masked_spec_embed`, the same
+    state-dict key HubertModel has with mask_time_prob > 0), a projection and the unit embeddings."""
 
     def __init__(self, cfg: EncoderConfig):
         super().__init__()
@@ -100,11 +115,28 @@ class StreamingHubert(nn.Module):
         self.cfg = cfg
         self.hubert = HubertModel(hubert_config(cfg))
         self.phone_head = nn.Linear(cfg.hidden, cfg.n_phones)
+        # Initialised from their own seed, leaving the global RNG untouched: a model built with the same seed has
+        # the same HuBERT and phone-head weights as before these parameters existed.
+        with torch.random.fork_rng(devices=[]):
+            torch.manual_seed(20261213)
+            self.hubert.masked_spec_embed = nn.Parameter(torch.empty(cfg.hidden).uniform_())  # HF's init
+            self.unit_proj = nn.Linear(cfg.hidden, cfg.unit_dim)
+            self.unit_emb = nn.Parameter(torch.randn(cfg.n_units, cfg.unit_dim))
 
-    def features(self, input_values: torch.Tensor) -> torch.Tensor:
+    def unit_logits(self, hidden: torch.Tensor) -> torch.Tensor:
+        """HuBERT's prediction head: cosine similarity of the projected hidden states [.., D] with the unit
+        embeddings, divided by the temperature 0.1 -> logits [.., n_units]."""
+        e = F.normalize(self.unit_proj(hidden), dim=-1)
+        return e @ F.normalize(self.unit_emb, dim=-1).T / UNIT_TEMPERATURE
+
+    def features(self, input_values: torch.Tensor, mask: torch.Tensor | None = None) -> torch.Tensor:
+        """`mask` [B, T] bool (training only): frames whose projected conv features are replaced by the learned
+        mask embedding before the position conv and the transformer (HubertModel._mask_hidden_states)."""
         h = self.hubert
         x = h.feature_extractor(input_values).transpose(1, 2)
         x = h.feature_projection(x)
+        if mask is not None:
+            x = torch.where(mask.unsqueeze(-1), h.masked_spec_embed.to(x.dtype), x)
         enc = h.encoder
         x = x + enc.pos_conv_embed(x)
         x = enc.dropout(x)
@@ -113,12 +145,37 @@ class StreamingHubert(nn.Module):
             x = layer(x, attention_mask=band_mask(t, lo, hi, x.device, x.dtype))
         return enc.layer_norm(x)
 
-    def forward(self, input_values: torch.Tensor) -> torch.Tensor:
-        return self.features(input_values)
+    def forward(self, input_values: torch.Tensor, mask: torch.Tensor | None = None) -> torch.Tensor:
+        return self.features(input_values, mask)
+
+    @contextmanager
+    def without_masked_prediction(self):
+        """Detaches the masked prediction parameters for the duration (the ONNX export): the traced graph, its
+        initializers and their generated names are exactly those of the model before these parameters existed,
+        so an export is byte-identical to one made by the earlier code. Restored afterwards, in the same order."""
+        emb = self.hubert._parameters.pop("masked_spec_embed")
+        proj = self._modules.pop("unit_proj")
+        units = self._parameters.pop("unit_emb")
+        try:
+            yield self
+        finally:
+            self.hubert._parameters["masked_spec_embed"] = emb
+            self._modules["unit_proj"] = proj
+            self._parameters["unit_emb"] = units
+
+    def load_state_dict_compat(self, sd: dict) -> list[str]:
+        """Loads a checkpoint's state dict; one made before the masked prediction objective (no mask embedding,
+        no unit head) loads too, keeping this model's initial values for those. Returns the missing keys."""
+        missing, unexpected = self.load_state_dict(sd, strict=False)
+        bad = [k for k in missing if k not in MASKED_PREDICTION_PARAMS]
+        if bad or unexpected:
+            raise RuntimeError(f"state dict mismatch: missing {bad}, unexpected {list(unexpected)}")
+        return list(missing)
 
 
 class ExportWrapper(nn.Module):
-    """What goes into the ONNX file: features only (the phone head stays in the checkpoint)."""
+    """What goes into the ONNX file: features only, never masked (the phone head, the mask embedding and the unit
+    head stay in the checkpoint)."""
 
     def __init__(self, model: StreamingHubert):
         super().__init__()

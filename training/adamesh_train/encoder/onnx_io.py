@@ -65,7 +65,11 @@ def export_module(module: torch.nn.Module, path: Path, meta: dict, samples: int 
 def export_encoder(model, path: Path, version: str, **extra) -> Path:
     cfg = model.cfg
     meta = contract_metadata(version, cfg.hidden, cfg.context, cfg.lookahead, **extra)
-    return export_module(ExportWrapper(model), path, meta)
+    ctx = getattr(model, "without_masked_prediction", None)
+    if ctx is None:
+        return export_module(ExportWrapper(model), path, meta)
+    with ctx():  # training-only parameters out of the traced module: the same file as without them
+        return export_module(ExportWrapper(model), path, meta)
 
 
 def quantize_int8(src: Path, dst: Path) -> Path:
