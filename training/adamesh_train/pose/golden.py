@@ -10,7 +10,9 @@ pose_gpt.amdb        features f32 [2 w N, 256], mel f32 [2 w N, mel_bins] (an ut
                      gets frames [2 w (n-1), 2 w n), zeros for n = 0), style f32 [E] (database entry style_index),
                      codes i64 [N] (greedy, top_k 1: argmax, lowest index on ties; code n is fed back as the next
                      step's `code`, the first step's code is bos_id), logits f32 [N, K] (each step's logits),
-                     pose f32 [N w, 3] (pose_vq_decoder.onnx on codes, full sequence); N > max_context (rolling)
+                     pose f32 [N w, 3] (pose_vq_decoder.onnx on codes, full sequence); N > max_context (rolling);
+                     tf_codes_in i64 [N] (teacher forcing: the code fed at step n, bos_id first, then the VQ codes
+                     of the utterance's ground-truth pose) -> tf_logits f32 [N, K]
 pose_retrieval.amdb  audio f32 [S] and pose f32 [T, 3] of a reference clip (an adapt-split persona), the encoder's
                      features f32 [F, 256] (speech_encoder.onnx, whole clip), frame_clusters i64 [F], latents f32
                      [N, dz], labels i64 [N], clusters i64 [M], vectors f32 [M, dz], counts i64 [M] (its style
@@ -116,11 +118,28 @@ def make_golden(out: Path, models: Path, corpus: Path) -> dict:
         lg.append(lo[0])
     cs = np.array(cs, np.int64)
     gpose = dec_s.run(None, {"codes": cs[None]})[0][0]
+    # teacher-forced rollout: the fed codes are the VQ codes of the utterance's ground-truth pose (varied inputs)
+    with np.load(corpus / rowg["npz"]) as z:
+        pg = z["pose"].astype(np.float32)[: n_tok * w]
+    lg_ = enc_s.run(None, {"pose": pg[None]})[0][0]
+    tf_codes = ((lg_[:, None, :].astype(np.float64) - emb[None]) ** 2).sum(-1).argmin(1).astype(np.int64)
+    tf_in = np.concatenate([[int(gm["bos_id"])], tf_codes[:-1]]).astype(np.int64)
+    pk = np.zeros((L, H, C, Dh), np.float32)
+    pv = pk.copy()
+    plen, tfl = 0, []
+    for n in range(n_tok):
+        lo, pk, pv = gpt_s.run(None, {"code": tf_in[n:n + 1][None], "position": np.array([n], np.int64),
+                                      "features": fz[n * w2:(n + 1) * w2][None], "mel": mz[n * w2:(n + 1) * w2][None],
+                                      "style": style[None], "past_key": pk, "past_value": pv,
+                                      "past_length": np.array([plen], np.int64)})
+        plen = min(plen + 1, C)
+        tfl.append(lo[0])
     write_db(out / "pose_gpt.amdb", {"features": f, "mel": mg, "style": style, "codes": cs, "logits": np.stack(lg),
-                                     "pose": gpose},
+                                     "pose": gpose, "tf_codes_in": tf_in, "tf_logits": np.stack(tfl)},
              {"source": rowg["id"], "style_index": si, "top_k": 1, "temperature": 0, "bos_id": int(gm["bos_id"]),
               "max_context": C, "tokens": n_tok, **shas})
-    res["pose_gpt.amdb"] = {"tokens": n_tok, "distinct_codes": int(len(set(cs.tolist())))}
+    res["pose_gpt.amdb"] = {"tokens": n_tok, "distinct_codes": int(len(set(cs.tolist()))),
+                            "distinct_tf_codes": int(len(set(tf_in.tolist())))}
 
     # retrieval
     rr = _pick(corpus, "adapt", 3.0, 6.0)

@@ -45,6 +45,7 @@ class GPTConfig:
     dropout: float = 0.1
     variant: str = "full"
     rope_base: float = 10000.0
+    code_dropout: float = 0.0  # training only: each previous-code input replaced by a random code with this probability
 
     @property
     def head_dim(self):
@@ -340,7 +341,7 @@ def load_gpt(path) -> PoseGPT:
 
 
 def train_gpt(train_items, val_items, vq, cfg: GPTConfig, out: Path, steps=4000, batch=16, L=96, lr=1e-3, seed=0,
-              time_limit=None, vq_sha=None):
+              time_limit=None, vq_sha=None, wd=0.05):
     one_thread()
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
@@ -355,7 +356,7 @@ def train_gpt(train_items, val_items, vq, cfg: GPTConfig, out: Path, steps=4000,
         f"({sum(s['codes'].shape[0] for s in tr)} tokens), val {len(va)}")
     decay = [p for n, p in model.named_parameters() if p.dim() >= 2]
     nodecay = [p for n, p in model.named_parameters() if p.dim() < 2]
-    opt = torch.optim.AdamW([{"params": decay, "weight_decay": 0.05}, {"params": nodecay, "weight_decay": 0.0}],
+    opt = torch.optim.AdamW([{"params": decay, "weight_decay": wd}, {"params": nodecay, "weight_decay": 0.0}],
                             lr=lr, betas=(0.9, 0.98))
     step, best = 0, float("inf")
     ck_path = out / "last.pt"
@@ -381,7 +382,12 @@ def train_gpt(train_items, val_items, vq, cfg: GPTConfig, out: Path, steps=4000,
         prog = min(1.0, max(step / steps, elapsed / time_limit if time_limit else 0.0))  # schedule: steps or time
         for g in opt.param_groups:
             g["lr"] = lr * min(1.0, (step + 1) / warm) * 0.5 * (1 + math.cos(math.pi * prog))
-        loss, info = loss_fn(model, make_batch(tr, rng, L, batch, cfg))
+        b = make_batch(tr, rng, L, batch, cfg)
+        if cfg.code_dropout > 0 and cfg.variant != "regress":
+            prev = b[0]
+            hit = (torch.rand(prev.shape) < cfg.code_dropout) & (prev != cfg.bos_id)
+            b = (torch.where(hit, torch.randint_like(prev, cfg.codebook_size), prev),) + b[1:]
+        loss, info = loss_fn(model, b)
         opt.zero_grad()
         loss.backward()
         torch.nn.utils.clip_grad_norm_(model.parameters(), 1.0)
@@ -390,7 +396,7 @@ def train_gpt(train_items, val_items, vq, cfg: GPTConfig, out: Path, steps=4000,
         if step % 50 == 0:
             log(f"step {step} loss {loss.item():.4f} {info} {time.time() - t0:.0f}s")
         stop = bool(time_limit and time.time() - t0 > time_limit)
-        if step % 250 == 0 or step == steps or stop:
+        if step % 150 == 0 or step == steps or stop:
             v = val_loss(model, va, cfg, L)
             log(f"step {step} val {v:.4f}")
             if v < best:
@@ -410,7 +416,8 @@ def train_gpt_cli(a):
     vq = load_vq(a.vq)
     tr = load_items(a.corpus, ["train"], vq.cfg.w, a.features, log=log)
     va = load_items(a.corpus, ["val"], vq.cfg.w, a.features, log=log)
-    cfg = GPTConfig(codebook_size=vq.cfg.codebook_size, w=vq.cfg.w, variant=a.variant)
+    cfg = GPTConfig(codebook_size=vq.cfg.codebook_size, w=vq.cfg.w, variant=a.variant, d=a.d, layers=a.layers,
+                    heads=a.heads, dropout=a.dropout, code_dropout=a.code_dropout)
     _, best = train_gpt(tr, va, vq, cfg, Path(a.out), steps=a.steps, seed=a.seed, time_limit=a.time_limit,
-                        vq_sha=file_sha256(a.vq))
+                        vq_sha=file_sha256(a.vq), wd=a.weight_decay)
     log(f"best val {best:.4f}")
