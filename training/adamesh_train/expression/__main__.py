@@ -107,13 +107,20 @@ def cmd_adapt(a):
             sys.exit(f"{a.base_onnx} is not an export of {a.model} (max output difference {diff:.2e})")
     ranks = tuple(int(r) for r in a.ranks.split(","))
     model, ref, report = adapt(base, clips, mode=a.mode, ranks=ranks, rank=a.rank, steps=a.steps,
-                               time_limit_s=a.time_limit, seed=a.seed, log=log, lip_weight=a.lip_weight)
+                               time_limit_s=a.time_limit, seed=a.seed, log=log, lip_weight=a.lip_weight,
+                               bilabial_weight=a.bilabial_weight, lr=a.lr, skip=_skip(a, a.mode))
     name = a.name or Path(a.out).stem
     meta = make_profile(a.out, model, ref, base_sha, report, encoder_sha=enc.sha256, name=name,
                         model_version=version or "expression-profile", model_meta=checkpoint_meta(obj, desc),
                         base_model_sha256=base_onnx_sha)
     log(f"wrote {a.out} ({Path(a.out).stat().st_size} B): {json.dumps(meta['adaptation'])}; embedded "
         f"expression_model sha256 {meta['expression_model_sha256']}")
+
+
+def _skip(a, mode):
+    """Layers without low-rank branches: the speech path (stride-2 conv + audio Conformers) unless --adapt-audio.
+    Measured: adapting it on ~13 s forgets the p/b/m closure (ps009 93 % -> 59 %, ps028 79 % -> 42 %)."""
+    return () if a.adapt_audio or mode == "full" else molora.AUDIO_PATH
 
 
 def _cut_clips(clips, seconds):
@@ -170,7 +177,8 @@ def cmd_evaluate(a):
         m, _ = load_checkpoint(a.model)
         ranks = tuple(int(r) for r in a.ranks.split(","))
         m, ref2, rep = adapt(m, ref_clips, mode=mode, ranks=ranks, rank=a.rank, steps=a.steps,
-                             time_limit_s=a.time_limit, seed=a.seed, log=log, lip_weight=a.lip_weight)
+                             time_limit_s=a.time_limit, seed=a.seed, log=log, lip_weight=a.lip_weight,
+                             bilabial_weight=a.bilabial_weight, lr=a.lr, skip=_skip(a, mode))
         if mode != "full":
             molora.merge_all(m)
         r = evaluate_condition(m, test, bil, vow, reference=ref2)
@@ -235,7 +243,11 @@ def main(argv=None):
         p.add_argument("--steps", type=int, default=200)
         p.add_argument("--time-limit", type=float, default=80.0, help="seconds of adaptation steps (at most)")
         p.add_argument("--lip-weight", type=float, default=1.0, help="lip term on sealed reference frames (0: off)")
+        p.add_argument("--bilabial-weight", type=float, default=20.0, help="extra weight of sealed frames (lip gap)")
+        p.add_argument("--lr", type=float, default=None, help="default 2e-3 (full: 1e-4)")
         p.add_argument("--max-seconds", type=float, default=0.0, help="use only the first N s of the reference")
+        p.add_argument("--adapt-audio", action="store_true",
+                       help="low-rank branches on the speech path too (1.0.0 behaviour; default: speech path frozen)")
 
     p = sub.add_parser("adapt", help="MoLoRA adaptation on a ~10 s reference -> profile file")
     common(p)

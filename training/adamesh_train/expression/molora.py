@@ -104,8 +104,13 @@ def adaptable_layers(model: nn.Module):
     return [(n, m) for n, m in model.named_modules() if isinstance(m, _Adaptable)]
 
 
-def setup_adaptation(model: nn.Module, mode: str, ranks=DEFAULT_RANKS, rank: int = 8) -> list[nn.Parameter]:
-    """Freezes the model and returns the trainable parameters for `mode` (molora | lora | full)."""
+AUDIO_PATH = ("down", "audio.")  # the speech path: the stride-2 conv and the audio Conformers
+
+
+def setup_adaptation(model: nn.Module, mode: str, ranks=DEFAULT_RANKS, rank: int = 8,
+                     skip: tuple[str, ...] = ()) -> list[nn.Parameter]:
+    """Freezes the model and returns the trainable parameters for `mode` (molora | lora | full). `skip`: module name
+    prefixes that get no branches (e.g. AUDIO_PATH: keep the pre-trained speech path, adapt the rest)."""
     for p in model.parameters():
         p.requires_grad_(False)
     if mode == "full":
@@ -117,7 +122,9 @@ def setup_adaptation(model: nn.Module, mode: str, ranks=DEFAULT_RANKS, rank: int
         raise ValueError(f"unknown adaptation mode {mode!r} (molora, lora, full)")
     rs = tuple(ranks) if mode == "molora" else (rank,)
     params = []
-    for _, m in adaptable_layers(model):
+    for n, m in adaptable_layers(model):
+        if any(n.startswith(k) for k in skip):
+            continue
         m.add_lora(rs)
         params += list(m.lora_A) + list(m.lora_B) + [m.lora_gate]
     return params

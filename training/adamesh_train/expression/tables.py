@@ -163,7 +163,9 @@ def cut(clips, seconds):
 def adapted_metrics(ckpt, clips, test, bil, vow, mesh, a, mode="molora", ranks=molora.DEFAULT_RANKS):
     m, _ = load_checkpoint(ckpt)
     m, ref, rep = adapt(m, clips, mode=mode, ranks=ranks, rank=a.rank, steps=a.steps, time_limit_s=a.time_limit,
-                        seed=a.seed, log=lambda *_: None, lip_weight=a.lip_weight)
+                        seed=a.seed, log=lambda *_: None, lip_weight=a.lip_weight,
+                        bilabial_weight=a.bilabial_weight, lr=a.lr,
+                        skip=() if a.adapt_audio or mode == "full" else molora.AUDIO_PATH)
     if mode != "full":
         molora.merge_all(m)
     r = all_metrics(predictions(m, test, ref), test, bil, vow, mesh)
@@ -263,7 +265,7 @@ def cmd_real(a):
     if a.profile:
         from .personalize import apply_profile
 
-        m, _ = load_checkpoint(a.model.split(",")[0])
+        m, _ = load_checkpoint(a.model.split(",")[-1])
         i, s, _, _ = apply_profile(m, a.profile)
         preds = [predict(m, it["features"], i, s) for it in items]
         res["profile"] = dict(lip_metrics(preds, items, bil, vow), file=str(a.profile))
@@ -329,6 +331,10 @@ def main(argv=None):
         p.add_argument("--time-limit", type=float, default=120.0)
         p.add_argument("--rank", type=int, default=8)
         p.add_argument("--lip-weight", type=float, default=1.0)
+        p.add_argument("--bilabial-weight", type=float, default=20.0)
+        p.add_argument("--lr", type=float, default=None)
+        p.add_argument("--adapt-audio", action="store_true",
+                       help="low-rank branches on the speech path too (v1.0.0 behaviour; default: not)")
         p.add_argument("--json", required=True)
 
     p = sub.add_parser("table"); common(p)

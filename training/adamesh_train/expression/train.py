@@ -257,7 +257,8 @@ def sealed_mask(track: torch.Tensor) -> torch.Tensor:
 
 
 def adapt(base: ExpressionAdapter, clips, mode="molora", ranks=molora.DEFAULT_RANKS, rank=8, steps=200,
-          lr=None, crop=48, batch=8, seed=0, time_limit_s=110.0, log=print, lip_weight=1.0, bilabial_weight=20.0):
+          lr=None, crop=48, batch=8, seed=0, time_limit_s=110.0, log=print, lip_weight=1.0, bilabial_weight=20.0,
+          skip=()):
     """Alg. 1 step 2: trains only the low-rank branches (or every weight: mode=full) on the reference clips
     [(features [2T, D], track [T, 52]), ...]. The style and identity references are the whole reference track.
     lip_weight > 0: the lip term of expression_loss on the frames where the reference track seals the lips
@@ -265,7 +266,7 @@ def adapt(base: ExpressionAdapter, clips, mode="molora", ranks=molora.DEFAULT_RA
     torch.manual_seed(seed)
     rng = np.random.default_rng(seed)
     model = base
-    params = molora.setup_adaptation(model, mode, ranks=ranks, rank=rank)
+    params = molora.setup_adaptation(model, mode, ranks=ranks, rank=rank, skip=skip)
     lr = lr if lr is not None else (1e-4 if mode == "full" else 2e-3)
     opt = torch.optim.Adam(params, lr=lr)
     ref = np.concatenate([c[1] for c in clips])
@@ -300,5 +301,5 @@ def adapt(base: ExpressionAdapter, clips, mode="molora", ranks=molora.DEFAULT_RA
     report = {"mode": mode, "ranks": list(ranks) if mode == "molora" else ([rank] if mode == "lora" else []),
               "trainable_parameters": n_train, "steps": step, "seconds": round(time.time() - t0, 1),
               "final_l1": float(np.mean(losses[-25:])), "reference_frames": len(ref), "lr": lr,
-              "lip_weight": lip_weight}
+              "lip_weight": lip_weight, "skip": list(skip)}
     return model, ref, report
