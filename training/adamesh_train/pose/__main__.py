@@ -68,6 +68,7 @@ def main(argv=None):
     v.add_argument("--gpt", default="data/checkpoints/pose_gpt/best.pt")
     v.add_argument("--gpt-mel", default="data/checkpoints/pose_gpt_mel/best.pt")
     v.add_argument("--gpt-regress", default="data/checkpoints/pose_gpt_regress/best.pt")
+    v.add_argument("--gpt-extra", default=None, help="another full GPT checkpoint to report as an extra row")
     v.add_argument("--out", default="models/pose.eval.json")
     v.add_argument("--plots", default="models")
     v.add_argument("--seed", type=int, default=0)

@@ -170,7 +170,8 @@ def evaluate_cli(a):
     gt = [it["pose"] for it in at]
     conds = {"ours": (gpt, lambda it: emb_of(gpt, retrieved[it["persona"]]))}
     conds["w/o style matrix (random style)"] = (gpt, lambda it: emb_of(gpt, rand_idx[it["persona"]]))
-    for name, path in (("w/o encoder features (mel only)", a.gpt_mel), ("w/o VQ-VAE (regression)", a.gpt_regress)):
+    extra = [("ours, GPT 4x256 (not shipped)", a.gpt_extra)] if getattr(a, "gpt_extra", None) else []
+    for name, path in [("w/o encoder features (mel only)", a.gpt_mel), ("w/o VQ-VAE (regression)", a.gpt_regress)] + extra:
         if Path(path).exists():
             mm = load_gpt(path)
             conds[name] = (mm, (lambda mm_: (lambda it: emb_of(mm_, retrieved[it["persona"]])))(mm))

@@ -26,7 +26,7 @@ from .vq import PoseVQ, load_vq
 
 ENCODER_SHA = "ae8dd876eda9e984d2b5b506f1090ef1afb034c0271114b7a372aaa8ed1de13b"
 TEMPERATURE = 1.0
-TOP_K = 10
+TOP_K = 50
 
 
 def file_sha256(path) -> str:

@@ -201,7 +201,7 @@ def sample_logits(logits: np.ndarray, temperature: float, top_k: int, rng: np.ra
 
 
 @torch.no_grad()
-def generate(model: PoseGPT, features: np.ndarray, mel: np.ndarray, style_emb: np.ndarray, temperature=1.0, top_k=10,
+def generate(model: PoseGPT, features: np.ndarray, mel: np.ndarray, style_emb: np.ndarray, temperature=1.0, top_k=50,
              seed=0, return_logits=False):
     """Autoregressive rollout with the rolling cache (the runtime's procedure). features [2 w N, D] and mel
     [2 w N, M] of the utterance (aligned), style_emb [E]. Returns codes [N] (or pose chunks [N, 3w] for regress)."""
