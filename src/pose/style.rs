@@ -277,16 +277,17 @@ impl StyleDb {
         } else {
             Vec::new()
         };
-        let families = c
-            .meta
-            .get("families")
-            .and_then(|v| v.as_array())
-            .map(|a| {
-                a.iter()
-                    .filter_map(|x| x.as_str().map(str::to_string))
-                    .collect()
-            })
-            .unwrap_or_default();
+        // `families`: a JSON array or a comma-separated string of the style family names.
+        let families = match c.meta.get("families") {
+            Some(serde_json::Value::Array(a)) => a
+                .iter()
+                .filter_map(|x| x.as_str().map(str::to_string))
+                .collect(),
+            Some(serde_json::Value::String(s)) => {
+                s.split(',').map(|x| x.trim().to_string()).collect()
+            }
+            _ => Vec::new(),
+        };
         Ok(StyleDb {
             path: path.to_path_buf(),
             dz,
