@@ -241,9 +241,9 @@ def main(argv=None):
         p.add_argument("--ranks", default="4,8,16,32")
         p.add_argument("--rank", type=int, default=8, help="rank of single-rank LoRA (--mode lora)")
         p.add_argument("--steps", type=int, default=200)
-        p.add_argument("--time-limit", type=float, default=80.0, help="seconds of adaptation steps (at most)")
-        p.add_argument("--lip-weight", type=float, default=1.0, help="lip term on sealed reference frames (0: off)")
-        p.add_argument("--bilabial-weight", type=float, default=20.0, help="extra weight of sealed frames (lip gap)")
+        p.add_argument("--time-limit", type=float, default=60.0, help="seconds of adaptation steps (at most)")
+        p.add_argument("--lip-weight", type=float, default=3.0, help="lip term on sealed reference frames (0: off)")
+        p.add_argument("--bilabial-weight", type=float, default=100.0, help="extra weight of sealed frames (lip gap)")
         p.add_argument("--lr", type=float, default=None, help="default 2e-3 (full: 1e-4)")
         p.add_argument("--max-seconds", type=float, default=0.0, help="use only the first N s of the reference")
         p.add_argument("--adapt-audio", action="store_true",
