@@ -183,6 +183,10 @@ def build_db_cli(a):
     tr = load_items(a.corpus, ["train"], vq.cfg.w, a.features, log=log)
     db = build_db(vq, gpt, tr, km, a.entries)
     meta = db_meta(vq, gpt, a.entries, ENCODER_SHA, file_sha256(a.vq), file_sha256(a.gpt))
+    for n in ("pose_vq_encoder.onnx", "pose_gpt_step.onnx"):  # the shipped files next to the database
+        q = Path(a.out).parent / n
+        if q.exists():
+            meta[n.replace(".onnx", "_onnx_sha256")] = file_sha256(q)
     ad = load_items(a.corpus, ["adapt"], vq.cfg.w, a.features)
     acc, _ = retrieval_eval(vq, db, ad, km)
     meta["retrieval_family_accuracy_adapt"] = acc
