@@ -96,6 +96,10 @@ pub struct PoseStage {
     /// Decoded frames not yet attached to an expression frame: (output frame index, pose).
     pub ready: VecDeque<(u64, HeadPose)>,
     non_finite: u64,
+    /// Codes to use instead of sampling, one per step (replaying a recorded sequence; agreement tests).
+    forced: VecDeque<i64>,
+    /// Each step's logits, when recording (tests).
+    recorded: Option<Vec<Vec<f32>>>,
 }
 
 impl PoseStage {
@@ -139,6 +143,8 @@ impl PoseStage {
             zeros_mel: vec![0.0; 2 * geo.w * geo.mel_bins],
             ready: VecDeque::with_capacity(4 * geo.w),
             non_finite: 0,
+            forced: VecDeque::new(),
+            recorded: None,
             geo,
         })
     }
@@ -169,6 +175,20 @@ impl PoseStage {
         }
         self.style.copy_from_slice(style);
         Ok(())
+    }
+
+    /// Uses these codes, in order, instead of sampling the next steps (teacher forcing / replay).
+    pub fn force_codes(&mut self, codes: &[i64]) {
+        self.forced.extend(codes.iter().copied());
+    }
+
+    /// Starts keeping every step's logits (tests); `take_recorded` returns them.
+    pub fn record_logits(&mut self) {
+        self.recorded = Some(Vec::new());
+    }
+
+    pub fn take_recorded(&mut self) -> Vec<Vec<f32>> {
+        self.recorded.take().unwrap_or_default()
     }
 
     /// Non-finite values the models produced (replaced).
@@ -314,7 +334,14 @@ impl PoseStage {
                 };
             }
         }
-        let c = self.sampler.sample(&logits) as i64;
+        if let Some(r) = self.recorded.as_mut() {
+            r.push(logits.clone());
+        }
+        let sampled = self.sampler.sample(&logits) as i64;
+        let c = match self.forced.pop_front() {
+            Some(f) if (0..g.codebook as i64).contains(&f) => f,
+            _ => sampled,
+        };
         self.prev_code = c;
         self.past_len = (self.past_len + 1).min(g.max_context as i64);
         self.next_token += 1;
