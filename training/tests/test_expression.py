@@ -303,3 +303,42 @@ def test_ablation_flags_zero_the_encoders():
     assert torch.equal(i1, torch.zeros_like(i1)) and s1.abs().sum() > 0
     cfg = ExpressionConfig.from_json({**TINY})  # old checkpoints (no flags) load with both encoders on
     assert cfg.use_style and cfg.use_identity
+
+
+def test_augmented_features_are_deterministic_and_sampled(tmp_path):
+    """v1.2 training data: augmented copies keep the length (the face track's timing), differ from the clean
+    audio and between copies, repeat exactly; load_items caches them; the sampler reads every variant."""
+    from pathlib import Path
+
+    from adamesh_train.corpus.audio import wav_bytes
+    from adamesh_train.expression.train import Sampler
+
+    rng = np.random.default_rng(1)
+    x = (0.1 * rng.standard_normal(16000)).astype(np.float32)
+    a1, a1b, a2 = D.augmented_audio(x, "u0", 1), D.augmented_audio(x, "u0", 1), D.augmented_audio(x, "u0", 2)
+    assert a1.shape == x.shape and np.array_equal(a1, a1b)
+    assert not np.allclose(a1, x) and not np.allclose(a1, a2)
+    assert np.isfinite(a1).all() and np.abs(a1).max() <= 1.0
+
+    corpus = tmp_path / "corpus"
+    (corpus / "wav").mkdir(parents=True)
+    (corpus / "wav/u0.wav").write_bytes(wav_bytes(x))
+    np.savez(corpus / "u0.npz", expression=rng.random((25, 52)).astype(np.float32),
+             frame_phone=rng.integers(0, 40, 25))
+    row = {"id": "u0", "persona": "p0", "split": "train", "wav": "wav/u0.wav", "npz": "u0.npz"}
+    enc = D.Encoder(Path(__file__).resolve().parents[2] / "tests/fixtures/models/fixture_speech_encoder.onnx")
+    items = D.load_items(corpus, [row], enc, tmp_path / "feat", aug_copies=2)
+    var = items[0]["feature_variants"]
+    assert len(var) == 3 and all(v.shape == items[0]["features"].shape for v in var)
+    assert np.array_equal(var[0], items[0]["features"]) and not np.allclose(var[1], var[0])
+    assert (D.feature_dir(tmp_path / "feat", enc) / "aug2" / "u0.npy").exists()
+    again = D.load_items(corpus, [row], enc, tmp_path / "feat", aug_copies=2)  # from the cache
+    assert np.array_equal(again[0]["feature_variants"][2], var[2])
+
+    seen = set()
+    s = Sampler(items, 10, np.random.default_rng(0))
+    for _ in range(40):
+        f, _, _ = s.batch(1)
+        seen.add(next(k for k, v in enumerate(var) if any(np.array_equal(f[0].numpy(), v[2 * o: 2 * o + 20])
+                                                         for o in range(len(items[0]["expression"]) - 9))))
+    assert seen == {0, 1, 2}

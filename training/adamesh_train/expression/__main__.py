@@ -44,9 +44,20 @@ def cmd_pretrain(a):
     if a.limit:
         rows = rows[: a.limit]
     log(f"{len(rows)} rows; features from {enc.path} (sha {enc.sha256[:16]}, dim {enc.feature_dim})")
-    items = D.load_items(a.corpus, rows, enc, a.features, log=log)
+    items = D.load_items(a.corpus, rows, enc, a.features, log=log, aug_copies=a.aug_copies)
     train = [it for it in items if it["split"] == "train"]
     val = [it for it in items if it["split"] == "val"][: a.val_limit]
+    real_train = 0
+    if a.real_train:
+        # Recorded speech with alignment-made tracks: only the prompts the encoder trained on (reliable
+        # transcripts, not in its held-out fifth), so that `tables real --heldout` stays unseen by both models.
+        from ..encoder.data import encoder_split
+
+        rrows = [r for r in D.corpus_rows(a.corpus, ("real",)) if encoder_split(r) == "train"]
+        ritems = D.load_items(a.corpus, rrows, enc, a.features, log=log, aug_copies=a.aug_copies)
+        train += ritems
+        real_train = len(ritems)
+        log(f"+ {real_train} recorded (real split) utterances in training")
     cfg = ExpressionConfig(feature_dim=enc.feature_dim, width=a.width, heads=a.heads, audio_layers=a.audio_layers,
                            decoder_layers=a.decoder_layers, style_layers=a.style_layers, band=a.band,
                            use_identity=not a.no_identity, use_style=not a.no_style)
@@ -55,7 +66,8 @@ def cmd_pretrain(a):
              ckpt_every_s=a.ckpt_every, time_limit_s=a.time_limit, log=log, bilabial=bil,
              lip_weight=a.lip_weight, bilabial_weight=a.bilabial_weight, time_schedule=a.time_schedule,
              extra={"encoder": str(enc.path), "encoder_sha256": enc.sha256, "corpus": str(a.corpus),
-                    "train_utterances": len(train), "val_utterances": len(val)})
+                    "train_utterances": len(train), "val_utterances": len(val), "aug_copies": a.aug_copies,
+                    "real_train_utterances": real_train})
 
 
 def _load_wav16k(path):
@@ -232,6 +244,11 @@ def main(argv=None):
     p.add_argument("--lip-weight", type=float, default=1.0,
                    help="weight of the lip-gap / lip-closing loss on p/b/m frames (0: v1.0.0 loss)")
     p.add_argument("--bilabial-weight", type=float, default=20.0, help="extra weight of p/b/m frames in the gap loss")
+    p.add_argument("--aug-copies", type=int, default=0,
+                   help="augmented copies of every training utterance's audio (data.feature_aug_config); a crop "
+                        "reads the clean or one augmented copy's features at random")
+    p.add_argument("--real-train", action="store_true",
+                   help="also train on the recorded `real` prompts the encoder trained on (not its held-out fifth)")
     p.add_argument("--no-style", action="store_true", help="ablation: w/o style encoder")
     p.add_argument("--no-identity", action="store_true", help="ablation: w/o identity encoder")
     p.set_defaults(fn=cmd_pretrain)

@@ -100,14 +100,51 @@ def cached_features(corpus: Path, row: dict, enc: Encoder, root: Path) -> np.nda
     return f
 
 
+# ---- augmented features (v1.2: robustness to real recordings) ------------------------------------------------
+
+def feature_aug_config():
+    """Augmentation of the expression model's training audio: the encoder's reverberation, band limits (40 % of
+    them telephone band), coloured noise and gain, but no tempo / pitch change (the face track's timing must stay
+    exact). Band limits are drawn more often than for the encoder (real speech here is 8 kHz telephone audio)."""
+    from ..encoder.data import AugConfig
+
+    return AugConfig(p_speed=0.0, p_reverb=0.3, p_band=0.6, p_noise=0.5, snr_db=(5.0, 35.0), level_db=(-36.0, -14.0))
+
+
+def augmented_audio(x: np.ndarray, utt_id: str, copy: int) -> np.ndarray:
+    """Copy `copy` (1, 2, ...) of an utterance's audio, augmented; deterministic in (id, copy)."""
+    from ..encoder.data import augment
+
+    seed = int(hashlib.sha256(f"expression-aug:{copy}:{utt_id}".encode()).hexdigest()[:8], 16)
+    return augment(x.astype(np.float32), np.random.default_rng(seed), feature_aug_config())
+
+
+def cached_aug_features(corpus: Path, row: dict, enc: Encoder, root: Path, copy: int) -> np.ndarray:
+    """Encoder features of augmented copy `copy` of an utterance, cached under <features>/<sha16>/aug<copy>/."""
+    d = feature_dir(root, enc) / f"aug{copy}"
+    p = d / f"{row['id']}.npy"
+    if p.exists():
+        return np.load(p, allow_pickle=False)
+    x, sr = read_wav(corpus / row["wav"])
+    assert sr == SAMPLE_RATE
+    f = enc(augmented_audio(x, row["id"], copy))
+    d.mkdir(parents=True, exist_ok=True)
+    tmp = p.with_suffix(".tmp.npy")
+    np.save(tmp, f)
+    tmp.replace(p)
+    return f
+
+
 def align(features: np.ndarray, expression: np.ndarray):
     """50 Hz features [F, D] and 25 fps targets [T, 52] -> (features [2n, D], targets [n, 52]), n = min(F//2, T)."""
     n = min(features.shape[0] // 2, expression.shape[0])
     return features[: 2 * n], expression[:n]
 
 
-def load_items(corpus: Path | str, rows: list[dict], enc: Encoder, feature_root: Path | str, log=None) -> list[dict]:
-    """Per utterance: features, expression, frame_phone, persona, identity (8-d corpus vector), id."""
+def load_items(corpus: Path | str, rows: list[dict], enc: Encoder, feature_root: Path | str, log=None,
+               aug_copies: int = 0) -> list[dict]:
+    """Per utterance: features, expression, frame_phone, persona, split, id; with `aug_copies` > 0 also
+    `feature_variants` = [clean, augmented copy 1, ...] (same length; training picks one per crop)."""
     corpus, feature_root = Path(corpus), Path(feature_root)
     items = []
     for k, r in enumerate(rows):
@@ -117,8 +154,12 @@ def load_items(corpus: Path | str, rows: list[dict], enc: Encoder, feature_root:
         f, e = align(f, e)
         if e.shape[0] < 8:
             continue
-        items.append({"id": r["id"], "persona": r["persona"], "split": r["split"], "features": f,
-                      "expression": e, "frame_phone": fp[: e.shape[0]].astype(np.int64)})
+        it = {"id": r["id"], "persona": r["persona"], "split": r["split"], "features": f,
+              "expression": e, "frame_phone": fp[: e.shape[0]].astype(np.int64)}
+        if aug_copies > 0:
+            it["feature_variants"] = [f] + [
+                cached_aug_features(corpus, r, enc, feature_root, c)[: f.shape[0]] for c in range(1, aug_copies + 1)]
+        items.append(it)
         if log and (k + 1) % 250 == 0:
             log(f"features: {k + 1}/{len(rows)}")
     return items

@@ -251,15 +251,42 @@ def cmd_ranks(a):
         Path(a.json).write_text(json.dumps(res, indent=1))
 
 
+def onnx_predictions(path, items):
+    """Predictions of an exported expression ONNX (whole utterance in one call, zero identity / style = the
+    neutral zero point, as the runtime without a profile). Equal to the checkpoint's (export check < 1e-6)."""
+    import onnxruntime as ort
+
+    so = ort.SessionOptions()
+    so.intra_op_num_threads = 1
+    sess = ort.InferenceSession(str(path), so, providers=["CPUExecutionProvider"])
+    dims = {i.name: i.shape for i in sess.get_inputs()}
+    zi = np.zeros((1, dims["identity"][1]), np.float32)
+    zs = np.zeros((1, dims["style"][1]), np.float32)
+    out = []
+    for it in items:
+        y = sess.run(None, {"features": it["features"][None].astype(np.float32), "identity": zi, "style": zs})[0][0]
+        out.append(y[: len(it["expression"])])
+    return out
+
+
 def cmd_real(a):
     enc, bil, vow, mesh = _setup(a)
     rows = D.corpus_rows(a.corpus, ("real",))
+    if a.heldout:
+        from ..encoder.data import encoder_split
+
+        rows = [r for r in rows if encoder_split(r) == "test_real"]
     items = D.load_items(a.corpus, rows, enc, a.features)
-    res = {"utterances": len(items), "seconds": sum(len(it["expression"]) for it in items) / 25}
+    res = {"utterances": len(items), "seconds": sum(len(it["expression"]) for it in items) / 25,
+           "subset": "encoder test_real (held out of every training)" if a.heldout else "all real"}
     for ck in a.model.split(","):
-        m, obj = load_checkpoint(ck)
-        r = lip_metrics(predictions(m, items), items, bil, vow)
-        r["model_step"] = obj["step"]
+        if ck.endswith(".onnx"):
+            r = lip_metrics(onnx_predictions(ck, items), items, bil, vow)
+            r["model_step"] = None
+        else:
+            m, obj = load_checkpoint(ck)
+            r = lip_metrics(predictions(m, items), items, bil, vow)
+            r["model_step"] = obj["step"]
         res[ck] = r
         log(f"real {ck}: {_short(r)}")
     if a.profile:
@@ -352,6 +379,8 @@ def main(argv=None):
     p.set_defaults(fn=cmd_ranks)
     p = sub.add_parser("real"); common(p)
     p.add_argument("--profile", type=Path)
+    p.add_argument("--heldout", action="store_true",
+                   help="only the prompts held out of the encoder's training (and of --real-train)")
     p.set_defaults(fn=cmd_real)
     p = sub.add_parser("plot")
     p.add_argument("--curve"); p.add_argument("--ranks"); p.add_argument("--out-dir", default="models")

@@ -94,7 +94,9 @@ class Sampler:
         for _ in range(n):
             it = self.items[int(rng.integers(len(self.items)))]
             s = int(rng.integers(0, len(it["expression"]) - c + 1))
-            feats.append(it["features"][2 * s: 2 * (s + c)])
+            var = it.get("feature_variants")
+            src = it["features"] if not var else var[int(rng.integers(len(var)))]
+            feats.append(src[2 * s: 2 * (s + c)])
             tgts.append(it["expression"][s: s + c])
             fp = it["frame_phone"][s: s + c]
             masks.append(self.bilabial[fp] if self.bilabial is not None else np.zeros(c, bool))

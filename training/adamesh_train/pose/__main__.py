@@ -78,6 +78,18 @@ def main(argv=None):
     o.add_argument("--corpus", default="data/corpus")
     f = sub.add_parser("fixtures")
     f.add_argument("--out", default="tests/fixtures/models")
+    u = sub.add_parser("upgrade-db", help="database 1.1.0 (dynamics) from a 1.0.0 file and the VQ encoder ONNX")
+    u.add_argument("--from-db", default="models/pose_styles.amdb")
+    u.add_argument("--vq-onnx", default="models/pose_vq_encoder.onnx")
+    u.add_argument("--corpus", default="data/corpus")
+    u.add_argument("--features", default="data/features")
+    u.add_argument("--out", default="models/pose_styles.amdb")
+    r = sub.add_parser("retrieval-study", help="family accuracy of pose-style descriptors (retrieval_study.py)")
+    r.add_argument("--corpus", default="data/corpus")
+    r.add_argument("--features", default="data/features")
+    r.add_argument("--vq-onnx", default="models/pose_vq_encoder.onnx")
+    r.add_argument("--variants", default="paper,centred,centred_dyn,global_dyn")
+    r.add_argument("--json", default="")
     a_ = ap.parse_args(argv)
 
     if a_.cmd == "train-vq":
@@ -104,6 +116,12 @@ def main(argv=None):
     elif a_.cmd == "golden":
         from .golden import make_golden
         print(json.dumps(make_golden(Path(a_.out), Path(a_.models), Path(a_.corpus)), indent=1))
+    elif a_.cmd == "upgrade-db":
+        from .style import upgrade_db_cli
+        upgrade_db_cli(a_)
+    elif a_.cmd == "retrieval-study":
+        from .retrieval_study import main_cli
+        main_cli(a_)
     elif a_.cmd == "fixtures":
         from .fixtures import make_pose_fixtures
         print(json.dumps(make_pose_fixtures(Path(a_.out)), indent=1))
