@@ -7,7 +7,7 @@ mod common;
 use adamesh::container::Container;
 use adamesh::model::{OnnxModel, Role};
 use adamesh::pose::mel::{MelSpectrogram, MelStream};
-use adamesh::pose::style::{latent_labels, Clusters, StyleDb, StyleMatrix};
+use adamesh::pose::style::{dynamics, latent_labels, Clusters, StyleDb, StyleMatrix};
 use adamesh::pose::{PoseSampling, PoseStage};
 use common::*;
 use std::path::{Path, PathBuf};
@@ -269,15 +269,40 @@ fn style_matrix_and_retrieval_match_the_toolkit() {
         .fold(0.0f32, f32::max);
     assert!(worst < 1e-5);
     let db = StyleDb::load(&dir.join("pose_styles.amdb")).unwrap();
-    let (idx, dist) = db.retrieve(&m);
-    assert_eq!(idx as i64, g.i64("retrieved").unwrap().1[0]);
+    // The bundled database (1.1.0) uses the matrix+dynamics rule; the toolkit stored its dynamics and scores.
+    assert!(
+        db.has_dynamics(),
+        "the bundled pose style database has no dynamics"
+    );
+    let q_dyn = dynamics(lat, ls[1]);
+    let (_, want_dyn) = g.f32("dynamics").unwrap();
+    for (a, b) in q_dyn.iter().zip(want_dyn) {
+        assert!((*a as f32 - b).abs() < 1e-5, "dynamics {a} vs {b}");
+    }
+    let found = db.retrieve_by_rule(&m, &q_dyn);
+    assert_eq!(found.index as i64, g.i64("retrieved").unwrap().1[0]);
     let (_, want_d) = g.f32("distances").unwrap();
-    for (a, b) in dist.iter().zip(want_d) {
+    for (a, b) in found.distances.iter().zip(want_d) {
         match a {
             Some(a) => assert!((*a as f32 - b).abs() < 1e-3 * b.abs().max(1.0)),
             None => assert!(b.is_infinite()),
         }
     }
+    let (_, want_s) = g.f32("scores").unwrap();
+    let scores = found.scores.expect("combined scores");
+    for (a, b) in scores.iter().zip(want_s) {
+        if b.is_infinite() {
+            assert!(a.is_infinite());
+        } else {
+            assert!(
+                (*a as f32 - b).abs() < 1e-4 * b.abs().max(1.0),
+                "score {a} vs {b}"
+            );
+        }
+    }
+    // The style-matrix rule alone is still there (1.0.0 databases).
+    let (idx_matrix, _) = db.retrieve(&m);
+    assert!(idx_matrix < db.len());
 }
 
 #[test]

@@ -2,7 +2,7 @@
 //! clusters, the VQ encoder's latents of the clip's head pose, the style matrix (eq. 3), and the nearest
 //! database entry by L1 (see [`super::style`] for the exact rules, shared with the toolkit).
 
-use super::style::{latent_labels, Clusters, StyleDb, StyleMatrix};
+use super::style::{dynamics, latent_labels, Clusters, StyleDb, StyleMatrix};
 use crate::error::{Error, ModelError};
 use crate::model::{Manifest, OnnxModel, Role};
 use crate::profile::PoseStyle;
@@ -16,7 +16,12 @@ pub const MAX_REFERENCE_SECONDS: f64 = 120.0;
 pub struct Retrieval {
     pub style: PoseStyle,
     pub dz: usize,
+    /// The style-matrix distance of the retrieved entry (`None`: no common cluster).
     pub distance: Option<f64>,
+    /// Its `matrix+dynamics` score, where the database's rule uses one.
+    pub score: Option<f64>,
+    /// The rule that chose it: "matrix+dynamics" or "matrix".
+    pub rule: &'static str,
     pub codes: usize,
     pub family: Option<String>,
     pub db_sha256: String,
@@ -103,7 +108,8 @@ pub fn retrieve_pose_style(
     }
     let labels = latent_labels(&frame_clusters, n, w);
     let m = StyleMatrix::from_latents(&latents, &labels, dz);
-    let (idx, dist) = db.retrieve(&m);
+    let found = db.retrieve_by_rule(&m, &dynamics(&latents, dz));
+    let idx = found.index;
     Ok(Retrieval {
         style: PoseStyle {
             embedding: db.embedding(idx).to_vec(),
@@ -112,7 +118,13 @@ pub fn retrieve_pose_style(
             vectors: m.vectors.clone(),
         },
         dz,
-        distance: dist.get(idx).copied().flatten(),
+        distance: found.distances.get(idx).copied().flatten(),
+        score: found.scores.as_ref().map(|s| s[idx]),
+        rule: if found.scores.is_some() {
+            "matrix+dynamics"
+        } else {
+            "matrix"
+        },
         codes: n,
         family: db
             .family

@@ -225,6 +225,69 @@ pub fn distance(q: &StyleMatrix, e_clusters: &[i64], e_vectors: &[f32], dz: usiz
     (n > 0).then(|| sum / n as f64)
 }
 
+/// A person's pose dynamics (toolkit `pose/style.py` step 7) from one clip's latents [N, dz]: the population
+/// std of each latent dimension over time, then the mean |z_n - z_(n-1)| (0 when N < 2); 2 dz values.
+pub fn dynamics(latents: &[f32], dz: usize) -> Vec<f64> {
+    let n = latents.len() / dz.max(1);
+    let mut out = vec![0.0f64; 2 * dz];
+    if n == 0 {
+        return out;
+    }
+    for j in 0..dz {
+        let col = || (0..n).map(|t| latents[t * dz + j] as f64);
+        let mean = col().sum::<f64>() / n as f64;
+        out[j] = (col().map(|v| (v - mean) * (v - mean)).sum::<f64>() / n as f64).sqrt();
+        if n > 1 {
+            out[dz + j] = (1..n)
+                .map(|t| (latents[t * dz + j] as f64 - latents[(t - 1) * dz + j] as f64).abs())
+                .sum::<f64>()
+                / (n - 1) as f64;
+        }
+    }
+    out
+}
+
+/// numpy's median (the mean of the two middle values for an even count); `None` for no values.
+fn median(values: &[f64]) -> Option<f64> {
+    let mut v: Vec<f64> = values.to_vec();
+    if v.is_empty() {
+        return None;
+    }
+    v.sort_by(|a, b| a.total_cmp(b));
+    let n = v.len();
+    Some(if n % 2 == 1 {
+        v[n / 2]
+    } else {
+        0.5 * (v[n / 2 - 1] + v[n / 2])
+    })
+}
+
+/// Rule `matrix+dynamics` (toolkit step 8): per entry a_i / median(a) + b_i / median(finite b), where a is the
+/// dynamics L1 and b the style-matrix distance (`None` = no common cluster = +inf); a alone when no b is finite.
+pub fn combined_scores(a: &[f64], b: &[Option<f64>]) -> Vec<f64> {
+    let sa = median(a).unwrap_or(1.0).max(1e-12);
+    let finite: Vec<f64> = b.iter().flatten().copied().collect();
+    match median(&finite) {
+        None => a.iter().map(|x| x / sa).collect(),
+        Some(mb) => {
+            let sb = mb.max(1e-12);
+            a.iter()
+                .zip(b)
+                .map(|(x, y)| y.map_or(f64::INFINITY, |y| x / sa + y / sb))
+                .collect()
+        }
+    }
+}
+
+/// What a retrieval found: the entry, the style-matrix distances, and the combined scores where the database's
+/// rule uses them.
+#[derive(Debug, Clone)]
+pub struct Retrieved {
+    pub index: usize,
+    pub distances: Vec<Option<f64>>,
+    pub scores: Option<Vec<f64>>,
+}
+
 /// The pose style database (`pose_styles.amdb`).
 pub struct StyleDb {
     pub path: PathBuf,
@@ -235,6 +298,8 @@ pub struct StyleDb {
     vectors: Vec<f32>,
     counts: Vec<i64>,
     embeddings: Vec<f32>,
+    /// Per entry [2 dz] (database 1.1.0, rule `matrix+dynamics`); empty for a 1.0.0 database.
+    dynamics: Vec<f32>,
     pub family: Vec<i64>,
     pub families: Vec<String>,
     pub sha256: String,
@@ -272,6 +337,18 @@ impl StyleDb {
                 "inconsistent database (offsets, clusters, vectors, counts, embeddings)",
             ));
         }
+        let dynamics = if c.has("dynamics") {
+            let (shape, v) = c.f32("dynamics")?;
+            if shape != [n, 2 * dz] {
+                return Err(invalid(
+                    path,
+                    format!("dynamics has shape {shape:?}, expected [{n}, {}]", 2 * dz),
+                ));
+            }
+            v.to_vec()
+        } else {
+            Vec::new()
+        };
         let family = if c.has("family") {
             c.i64("family")?.1.to_vec()
         } else {
@@ -297,6 +374,7 @@ impl StyleDb {
             vectors: vectors.to_vec(),
             counts: counts.to_vec(),
             embeddings: embeddings.to_vec(),
+            dynamics,
             family,
             families,
             sha256,
@@ -325,7 +403,47 @@ impl StyleDb {
         }
     }
 
-    /// The nearest entry to `q` and every distance (`None` = no common cluster).
+    /// Whether the database stores dynamics (rule `matrix+dynamics`).
+    pub fn has_dynamics(&self) -> bool {
+        !self.dynamics.is_empty()
+    }
+
+    /// The database's rule: `matrix+dynamics` when it stores dynamics (`q_dynamics` from [`dynamics`]), else
+    /// the style-matrix rule alone ([`StyleDb::retrieve`]).
+    pub fn retrieve_by_rule(&self, q: &StyleMatrix, q_dynamics: &[f64]) -> Retrieved {
+        let (index, distances) = self.retrieve(q);
+        if !self.has_dynamics() || q_dynamics.len() != 2 * self.dz {
+            return Retrieved {
+                index,
+                distances,
+                scores: None,
+            };
+        }
+        let a: Vec<f64> = self
+            .dynamics
+            .chunks_exact(2 * self.dz)
+            .map(|e| {
+                e.iter()
+                    .zip(q_dynamics)
+                    .map(|(e, q)| (*e as f64 - q).abs())
+                    .sum()
+            })
+            .collect();
+        let scores = combined_scores(&a, &distances);
+        let mut best = 0;
+        for (i, &s) in scores.iter().enumerate() {
+            if s < scores[best] {
+                best = i;
+            }
+        }
+        Retrieved {
+            index: best,
+            distances,
+            scores: Some(scores),
+        }
+    }
+
+    /// The nearest entry to `q` by the style-matrix rule alone and every distance (`None` = no common cluster).
     pub fn retrieve(&self, q: &StyleMatrix) -> (usize, Vec<Option<f64>>) {
         let d: Vec<Option<f64>> = (0..self.len())
             .map(|i| {
@@ -402,6 +520,23 @@ mod tests {
         let d = distance(&m, &[5, 9], &[0.0, 0.0, 100.0, 100.0], 2).unwrap();
         assert!((d - 5.0).abs() < 1e-12);
         assert!(distance(&m, &[7], &[0.0, 0.0], 2).is_none());
+    }
+
+    #[test]
+    fn dynamics_and_combined_scores_follow_the_definition() {
+        // 3 latents, dz 1: values 0, 2, 1 -> std sqrt(2/3), mean |delta| (2 + 1) / 2.
+        let d = dynamics(&[0.0, 2.0, 1.0], 1);
+        assert!((d[0] - (2.0f64 / 3.0).sqrt()).abs() < 1e-12);
+        assert!((d[1] - 1.5).abs() < 1e-12);
+        assert_eq!(dynamics(&[4.0, 5.0], 2), vec![0.0, 0.0, 0.0, 0.0]);
+        // medians: a -> 2 (odd count), finite b -> (1 + 3) / 2 = 2 (even count).
+        let s = combined_scores(&[1.0, 2.0, 4.0], &[Some(1.0), None, Some(3.0)]);
+        assert!((s[0] - 1.0).abs() < 1e-12);
+        assert!(s[1].is_infinite());
+        assert!((s[2] - 3.5).abs() < 1e-12);
+        // no finite matrix distance: dynamics alone.
+        let s = combined_scores(&[1.0, 3.0], &[None, None]);
+        assert_eq!(s, vec![0.5, 1.5]);
     }
 
     #[test]

@@ -116,6 +116,31 @@ def test_style_matrix_and_retrieval_rule():
     assert np.isinf(d2).all() and i2 == 0  # entries 0 and 2 both have mean 0: tie -> lowest index
 
 
+def test_dynamics_and_combined_rule():
+    """Database 1.1.0 rule `matrix+dynamics` (style.py steps 7-8; the Rust unit test uses the same numbers)."""
+    from adamesh_train.pose.style import combined_scores, dynamics, retrieve_combined
+
+    d = dynamics([np.array([[0.0], [2.0], [1.0]], np.float32)])
+    np.testing.assert_allclose(d, [np.sqrt(2 / 3), 1.5])
+    # two clips: std over the pooled latents, deltas only within a clip (0 -> 10 is not a delta)
+    d2 = dynamics([np.array([[0.0], [1.0]]), np.array([[10.0], [12.0]])])
+    np.testing.assert_allclose(d2, [np.std([0, 1, 10, 12]), 1.5])
+    assert dynamics([np.array([[4.0, 5.0]])]).tolist() == [0, 0, 0, 0]
+    s = combined_scores(np.array([1.0, 2.0, 4.0]), np.array([1.0, np.inf, 3.0]))
+    np.testing.assert_allclose(s[[0, 2]], [1.0, 3.5])
+    assert np.isinf(s[1])
+    np.testing.assert_allclose(combined_scores(np.array([1.0, 3.0]), np.array([np.inf, np.inf])), [0.5, 1.5])
+    db = {"offsets": np.array([0, 1, 2, 3]), "clusters": np.array([1, 1, 1]), "counts": np.ones(3, np.int64),
+          "vectors": np.array([[0.0], [0.05], [0.1]], np.float32),
+          "dynamics": np.array([[15.0, 15.0], [0.0, 0.0], [10.0, 10.0]], np.float32)}
+    # matrix alone: entry 0 (distances 0, 0.05, 0.1). Combined, query dynamics [0, 0]: a = [30, 0, 20] / 20,
+    # b = [0, 0.05, 0.1] / 0.05 -> scores [1.5, 1, 3] -> entry 1
+    assert retrieve(db, np.array([1]), np.array([[0.0]], np.float32), np.array([1]))[0] == 0
+    i, sc = retrieve_combined(db, np.array([1]), np.array([[0.0]], np.float32), np.array([1]), np.zeros(2))
+    assert i == 1
+    np.testing.assert_allclose(sc, [1.5, 1.0, 3.0], rtol=1e-6)
+
+
 def test_fixtures(tmp_path):
     from adamesh_train.pose.fixtures import make_pose_fixtures
     info = make_pose_fixtures(tmp_path)
@@ -145,5 +170,6 @@ def test_golden_files_consistent():
     ctx, w = int(vm["context_codes"]), int(vm["frames_per_code"])
     np.testing.assert_allclose(v["dec_window_pose"].reshape(-1, 3), v["dec_pose"][0, ctx * w:], atol=1e-4)
     r, _ = read_profile(GOLDEN / "pose_retrieval.amdb")
-    assert int(r["retrieved"][0]) == int(np.nanargmin(np.where(np.isfinite(r["distances"]), r["distances"], np.inf)))
+    by = r["scores"] if "scores" in r else np.where(np.isfinite(r["distances"]), r["distances"], np.inf)
+    assert int(r["retrieved"][0]) == int(np.argmin(by))
     assert sum(p.stat().st_size for p in GOLDEN.glob("pose_*.amdb")) < 2_000_000

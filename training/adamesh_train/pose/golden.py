@@ -30,7 +30,8 @@ from ..corpus.audio import read_wav
 from ..expression.data import Encoder, corpus_rows
 from .export import file_sha256, ort_session
 from .mel import log_mel, mel_params
-from .style import KMEANS, assign_clusters, latent_labels, read_db, retrieve, style_matrix, write_db
+from .style import (KMEANS, assign_clusters, dynamics, latent_labels, read_db, retrieve, retrieve_combined,
+                    style_matrix, write_db)
 
 
 def _pick(corpus, split, min_s=0.0, max_s=99.0):
@@ -155,10 +156,15 @@ def make_golden(out: Path, models: Path, corpus: Path) -> dict:
     lab = latent_labels(fc, Na, w)
     c, v, cnt = style_matrix(la, lab)
     idx, dist = retrieve(db, c, v, cnt)
+    extra = {}
+    if "dynamics" in db:  # database 1.1.0: rule matrix+dynamics
+        dyn = dynamics([la])
+        idx, sc = retrieve_combined(db, c, v, cnt, dyn)
+        extra = {"dynamics": dyn.astype(np.float32), "scores": sc.astype(np.float32)}
     write_db(out / "pose_retrieval.amdb", {"audio": xa.astype(np.float32), "pose": pa, "features": fa.astype(np.float32),
                                            "frame_clusters": fc, "latents": la, "labels": lab, "clusters": c,
                                            "vectors": v, "counts": cnt, "distances": dist.astype(np.float32),
-                                           "retrieved": np.array([idx], np.int64)},
+                                           "retrieved": np.array([idx], np.int64), **extra},
              {"source": rr["id"], "persona": rr["persona"], "frames_per_code": w, **shas})
     res["pose_retrieval.amdb"] = {"retrieved": idx, "clusters": int(len(c)), "persona": rr["persona"]}
     res["bytes"] = {p.name: p.stat().st_size for p in sorted(out.glob("pose_*.amdb"))}

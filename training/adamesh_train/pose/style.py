@@ -24,10 +24,23 @@ Exact definition (a Rust re-implementation follows this text):
    (= the mean of all its latents).
 6. The retrieved entry's `embeddings` row is fed to pose_gpt_step.onnx's `style` input.
 
+Database 1.1.0 adds the rule `matrix+dynamics` (meta `retrieval`), measured to find the right style family far more
+often (models/pose.md; `python -m adamesh_train.pose retrieval-study`): the latents of an absolute pose mostly
+encode the head's resting orientation, and a 10 s reference fills only ~1 latent per observed cluster.
+7. Dynamics of a person: D = [std_j of the pooled latents over n (population std, ddof 0),
+   mean_j |Z[n, j] - Z[n - 1, j]| over consecutive latents of the same clip (pooled; 0 if there is no pair)],
+   float64, 2 dz values.
+8. Scores: a_i = sum_j |D_Q[j] - D_Ei[j]| (L1); b_i = d(Q, E_i) of step 5. With A = median_i a_i and
+   B = median of the finite b_i (numpy's median: the mean of the two middle values for an even count), both floored
+   at 1e-12: score_i = a_i / A + b_i / B (+inf where b_i is +inf). If no b_i is finite: score_i = a_i / A.
+   Retrieved = argmin score (lowest index on ties). The stored `dynamics` of an entry are computed from its pooled
+   training clips by step 7.
+
 Database file (models/pose_styles.amdb, the project's container format, expression/profile.py):
     offsets i64 [N + 1], clusters i64 [M], vectors f32 [M, dz], counts i64 [M], embeddings f32 [N, E],
     family i64 [N] (pose archetype index into meta.families), persona i64 [N] (GPT style index);
-    entry i = rows offsets[i] .. offsets[i + 1] (clusters ascending).
+    entry i = rows offsets[i] .. offsets[i + 1] (clusters ascending); 1.1.0: dynamics f32 [N, 2 dz] and
+    meta retrieval = "matrix+dynamics" (absent: the rule of steps 1-6 alone).
 """
 from __future__ import annotations
 
@@ -43,6 +56,8 @@ N_CLUSTERS = 512
 KMEANS = "models/speech_encoder.kmeans512.npy"
 RULE = ("common-cluster mean row-L1 (mean over clusters observed in both of sum_j |q-e|); no common cluster -> inf; "
         "all inf -> L1 of count-weighted mean latents; ties -> lowest index")
+DYN_RULE = ("score = L1(dynamics) / median + style-matrix distance / median of the finite ones; dynamics = "
+            "[population std of the pooled latents, mean |z_n - z_(n-1)| within clips]; see pose/style.py steps 7-8")
 FAMILIES = ("calm", "lively", "nodder", "shaker", "tilter", "swayer", "stiff", "emphatic")
 
 
@@ -104,10 +119,39 @@ def retrieve(db: dict, qc, qv, qn) -> tuple[int, np.ndarray]:
     return int(np.argmin(fb)), d
 
 
-def query_from_clips(vq, clips, kmeans):
-    """clips: list of (pose, features) -> (clusters, vectors, counts) pooled over the clips."""
+def dynamics(latents_per_clip) -> np.ndarray:
+    """Step 7: [std of the pooled latents, mean |z_n - z_(n-1)| within clips] (float64, 2 dz)."""
+    z = np.concatenate([np.asarray(x, np.float64) for x in latents_per_clip])
+    deltas = [np.abs(np.diff(np.asarray(x, np.float64), axis=0)) for x in latents_per_clip if len(x) > 1]
+    d = np.concatenate(deltas).mean(0) if deltas else np.zeros(z.shape[1])
+    return np.concatenate([z.std(0), d])
+
+
+def combined_scores(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """Step 8: a = dynamics L1 per entry, b = style-matrix distances (inf: no common cluster)."""
+    a = np.asarray(a, np.float64)
+    b = np.asarray(b, np.float64)
+    sa = max(float(np.median(a)), 1e-12)
+    fin = np.isfinite(b)
+    if not fin.any():
+        return a / sa
+    sb = max(float(np.median(b[fin])), 1e-12)
+    return a / sa + b / sb
+
+
+def retrieve_combined(db: dict, qc, qv, qn, qdyn) -> tuple[int, np.ndarray]:
+    """Rule `matrix+dynamics` -> (index, scores)."""
+    _, b = retrieve({k: db[k] for k in ("offsets", "clusters", "vectors", "counts")}, qc, qv, qn)
+    a = np.abs(db["dynamics"].astype(np.float64) - qdyn[None]).sum(1)
+    s = combined_scores(a, b)
+    return int(np.argmin(s)), s
+
+
+def query_from_clips(vq, clips, kmeans, with_dynamics=False):
+    """clips: list of (pose, features) -> (clusters, vectors, counts) pooled over the clips (+ dynamics)."""
     zs, ls = zip(*[clip_latents(vq, p, f, kmeans) for p, f in clips])
-    return style_matrix(np.concatenate(zs), np.concatenate(ls))
+    m = style_matrix(np.concatenate(zs), np.concatenate(ls))
+    return (*m, dynamics(zs)) if with_dynamics else m
 
 
 def build_db(vq, gpt, items, kmeans, entries="persona"):
@@ -117,12 +161,13 @@ def build_db(vq, gpt, items, kmeans, entries="persona"):
     for it in items:
         key = it["persona"] if entries == "persona" else it["id"]
         groups.setdefault(key, []).append(it)
-    offsets, cls, vecs, cnts, pidx, fam = [0], [], [], [], [], []
+    offsets, cls, vecs, cnts, pidx, fam, dyns = [0], [], [], [], [], [], []
     for key in sorted(groups):
         its = sorted(groups[key], key=lambda x: x["id"])
         if its[0]["persona"] not in personas:  # only in smoke tests with a partial GPT
             continue
-        c, v, n = query_from_clips(vq, [(it["pose"], it["features"]) for it in its], kmeans)
+        c, v, n, dyn = query_from_clips(vq, [(it["pose"], it["features"]) for it in its], kmeans, True)
+        dyns.append(dyn)
         cls.append(c)
         vecs.append(v)
         cnts.append(n)
@@ -134,12 +179,13 @@ def build_db(vq, gpt, items, kmeans, entries="persona"):
         emb = gpt.style_embedding(torch.tensor(pidx)).numpy().astype(np.float32)
     return {"offsets": np.array(offsets, np.int64), "clusters": np.concatenate(cls), "vectors": np.concatenate(vecs),
             "counts": np.concatenate(cnts), "embeddings": emb, "family": np.array(fam, np.int64),
-            "persona": np.array(pidx, np.int64)}
+            "persona": np.array(pidx, np.int64), "dynamics": np.stack(dyns).astype(np.float32)}
 
 
 def db_meta(vq, gpt, entries, encoder_sha, vq_sha, gpt_sha=None, extra=None):
-    m = {"role": "pose_styles", "version": "1.0.0", "dz": vq.cfg.dz, "n_clusters": N_CLUSTERS,
-         "frames_per_code": vq.cfg.w, "retrieval_rule": RULE, "latent_label": "mode of the 2w encoder-frame clusters "
+    m = {"role": "pose_styles", "version": "1.1.0", "dz": vq.cfg.dz, "n_clusters": N_CLUSTERS,
+         "frames_per_code": vq.cfg.w, "retrieval_rule": RULE, "retrieval": "matrix+dynamics",
+         "retrieval_dynamics": DYN_RULE, "latent_label": "mode of the 2w encoder-frame clusters "
          "(ties lowest id)", "entries": entries, "families": ",".join(FAMILIES), "encoder_sha256": encoder_sha,
          "vq_sha256": vq_sha, "style_dim": int(gpt.cfg.style_dim), "kmeans": "speech_encoder.kmeans512.npy",
          "personas": ",".join(gpt.personas)}
@@ -157,6 +203,13 @@ def read_db(path):
     return read_profile(path)
 
 
+def retrieve_any(db: dict, qc, qv, qn, qdyn):
+    """The database's rule: `matrix+dynamics` when it stores dynamics, else steps 1-6."""
+    if "dynamics" in db:
+        return retrieve_combined(db, qc, qv, qn, qdyn)
+    return retrieve(db, qc, qv, qn)
+
+
 def retrieval_eval(vq, db, items, kmeans, by="persona"):
     """Per reference persona (all its clips of `items` pooled): retrieved entry and whether its family matches."""
     groups = {}
@@ -164,8 +217,9 @@ def retrieval_eval(vq, db, items, kmeans, by="persona"):
         groups.setdefault(it["persona"], []).append(it)
     res = []
     for p, its in sorted(groups.items()):
-        q = query_from_clips(vq, [(it["pose"], it["features"]) for it in sorted(its, key=lambda x: x["id"])], kmeans)
-        i, d = retrieve(db, *q)
+        q = query_from_clips(vq, [(it["pose"], it["features"]) for it in sorted(its, key=lambda x: x["id"])], kmeans,
+                             True)
+        i, d = retrieve_any(db, *q)
         fam = FAMILIES.index(its[0]["archetype"]) if its[0]["archetype"] in FAMILIES else -1
         res.append({"persona": p, "family": fam, "retrieved": i, "retrieved_family": int(db["family"][i]),
                     "ok": bool(int(db["family"][i]) == fam), "clusters": int(len(q[0]))})
@@ -193,3 +247,68 @@ def build_db_cli(a):
     Path(a.out).parent.mkdir(parents=True, exist_ok=True)
     write_db(a.out, db, meta)
     log(f"{a.out}: {len(db['offsets']) - 1} entries, {len(db['clusters'])} rows, family accuracy on adapt {acc:.3f}")
+
+
+class OnnxVQ:
+    """pose_vq_encoder.onnx with the interface of vq.PoseVQ that clip_latents uses (cfg.w, cfg.dz, encode)."""
+
+    def __init__(self, path):
+        from types import SimpleNamespace
+
+        from .retrieval_study import OnnxVQEncoder
+
+        self._enc = OnnxVQEncoder(path)
+        self.cfg = SimpleNamespace(w=self._enc.w, dz=self._enc.dz)
+
+    def encode(self, pose: torch.Tensor) -> torch.Tensor:
+        return torch.from_numpy(self._enc(pose[0].numpy()))[None]
+
+
+def upgrade_db_cli(a):
+    """Database 1.1.0 from a 1.0.0 file and the shipped VQ encoder ONNX (no training checkpoints needed): the same
+    entries, embeddings and families; the style matrices recomputed (checked against the stored ones) and the
+    dynamics added."""
+    from .data import load_items
+    from .export import file_sha256
+
+    old, meta = read_db(a.from_db)
+    vq = OnnxVQ(a.vq_onnx)
+    km = np.load(KMEANS)
+    personas = meta["personas"].split(",")
+    tr = load_items(a.corpus, ["train"], vq.cfg.w, a.features, mel_cache=None, log=log)
+    groups = {}
+    for it in tr:
+        groups.setdefault(it["persona"], []).append(it)
+    off, cls, vecs, cnts, dyns, pidx = [0], [], [], [], [], []
+    for key in sorted(groups):
+        if key not in personas:
+            continue
+        its = sorted(groups[key], key=lambda x: x["id"])
+        c, v, n, d = query_from_clips(vq, [(it["pose"], it["features"]) for it in its], km, True)
+        cls.append(c); vecs.append(v); cnts.append(n); dyns.append(d)
+        off.append(off[-1] + len(c))
+        pidx.append(personas.index(key))
+    new = {"offsets": np.array(off, np.int64), "clusters": np.concatenate(cls), "vectors": np.concatenate(vecs),
+           "counts": np.concatenate(cnts)}
+    if not np.array_equal(np.array(pidx), old["persona"]):
+        raise SystemExit("the training personas differ from the old database's (another corpus?)")
+    # Frame clusters can flip between near-equidistant centroids when the features differ in the last bits
+    # (onnxruntime kernels differ between CPUs), so entries are compared, not required to be equal.
+    same, worst = 0, 0.0
+    for i in range(len(off) - 1):
+        sn, so = slice(off[i], off[i + 1]), slice(old["offsets"][i], old["offsets"][i + 1])
+        if np.array_equal(new["clusters"][sn], old["clusters"][so]) and np.array_equal(new["counts"][sn],
+                                                                                         old["counts"][so]):
+            same += 1
+            worst = max(worst, float(np.abs(new["vectors"][sn] - old["vectors"][so]).max()))
+    log(f"{same} of {len(off) - 1} entries have the old clusters and counts (their vectors within {worst:.2e})")
+    db = {k: old[k] for k in ("embeddings", "family", "persona")}
+    db.update(new)
+    db["dynamics"] = np.stack(dyns).astype(np.float32)
+    meta = dict(meta, version="1.1.0", retrieval="matrix+dynamics", retrieval_dynamics=DYN_RULE,
+                pose_vq_encoder_onnx_sha256=file_sha256(a.vq_onnx))
+    ad = load_items(a.corpus, ["adapt"], vq.cfg.w, a.features, mel_cache=None)
+    acc, _ = retrieval_eval(vq, db, ad, km)
+    meta["retrieval_family_accuracy_adapt"] = acc
+    write_db(a.out, db, meta)
+    log(f"{a.out}: {len(off) - 1} entries; family accuracy on adapt {acc:.3f}")
