@@ -42,6 +42,7 @@ print(f"lookahead {la} ms: capture->ready p50 {r['ready_p50_ms']:.1f} p99 {r['re
       f"frames {r['frames_from_worker']} computed, {r['frames_shown']} shown, held {r['held']}, late {r['late']}, "
       f"dropped {r['dropped']}; audio dropped {r['audio_dropped_full'] + r['audio_dropped_backlog']}; "
       f"worker {100 * r['worker_cpu_share']:.1f}% of a core; peak RSS {rss / 1024:.0f} MB; "
-      f"first frame {r['first_frame_seconds']:.2f} s after start")
+      f"first frame {r['first_frame_seconds']:.2f} s after start (models ready {r['models_ready_seconds']:.2f} s, "
+      f"first audio callback {r['first_audio_seconds']:.2f} s)")
 PY
 done

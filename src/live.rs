@@ -56,6 +56,10 @@ pub struct LiveReport {
     pub worker_cpu_share: f64,
     pub wall_seconds: f64,
     pub first_frame_seconds: Option<f64>,
+    /// When the first audio reached the ring (first capture callback or feeder block), from start.
+    pub first_audio_seconds: Option<f64>,
+    /// When the models were loaded, bound and warmed up, from start.
+    pub models_ready_seconds: f64,
     pub device_reopens: u64,
     /// Frames the sink writer could not take (its queue was full).
     pub sink_dropped: u64,
@@ -282,6 +286,7 @@ pub fn run_live_with_stats(
         log::info!("profile {name} ({})", path.display());
     }
     pipeline.warm_up()?;
+    let models_ready = started.elapsed().as_secs_f64();
     if let (false, Some(period)) = (opts.profile_cycle.is_empty(), opts.profile_period) {
         spawn_profile_cycler(
             &pipeline,
@@ -319,6 +324,7 @@ pub fn run_live_with_stats(
         );
     }
     let mut first_frame: Option<f64> = None;
+    let mut first_audio: Option<f64> = None;
     let mut last_stats = Instant::now();
     let mut busy_at_last_stats = 0u64;
     let result: Result<(), Error> = loop {
@@ -329,6 +335,14 @@ pub fn run_live_with_stats(
         }
         while let Ok(f) = worker.frames.try_recv() {
             sched.push(f);
+        }
+        if first_audio.is_none()
+            && current(&counters, &live_counters)
+                .callbacks
+                .load(Ordering::Relaxed)
+                > 0
+        {
+            first_audio = Some(started.elapsed().as_secs_f64());
         }
         let now = clock.now();
         if let Some(out) = sched.tick(now) {
@@ -415,6 +429,8 @@ pub fn run_live_with_stats(
         worker_cpu_share: if wall > 0.0 { busy / wall } else { 0.0 },
         wall_seconds: wall,
         first_frame_seconds: first_frame,
+        first_audio_seconds: first_audio,
+        models_ready_seconds: models_ready,
         device_reopens: reopens.load(Ordering::Relaxed),
         sink_dropped,
     })
@@ -460,9 +476,17 @@ fn spawn_mic_supervisor(
                 let cons = std::mem::replace(&mut c.consumer, capture_ring(1, 2).1);
                 Ok((c, cons))
             };
+            let opening = Instant::now();
             let mut capture = match open() {
                 Ok((c, cons)) => {
-                    log::info!("capturing from {} at {} Hz, {} channels", c.device_id, c.sample_rate, c.channels);
+                    log::info!(
+                        "capturing from {} at {} Hz, {} channels, {} frames per callback (opened in {:.0} ms)",
+                        c.device_id,
+                        c.sample_rate,
+                        c.channels,
+                        c.period_frames.map_or("?".into(), |p| p.to_string()),
+                        opening.elapsed().as_secs_f64() * 1e3
+                    );
                     let _ = first_tx.send(Ok((cons, c.sample_rate)));
                     Some(c)
                 }

@@ -400,7 +400,7 @@ fn run(cli: Cli) -> Result<()> {
                 }
             };
             eprintln!(
-                "live: {} frames shown ({} held, {} late, {} dropped, {} skipped) in {:.1} s; capture->ready latency p50 {} p99 {} (algorithmic {:.0} ms, playout delay {:.0} ms); shown latency p99 {}; jitter p99 {}; worker cpu {:.1}%; first frame after {}",
+                "live: {} frames shown ({} held, {} late, {} dropped, {} skipped) in {:.1} s; capture->ready latency p50 {} p99 {} (algorithmic {:.0} ms, playout delay {:.0} ms); shown latency p99 {}; jitter p99 {}; worker cpu {:.1}%; first frame after {} (models ready {:.2} s, first audio {})",
                 r.scheduler.emitted,
                 r.scheduler.held,
                 r.scheduler.late,
@@ -415,6 +415,8 @@ fn run(cli: Cli) -> Result<()> {
                 fmt_ms(r.jitter_p99_ms),
                 r.worker_cpu_share * 100.0,
                 r.first_frame_seconds.map_or("-".into(), |s| format!("{s:.2} s")),
+                r.models_ready_seconds,
+                r.first_audio_seconds.map_or("-".into(), |s| format!("{s:.2} s")),
             );
             if let Some(out) = &out {
                 eprintln!("wrote {}", out.display());
@@ -439,6 +441,8 @@ fn run(cli: Cli) -> Result<()> {
                     "audio_dropped_full": r.audio_dropped_full,
                     "audio_dropped_backlog": r.audio_dropped_backlog,
                     "first_frame_seconds": r.first_frame_seconds,
+                    "first_audio_seconds": r.first_audio_seconds,
+                    "models_ready_seconds": r.models_ready_seconds,
                     "wall_seconds": r.wall_seconds,
                     "device_reopens": r.device_reopens,
                     "sink_dropped": r.sink_dropped,
@@ -652,6 +656,11 @@ fn profile_create(
         "pose_distance".into(),
         ret.distance.map_or(serde_json::Value::Null, Into::into),
     );
+    meta.insert(
+        "pose_score".into(),
+        ret.score.map_or(serde_json::Value::Null, Into::into),
+    );
+    meta.insert("pose_retrieval".into(), ret.rule.into());
     meta.insert("pose_reference_codes".into(), ret.codes.into());
     meta.insert(
         "created_by".into(),
@@ -669,13 +678,15 @@ fn profile_create(
         meta,
     )?;
     eprintln!(
-        "profile {name} -> {}: pose style = database entry {} of {}{} (L1 {}), from {} codes over {} of 512 \
-         clusters; expression: {}; {:.2} s",
+        "profile {name} -> {}: pose style = database entry {} of {}{} (rule {}, matrix L1 {}, score {}), from {} codes \
+         over {} of 512 clusters; expression: {}; {:.2} s",
         output.display(),
         ret.style.index,
         ret.db_entries,
         ret.family.map(|f| format!(", family {f}")).unwrap_or_default(),
+        ret.rule,
         ret.distance.map_or("n/a".into(), |d| format!("{d:.3}")),
+        ret.score.map_or("n/a".into(), |d| format!("{d:.3}")),
         ret.codes,
         ret.style.clusters.len(),
         if expr.is_some() { "from the toolkit profile" } else { "none (neutral)" },

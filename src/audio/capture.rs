@@ -187,6 +187,8 @@ pub struct Capture {
     pub sample_rate: u32,
     pub channels: u16,
     pub device_id: String,
+    /// Frames per callback as the backend set it up (None where it cannot tell).
+    pub period_frames: Option<u32>,
     health: Arc<AtomicU8>,
     counters: Arc<crate::audio::ring::CaptureCounters>,
 }
@@ -247,7 +249,9 @@ impl Capture {
         stream
             .play()
             .map_err(|e| dev_err(format!("cannot start input stream: {e}")))?;
+        let period_frames = stream.buffer_size().ok();
         Ok(Capture {
+            period_frames,
             _stream: stream,
             consumer,
             sample_rate,
