@@ -84,6 +84,16 @@ def main(argv=None):
     u.add_argument("--corpus", default="data/corpus")
     u.add_argument("--features", default="data/features")
     u.add_argument("--out", default="models/pose_styles.amdb")
+    eo = sub.add_parser("evaluate-onnx", help="Tables 1/3 metrics from the shipped ONNX files (evaluate_onnx.py)")
+    eo.add_argument("--models", default="models")
+    eo.add_argument("--corpus", default="data/corpus")
+    eo.add_argument("--features", default="data/features")
+    eo.add_argument("--seed", type=int, default=0)
+    eo.add_argument("--json", default="models/pose.eval_onnx.json")
+    ts = sub.add_parser("tsne", help="Fig. 4d: t-SNE of the style database (evaluate_onnx.tsne_cli)")
+    ts.add_argument("--models", default="models")
+    ts.add_argument("--seed", type=int, default=0)
+    ts.add_argument("--out", default="models/pose_style_tsne.png")
     r = sub.add_parser("retrieval-study", help="family accuracy of pose-style descriptors (retrieval_study.py)")
     r.add_argument("--corpus", default="data/corpus")
     r.add_argument("--features", default="data/features")
@@ -119,6 +129,12 @@ def main(argv=None):
     elif a_.cmd == "upgrade-db":
         from .style import upgrade_db_cli
         upgrade_db_cli(a_)
+    elif a_.cmd == "evaluate-onnx":
+        from .evaluate_onnx import evaluate_onnx_cli
+        evaluate_onnx_cli(a_)
+    elif a_.cmd == "tsne":
+        from .evaluate_onnx import tsne_cli
+        tsne_cli(a_)
     elif a_.cmd == "retrieval-study":
         from .retrieval_study import main_cli
         main_cli(a_)
