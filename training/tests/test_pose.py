@@ -173,3 +173,20 @@ def test_golden_files_consistent():
     by = r["scores"] if "scores" in r else np.where(np.isfinite(r["distances"]), r["distances"], np.inf)
     assert int(r["retrieved"][0]) == int(np.argmin(by))
     assert sum(p.stat().st_size for p in GOLDEN.glob("pose_*.amdb")) < 2_000_000
+
+
+def test_onnx_rollout_on_the_fixture_step_graph():
+    """evaluate_onnx.rollout: one code per token, within the codebook, repeatable for a seed."""
+    from adamesh_train.pose.evaluate_onnx import rollout
+
+    sess = ort_session(ROOT / "tests" / "fixtures" / "models" / "fixture_pose_gpt_step.onnx")
+    meta = sess.get_modelmeta().custom_metadata_map
+    w2, n_tok = int(meta["audio_window_frames"]), 11  # more tokens than the fixture's max_context (8)
+    rng = np.random.default_rng(0)
+    f = rng.standard_normal((w2 * n_tok, int(meta["feature_dim"]))).astype(np.float32)
+    m = rng.standard_normal((w2 * n_tok, int(meta["mel_bins"]))).astype(np.float32)
+    st = np.zeros(int(meta["style_dim"]), np.float32)
+    a = rollout(sess, meta, f, m, st, 1.0, 5, seed=3)
+    b = rollout(sess, meta, f, m, st, 1.0, 5, seed=3)
+    assert a.shape == (n_tok,) and np.array_equal(a, b)
+    assert a.min() >= 0 and a.max() < int(meta["codebook_size"])
