@@ -336,6 +336,61 @@ fn raw_pcm_on_stdin_runs_live_until_eof() {
 }
 
 #[test]
+fn garbage_float_pcm_on_stdin_does_not_crash_the_resampler() {
+    // 48 kHz stereo f32 whose values are anything a broken device or pipe can send: huge finite values (they
+    // overflowed the resampler's FFT and panicked the worker before the capture ring clamped them), NaN, inf.
+    use std::io::Write;
+    let dir = tempfile::tempdir().unwrap();
+    let out = dir.path().join("garbage.jsonl");
+    let mut bytes = Vec::new();
+    for i in 0..48000u32 * 2 {
+        let v = match i % 7 {
+            0 => 1e30f32,
+            1 => -3.0e38,
+            2 => f32::NAN,
+            3 => f32::INFINITY,
+            _ => ((i as f32) * 0.01).sin() * 0.3,
+        };
+        bytes.extend_from_slice(&v.to_le_bytes());
+    }
+    let mut child = Command::new(env!("CARGO_BIN_EXE_adamesh"))
+        .args(["--models", fixture_models().to_str().unwrap()])
+        .args([
+            "live",
+            "--stdin",
+            "--rate",
+            "48000",
+            "--channels",
+            "2",
+            "--format",
+            "f32",
+        ])
+        .args([
+            "--headless",
+            "-o",
+            out.to_str().unwrap(),
+            "--duration",
+            "20",
+        ])
+        .stdin(std::process::Stdio::piped())
+        .stderr(std::process::Stdio::piped())
+        .spawn()
+        .unwrap();
+    child.stdin.take().unwrap().write_all(&bytes).unwrap();
+    let o = child.wait_with_output().unwrap();
+    assert!(o.status.success(), "{}", stderr(&o));
+    assert!(frames_in(&out) > 0, "no frames from garbage input");
+    let text = std::fs::read_to_string(&out).unwrap();
+    for line in text.lines().skip(1) {
+        let v: serde_json::Value = serde_json::from_str(line).unwrap();
+        let ok = v["blendshapes"].as_array().is_some_and(|a| {
+            a.len() == 52 && a.iter().all(|x| x.as_f64().is_some_and(f64::is_finite))
+        });
+        assert!(ok, "non-finite or missing weights: {line}");
+    }
+}
+
+#[test]
 fn shipped_models_validate_and_fit_together() {
     let o = adamesh(
         &[

@@ -133,3 +133,42 @@ fn capture_is_bit_exact_and_live_run_matches_offline() {
     }
     assert!(compared > 100, "compared {compared} frames");
 }
+
+/// A float device that delivers anything: the virtual mic opened at its default configuration (48 kHz stereo
+/// f32) hands the raw s16 file's bytes over as f32 bit patterns, i.e. NaN, inf and values up to 3.4e38. Before
+/// the capture ring clamped them, such values overflowed the resampler's FFT and panicked the inference worker.
+#[test]
+fn garbage_from_a_float_device_is_clamped_and_the_run_survives() {
+    let wav = demo_wav();
+    let dir = tempfile::tempdir().unwrap();
+    let out = dir.path().join("garbage.jsonl");
+    let mic = VirtualMic::start(&wav);
+    let o = Command::new(env!("CARGO_BIN_EXE_adamesh"))
+        .args(["--models", fixture_models().to_str().unwrap()])
+        .args([
+            "live",
+            "--device",
+            "wavmic",
+            "--format",
+            "f32",
+            "--headless",
+        ])
+        .args(["-o", out.to_str().unwrap(), "--duration", "5"])
+        .envs(mic.env())
+        .output()
+        .unwrap();
+    mic.stop();
+    assert!(
+        o.status.success(),
+        "live failed: {}",
+        String::from_utf8_lossy(&o.stderr)
+    );
+    let (_, frames) = adamesh::sink::jsonl::read_jsonl(&out).unwrap();
+    assert!(
+        frames.iter().any(|f| f.latency.is_some()),
+        "no frames computed"
+    );
+    assert!(frames
+        .iter()
+        .all(|f| f.face.weights.iter().all(|w| w.is_finite())));
+}

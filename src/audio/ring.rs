@@ -23,6 +23,9 @@ pub struct CaptureCounters {
     pub dropped_full: AtomicU64,
     pub dropped_backlog: AtomicU64,
     pub non_finite: AtomicU64,
+    /// Samples beyond full scale, clamped to [-1, 1] (a float device or stream can deliver any value; huge ones
+    /// would overflow the resampler's FFT).
+    pub clipped: AtomicU64,
     pub marks_dropped: AtomicU64,
 }
 
@@ -85,6 +88,7 @@ impl CaptureProducer {
         let mut scratch = [0.0f32; SCRATCH];
         let mut n = 0;
         let mut non_finite = 0u64;
+        let mut clipped = 0u64;
         for frame in data.chunks_exact(channels) {
             let mut acc = 0.0f32;
             for &s in frame {
@@ -94,6 +98,9 @@ impl CaptureProducer {
             if !v.is_finite() {
                 v = 0.0;
                 non_finite += 1;
+            } else if v.abs() > 1.0 {
+                v = v.clamp(-1.0, 1.0);
+                clipped += 1;
             }
             scratch[n] = v;
             n += 1;
@@ -110,6 +117,9 @@ impl CaptureProducer {
             self.counters
                 .non_finite
                 .fetch_add(non_finite, Ordering::Relaxed);
+        }
+        if clipped > 0 {
+            self.counters.clipped.fetch_add(clipped, Ordering::Relaxed);
         }
         let mark = TimeMark {
             start,
@@ -234,11 +244,15 @@ mod tests {
     fn samples_flow_in_order_with_downmix() {
         let (mut p, mut c) = capture_ring(1024, 16);
         let stereo: Vec<i16> = (0..600).map(|i| (i / 2) as i16).collect();
-        p.push_interleaved(&stereo, 2, 1.0, |s| s as f32);
+        // sample i of the mono stream = i / 1024 (exact in f32, inside full scale)
+        p.push_interleaved(&stereo, 2, 1.0, |s| s as f32 / 1024.0);
         let mut out = vec![0.0; 1024];
         let (n, start) = c.pop(&mut out);
         assert_eq!((n, start), (300, 0));
-        assert!(out[..n].iter().enumerate().all(|(i, &v)| v == i as f32));
+        assert!(out[..n]
+            .iter()
+            .enumerate()
+            .all(|(i, &v)| v == i as f32 / 1024.0));
         assert_eq!(c.capture_time(299, 100), Some(1.0));
         assert!((c.capture_time(199, 100).unwrap() - 0.0).abs() < 1e-12);
     }
@@ -246,7 +260,7 @@ mod tests {
     #[test]
     fn full_ring_counts_dropped_newest_and_backlog_drops_oldest() {
         let (mut p, mut c) = capture_ring(100, 16);
-        let data: Vec<f32> = (0..150).map(|i| i as f32).collect();
+        let data: Vec<f32> = (0..150).map(|i| i as f32 / 256.0).collect();
         p.push_interleaved(&data, 1, 0.0, |s| s);
         assert_eq!(p.counters().dropped_full.load(Ordering::Relaxed), 50);
         assert_eq!(c.enforce_backlog(40), 60);
@@ -254,7 +268,7 @@ mod tests {
         let (n, start) = c.pop(&mut out);
         assert_eq!(n, 40);
         assert_eq!(start, 60);
-        assert_eq!(out[0], 60.0);
+        assert_eq!(out[0], 60.0 / 256.0);
         assert_eq!(c.counters().dropped_backlog.load(Ordering::Relaxed), 60);
     }
 
@@ -265,6 +279,22 @@ mod tests {
         let mut out = [9.0; 3];
         c.pop(&mut out);
         assert_eq!(out, [0.5, 0.0, 0.25]);
+        assert_eq!(c.counters().non_finite.load(Ordering::Relaxed), 1);
+    }
+
+    #[test]
+    fn out_of_range_samples_are_clamped_and_counted() {
+        let (mut p, mut c) = capture_ring(16, 4);
+        p.push_interleaved(&[1e30f32, -3.0, 0.25, f32::MAX], 1, 0.0, |s| s);
+        let mut out = [9.0; 4];
+        c.pop(&mut out);
+        assert_eq!(out, [1.0, -1.0, 0.25, 1.0]);
+        assert_eq!(c.counters().clipped.load(Ordering::Relaxed), 3);
+        // A stereo frame whose sum overflows to +inf counts as non-finite, not clipped.
+        p.push_interleaved(&[f32::MAX, f32::MAX], 2, 0.0, |s| s);
+        let mut one = [9.0; 1];
+        c.pop(&mut one);
+        assert_eq!(one, [0.0]);
         assert_eq!(c.counters().non_finite.load(Ordering::Relaxed), 1);
     }
 
