@@ -253,15 +253,28 @@ def cmd_ranks(a):
 
 def onnx_predictions(path, items):
     """Predictions of an exported expression ONNX (whole utterance in one call, zero identity / style = the
-    neutral zero point, as the runtime without a profile). Equal to the checkpoint's (export check < 1e-6)."""
+    neutral zero point, as the runtime without a profile). Equal to the checkpoint's (export check < 1e-6).
+    `profile:FILE` instead runs a profile the way the runtime does: its embedded merged model with its
+    identity / style vectors."""
     import onnxruntime as ort
 
     so = ort.SessionOptions()
     so.intra_op_num_threads = 1
-    sess = ort.InferenceSession(str(path), so, providers=["CPUExecutionProvider"])
+    path = str(path)
+    vectors = None
+    if path.startswith("profile:"):
+        from .profile import read_profile
+
+        t, _ = read_profile(path[len("profile:"):])
+        sess = ort.InferenceSession(t["expression_model"].tobytes(), so, providers=["CPUExecutionProvider"])
+        vectors = (t["identity"].reshape(1, -1).astype(np.float32), t["style"].reshape(1, -1).astype(np.float32))
+    else:
+        sess = ort.InferenceSession(path, so, providers=["CPUExecutionProvider"])
     dims = {i.name: i.shape for i in sess.get_inputs()}
     zi = np.zeros((1, dims["identity"][1]), np.float32)
     zs = np.zeros((1, dims["style"][1]), np.float32)
+    if vectors is not None:
+        zi, zs = vectors
     out = []
     for it in items:
         y = sess.run(None, {"features": it["features"][None].astype(np.float32), "identity": zi, "style": zs})[0][0]
@@ -269,7 +282,34 @@ def onnx_predictions(path, items):
     return out
 
 
+def cmd_real_by_source(a):
+    """Lip metrics per transcript reliability of the recorded prompts (encoder/data.py encoder_split):
+    `test_real` (reliable transcript, held out of every training), `train` (reliable, used by the encoder and by
+    `pretrain --real-train`), `real_asr` (plain ASR transcript: the alignment labels are often wrong)."""
+    from ..encoder.data import encoder_split
+
+    enc, bil, vow, _ = _setup(a)
+    rows = D.corpus_rows(a.corpus, ("real",))
+    res = {}
+    for group in ("test_real", "train", "real_asr"):
+        items = D.load_items(a.corpus, [r for r in rows if encoder_split(r) == group], enc, a.features)
+        res[group] = {"utterances": len(items)}
+        for ck in a.model.split(","):
+            if ck.endswith(".onnx") or ck.startswith("profile:"):
+                preds = onnx_predictions(ck, items)
+            else:
+                m, _ = load_checkpoint(ck)
+                preds = predictions(m, items)
+            r = lip_metrics(preds, items, bil, vow)
+            res[group][ck] = r
+            log(f"real {group} {ck}: {_short(r)} pbm frames {r['pbm_frames']} "
+                f"false closure vowels {r['false_closure_vowels']:.3f}")
+    Path(a.json).write_text(json.dumps(res, indent=1))
+
+
 def cmd_real(a):
+    if a.by_source:
+        return cmd_real_by_source(a)
     enc, bil, vow, mesh = _setup(a)
     rows = D.corpus_rows(a.corpus, ("real",))
     if a.heldout:
@@ -280,7 +320,7 @@ def cmd_real(a):
     res = {"utterances": len(items), "seconds": sum(len(it["expression"]) for it in items) / 25,
            "subset": "encoder test_real (held out of every training)" if a.heldout else "all real"}
     for ck in a.model.split(","):
-        if ck.endswith(".onnx"):
+        if ck.endswith(".onnx") or ck.startswith("profile:"):
             r = lip_metrics(onnx_predictions(ck, items), items, bil, vow)
             r["model_step"] = None
         else:
@@ -381,6 +421,8 @@ def main(argv=None):
     p.add_argument("--profile", type=Path)
     p.add_argument("--heldout", action="store_true",
                    help="only the prompts held out of the encoder's training (and of --real-train)")
+    p.add_argument("--by-source", action="store_true",
+                   help="separate figures for held-out reliable, trained-on reliable and ASR-transcribed prompts")
     p.set_defaults(fn=cmd_real)
     p = sub.add_parser("plot")
     p.add_argument("--curve"); p.add_argument("--ranks"); p.add_argument("--out-dir", default="models")
