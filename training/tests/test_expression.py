@@ -342,3 +342,29 @@ def test_augmented_features_are_deterministic_and_sampled(tmp_path):
         seen.add(next(k for k, v in enumerate(var) if any(np.array_equal(f[0].numpy(), v[2 * o: 2 * o + 20])
                                                          for o in range(len(items[0]["expression"]) - 9))))
     assert seen == {0, 1, 2}
+
+
+def test_weights_container_roundtrip_and_role_check(tmp_path):
+    """models/expression.weights.amdb: what `adapt` starts from, without pickle."""
+    from adamesh_train.expression.profile import write_profile
+    from adamesh_train.expression.train import save_weights
+
+    m = tiny(seed=3)
+    save_weights(tmp_path / "w.amdb", m, 42, {"note": "x"})
+    m2, obj = load_checkpoint(tmp_path / "w.amdb")
+    assert obj["step"] == 42 and json.loads(obj["extra"])["note"] == "x"
+    assert m2.cfg == m.cfg
+    for (k, a), (_, b) in zip(m.state_dict().items(), m2.state_dict().items()):
+        assert torch.equal(a, b), k
+    write_profile(tmp_path / "other.amdb", {"x": np.zeros(2, np.float32)}, {"role": "pose_styles"})
+    with pytest.raises(ValueError, match="expected expression_weights"):
+        load_checkpoint(tmp_path / "other.amdb")
+
+
+def test_bundled_weights_are_the_shipped_onnx():
+    """The bundled weights and models/expression.onnx are one model (adapt checks the same before it writes)."""
+    from pathlib import Path
+
+    root = Path(__file__).resolve().parents[2]
+    m, _ = load_checkpoint(root / "models/expression.weights.amdb")
+    assert check_onnx(m, root / "models/expression.onnx")["ort_vs_torch"] < 1e-4

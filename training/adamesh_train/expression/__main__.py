@@ -91,7 +91,21 @@ def _persona_items(a, enc, split):
     return D.load_items(a.corpus, rows, enc, a.features)
 
 
+def cmd_export_weights(a):
+    from .train import save_weights
+
+    model, obj = load_checkpoint(a.model)
+    extra = json.loads(obj["extra"]) if isinstance(obj.get("extra"), str) else {}
+    save_weights(a.out, model, obj["step"], {k: v for k, v in extra.items() if isinstance(v, (int, float, str))})
+    log(f"{a.out}: {sum(v.numel() for v in model.state_dict().values())} weights, step {obj['step']}")
+
+
+BUNDLED_WEIGHTS = Path("models/expression.weights.amdb")
+
+
 def cmd_adapt(a):
+    if a.base_onnx is None and Path(a.model) == BUNDLED_WEIGHTS:
+        a.base_onnx = Path("models/expression.onnx")  # the bundled pair
     enc = _encoder(a)
     base, obj = load_checkpoint(a.model)
     if base.cfg.feature_dim != enc.feature_dim:
@@ -257,10 +271,11 @@ def main(argv=None):
         p.add_argument("--mode", default="molora", choices=["molora", "lora", "full"])
         p.add_argument("--ranks", default="4,8,16,32")
         p.add_argument("--rank", type=int, default=8, help="rank of single-rank LoRA (--mode lora)")
-        p.add_argument("--steps", type=int, default=200)
+        p.add_argument("--steps", type=int, default=60,
+                       help="adaptation steps (more steps trade lip closure for the reference's style; measured)")
         p.add_argument("--time-limit", type=float, default=60.0, help="seconds of adaptation steps (at most)")
-        p.add_argument("--lip-weight", type=float, default=3.0, help="lip term on sealed reference frames (0: off)")
-        p.add_argument("--bilabial-weight", type=float, default=100.0, help="extra weight of sealed frames (lip gap)")
+        p.add_argument("--lip-weight", type=float, default=10.0, help="lip term on sealed reference frames (0: off)")
+        p.add_argument("--bilabial-weight", type=float, default=300.0, help="extra weight of sealed frames (lip gap)")
         p.add_argument("--lr", type=float, default=None, help="default 2e-3 (full: 1e-4)")
         p.add_argument("--max-seconds", type=float, default=0.0, help="use only the first N s of the reference")
         p.add_argument("--adapt-audio", action="store_true",
@@ -268,7 +283,10 @@ def main(argv=None):
 
     p = sub.add_parser("adapt", help="MoLoRA adaptation on a ~10 s reference -> profile file")
     common(p)
-    p.add_argument("--model", type=Path, required=True)
+    p.set_defaults(encoder=Path("models/speech_encoder.onnx"))
+    p.add_argument("--model", type=Path, default=BUNDLED_WEIGHTS,
+                   help="pre-trained weights (default: the bundled ones, checked against models/expression.onnx; "
+                        "or a training checkpoint .pt)")
     p.add_argument("--audio", type=Path, help="reference speech (WAV)")
     p.add_argument("--track", type=Path, help="reference face track: LiveLink Face .csv or the runtime's .jsonl")
     p.add_argument("--csv-fps", type=float, default=None)
@@ -281,6 +299,11 @@ def main(argv=None):
     p.add_argument("--description", default="")
     adapt_opts(p)
     p.set_defaults(fn=cmd_adapt)
+
+    p = sub.add_parser("export-weights", help="a checkpoint's weights -> the container `adapt` reads (no pickle)")
+    p.add_argument("--model", type=Path, required=True)
+    p.add_argument("--out", type=Path, default=Path("models/expression.weights.amdb"))
+    p.set_defaults(fn=cmd_export_weights)
 
     p = sub.add_parser("export", help="ONNX in the runtime's streaming form (+ onnxruntime checks)")
     p.add_argument("--model", type=Path, required=True)

@@ -63,7 +63,30 @@ def save_checkpoint(path: Path, model, opt=None, step=0, extra=None) -> None:
     tmp.replace(path)
 
 
+WEIGHTS_ROLE = "expression_weights"
+
+
+def save_weights(path: Path | str, model, step: int, extra: dict | None = None) -> None:
+    """The pre-trained weights in the project's container (no pickle): what `adapt` starts from. Shipped as
+    models/expression.weights.amdb next to the ONNX export of the same weights."""
+    from .profile import write_profile
+
+    tensors = {k: v.detach().cpu().numpy().astype(np.float32) for k, v in model.state_dict().items()}
+    write_profile(path, tensors, {"role": WEIGHTS_ROLE, "config": model.cfg.to_json(), "step": int(step),
+                                  "extra": json.dumps(extra or {})})
+
+
 def load_checkpoint(path: Path | str):
+    """A training checkpoint (.pt, tensors only, weights_only) or a weights container (.amdb, save_weights)."""
+    if str(path).endswith(".amdb"):
+        from .profile import read_profile
+
+        tensors, meta = read_profile(path)
+        if meta.get("role") != WEIGHTS_ROLE:
+            raise ValueError(f"{path}: role {meta.get('role')!r}, expected {WEIGHTS_ROLE}")
+        model = ExpressionAdapter(ExpressionConfig.from_json(meta["config"]))
+        model.load_state_dict({k: torch.from_numpy(np.ascontiguousarray(v)) for k, v in tensors.items()})
+        return model, {"config": meta["config"], "step": int(meta["step"]), "extra": meta.get("extra", "{}")}
     obj = torch.load(path, map_location="cpu", weights_only=True)
     model = ExpressionAdapter(ExpressionConfig.from_json(obj["config"]))
     model.load_state_dict(obj["model"])
