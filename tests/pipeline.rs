@@ -161,3 +161,42 @@ fn reset_pipeline_equals_a_fresh_one() {
     .unwrap();
     assert_eq!(got, fresh_b);
 }
+
+#[test]
+fn any_f32_input_is_repaired_before_resampling() {
+    // A library caller (or a broken device) can hand the pipeline any f32: here the demo's s16 bytes read as f32
+    // bit patterns (NaN, inf, denormals, values up to 3.4e38), at 48 kHz so that the FFT resampler runs. Huge
+    // values overflowed rubato's FFT, which panics inside rubato; the pipeline repairs its input first.
+    use adamesh::pipeline::{offline, Pipeline};
+    let cfg = fixture_config();
+    let bytes = std::fs::read(demo_wav()).unwrap();
+    let garbage: Vec<f32> = bytes[44..]
+        .chunks_exact(4)
+        .map(|c| f32::from_le_bytes([c[0], c[1], c[2], c[3]]))
+        .collect();
+    assert!(garbage.iter().any(|v| !v.is_finite() || v.abs() > 1e6));
+    let mut p = Pipeline::new(load_models(), 48000, &cfg.stream).unwrap();
+    let mut frames = Vec::new();
+    offline::render_mono(
+        &mut p,
+        &garbage,
+        4000,
+        |f| {
+            frames.push(*f);
+            Ok(())
+        },
+        |_, _| {},
+    )
+    .unwrap();
+    let want = (garbage.len() as f64 / 48000.0 * 25.0).ceil() as usize;
+    assert!(
+        frames.len().abs_diff(want) <= 1,
+        "{} frames for {} samples at 48 kHz",
+        frames.len(),
+        garbage.len()
+    );
+    assert!(frames
+        .iter()
+        .all(|f| f.face.weights.iter().all(|w| w.is_finite())));
+    assert!(p.repaired_input_samples() > 0);
+}

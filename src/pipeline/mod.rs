@@ -190,6 +190,10 @@ pub struct Pipeline {
     expression: ExpressionStage,
     source_rate: u32,
     s16: Vec<f32>,
+    /// The input after `audio::sanitize` (reused; the pipeline accepts any f32 from a library caller).
+    clean: Vec<f32>,
+    /// Input samples that were not finite (-> 0) or beyond full scale (-> clamped), since creation.
+    repaired_input: u64,
     feats: Vec<FeatureFrame>,
     exprs: Vec<ExpressionFrame>,
 }
@@ -279,6 +283,8 @@ impl Pipeline {
             expression: ExpressionStage::new(models.expression, expr_win),
             source_rate,
             s16: Vec::with_capacity(4096),
+            clean: Vec::with_capacity(4096),
+            repaired_input: 0,
             feats: Vec::with_capacity(16),
             exprs: Vec::with_capacity(8),
         })
@@ -412,6 +418,11 @@ impl Pipeline {
         self.expression.window()
     }
 
+    /// Input samples repaired before resampling (non-finite -> 0, beyond full scale -> clamped).
+    pub fn repaired_input_samples(&self) -> u64 {
+        self.repaired_input
+    }
+
     /// Expression outputs that were not finite (replaced by 0).
     pub fn non_finite_outputs(&self) -> u64 {
         self.expression.non_finite_outputs()
@@ -462,7 +473,13 @@ impl StreamingStage for Pipeline {
             self.set_profile(switch);
         }
         self.s16.clear();
-        self.resampler.push(input, &mut self.s16)?;
+        // Every source already repairs its samples (WAV reader, capture ring); this keeps a library caller's
+        // NaN / inf / huge values from overflowing the resampler's FFT (which panics inside rubato).
+        self.clean.clear();
+        self.clean.extend_from_slice(input);
+        let (non_finite, clipped) = crate::audio::sanitize(&mut self.clean);
+        self.repaired_input += non_finite + clipped;
+        self.resampler.push(&self.clean, &mut self.s16)?;
         if self.s16.is_empty() {
             return Ok(());
         }
