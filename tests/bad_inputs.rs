@@ -294,25 +294,17 @@ fn models_command_validates_fixtures() {
     );
 }
 
-#[test]
-fn raw_pcm_on_stdin_runs_live_until_eof() {
+/// `adamesh live --stdin ARGS --headless -o OUT` with the fixture models, fed `bytes` on stdin until EOF.
+fn live_from_stdin(args: &[&str], bytes: &[u8], out: &Path) -> std::process::Output {
     use std::io::Write;
-    let dir = tempfile::tempdir().unwrap();
-    let out = dir.path().join("stdin.jsonl");
-    let mono = speechy(16000, 2.0);
-    let bytes: Vec<u8> = mono
-        .iter()
-        .flat_map(|&s| ((s * 32767.0) as i16).to_le_bytes())
-        .collect();
     let mut child = Command::new(env!("CARGO_BIN_EXE_adamesh"))
         .args([
             "--models",
             fixture_models().to_str().unwrap(),
             "live",
             "--stdin",
-            "--rate",
-            "16000",
         ])
+        .args(args)
         .args([
             "--headless",
             "-o",
@@ -324,8 +316,20 @@ fn raw_pcm_on_stdin_runs_live_until_eof() {
         .stderr(std::process::Stdio::piped())
         .spawn()
         .unwrap();
-    child.stdin.take().unwrap().write_all(&bytes).unwrap();
-    let o = child.wait_with_output().unwrap();
+    child.stdin.take().unwrap().write_all(bytes).unwrap();
+    child.wait_with_output().unwrap()
+}
+
+#[test]
+fn raw_pcm_on_stdin_runs_live_until_eof() {
+    let dir = tempfile::tempdir().unwrap();
+    let out = dir.path().join("stdin.jsonl");
+    let mono = speechy(16000, 2.0);
+    let bytes: Vec<u8> = mono
+        .iter()
+        .flat_map(|&s| ((s * 32767.0) as i16).to_le_bytes())
+        .collect();
+    let o = live_from_stdin(&["--rate", "16000"], &bytes, &out);
     assert!(o.status.success(), "{}", stderr(&o));
     // Fed faster than real time: the backlog policy may drop the oldest audio, but the run ends at EOF with frames.
     let n = frames_in(&out);
@@ -337,9 +341,8 @@ fn raw_pcm_on_stdin_runs_live_until_eof() {
 
 #[test]
 fn garbage_float_pcm_on_stdin_does_not_crash_the_resampler() {
-    // 48 kHz stereo f32 whose values are anything a broken device or pipe can send: huge finite values (they
-    // overflowed the resampler's FFT and panicked the worker before the capture ring clamped them), NaN, inf.
-    use std::io::Write;
+    // 48 kHz stereo f32 whose values are anything a broken device or pipe can send: huge finite values, NaN, inf
+    // (this pattern did not reproduce the resampler panic; tests/virtual_mic.rs and tests/pipeline.rs do).
     let dir = tempfile::tempdir().unwrap();
     let out = dir.path().join("garbage.jsonl");
     let mut bytes = Vec::new();
@@ -353,31 +356,11 @@ fn garbage_float_pcm_on_stdin_does_not_crash_the_resampler() {
         };
         bytes.extend_from_slice(&v.to_le_bytes());
     }
-    let mut child = Command::new(env!("CARGO_BIN_EXE_adamesh"))
-        .args(["--models", fixture_models().to_str().unwrap()])
-        .args([
-            "live",
-            "--stdin",
-            "--rate",
-            "48000",
-            "--channels",
-            "2",
-            "--format",
-            "f32",
-        ])
-        .args([
-            "--headless",
-            "-o",
-            out.to_str().unwrap(),
-            "--duration",
-            "20",
-        ])
-        .stdin(std::process::Stdio::piped())
-        .stderr(std::process::Stdio::piped())
-        .spawn()
-        .unwrap();
-    child.stdin.take().unwrap().write_all(&bytes).unwrap();
-    let o = child.wait_with_output().unwrap();
+    let o = live_from_stdin(
+        &["--rate", "48000", "--channels", "2", "--format", "f32"],
+        &bytes,
+        &out,
+    );
     assert!(o.status.success(), "{}", stderr(&o));
     assert!(frames_in(&out) > 0, "no frames from garbage input");
     let text = std::fs::read_to_string(&out).unwrap();

@@ -167,7 +167,7 @@ fn any_f32_input_is_repaired_before_resampling() {
     // A library caller (or a broken device) can hand the pipeline any f32: here the demo's s16 bytes read as f32
     // bit patterns (NaN, inf, denormals, values up to 3.4e38), at 48 kHz so that the FFT resampler runs. Huge
     // values overflowed rubato's FFT, which panics inside rubato; the pipeline repairs its input first.
-    use adamesh::pipeline::{offline, Pipeline};
+    use adamesh::pipeline::Pipeline;
     let cfg = fixture_config();
     let bytes = std::fs::read(demo_wav()).unwrap();
     let garbage: Vec<f32> = bytes[44..]
@@ -176,18 +176,7 @@ fn any_f32_input_is_repaired_before_resampling() {
         .collect();
     assert!(garbage.iter().any(|v| !v.is_finite() || v.abs() > 1e6));
     let mut p = Pipeline::new(load_models(), 48000, &cfg.stream).unwrap();
-    let mut frames = Vec::new();
-    offline::render_mono(
-        &mut p,
-        &garbage,
-        4000,
-        |f| {
-            frames.push(*f);
-            Ok(())
-        },
-        |_, _| {},
-    )
-    .unwrap();
+    let frames = render_with(&mut p, &garbage, 4000);
     let want = (garbage.len() as f64 / 48000.0 * 25.0).ceil() as usize;
     assert!(
         frames.len().abs_diff(want) <= 1,

@@ -473,13 +473,19 @@ impl StreamingStage for Pipeline {
             self.set_profile(switch);
         }
         self.s16.clear();
-        // Every source already repairs its samples (WAV reader, capture ring); this keeps a library caller's
-        // NaN / inf / huge values from overflowing the resampler's FFT (which panics inside rubato).
-        self.clean.clear();
-        self.clean.extend_from_slice(input);
-        let (non_finite, clipped) = crate::audio::sanitize(&mut self.clean);
-        self.repaired_input += non_finite + clipped;
-        self.resampler.push(&self.clean, &mut self.s16)?;
+        // Every source already repairs its samples (WAV reader, capture ring), so this is one read-only pass;
+        // it keeps a library caller's NaN / inf / huge values from overflowing the resampler's FFT (which panics
+        // inside rubato), copying only input that needs repair.
+        let input = if input.iter().all(|v| v.abs() <= 1.0) {
+            input
+        } else {
+            self.clean.clear();
+            self.clean.extend_from_slice(input);
+            let (non_finite, clipped) = crate::audio::sanitize(&mut self.clean);
+            self.repaired_input += non_finite + clipped;
+            &self.clean
+        };
+        self.resampler.push(input, &mut self.s16)?;
         if self.s16.is_empty() {
             return Ok(());
         }

@@ -36,7 +36,7 @@ pub fn load_models() -> Models {
 /// Offline frames of mono audio at `rate`, pushed in `block`-sample pieces, in the live pipeline's windows.
 pub fn offline_frames(cfg: &Config, mono: &[f32], rate: u32, block: usize) -> Vec<OutputFrame> {
     render_with(
-        Pipeline::new(load_models(), rate, &cfg.stream).expect("pipeline"),
+        &mut Pipeline::new(load_models(), rate, &cfg.stream).expect("pipeline"),
         mono,
         block,
     )
@@ -55,22 +55,23 @@ pub fn render_both(
     rate: u32,
 ) -> (Vec<OutputFrame>, Vec<OutputFrame>, bool) {
     let cfg = Config::default();
-    let batched = Pipeline::offline(Models::load(dir, 1).expect("models"), rate, &cfg.stream)
+    let mut batched = Pipeline::offline(Models::load(dir, 1).expect("models"), rate, &cfg.stream)
         .expect("pipeline");
     let is_batched = batched.is_batched();
-    let live =
+    let mut live =
         Pipeline::new(Models::load(dir, 1).expect("models"), rate, &cfg.stream).expect("pipeline");
     (
-        render_with(batched, mono, rate as usize),
-        render_with(live, mono, 4000),
+        render_with(&mut batched, mono, rate as usize),
+        render_with(&mut live, mono, 4000),
         is_batched,
     )
 }
 
-fn render_with(mut p: Pipeline, mono: &[f32], block: usize) -> Vec<OutputFrame> {
+/// Renders `mono` through `p` in blocks of `block` samples; every frame.
+pub fn render_with(p: &mut Pipeline, mono: &[f32], block: usize) -> Vec<OutputFrame> {
     let mut out = Vec::new();
     offline::render_mono(
-        &mut p,
+        p,
         mono,
         block,
         |f| {
