@@ -189,6 +189,24 @@ def test_tiny_pretrain_resume_adapt_profile(tmp_path):
         apply_profile(other, prof)
 
 
+def test_pretrain_init_starts_a_new_run_from_given_weights(tmp_path):
+    """--init: weights from another run (e.g. before a speech encoder change), step 0, fresh optimizer; with lr 0
+    the new run's weights are the source's; a different architecture is refused."""
+    items = synthetic_items()
+    cfg = ExpressionConfig(**TINY)
+    pretrain(items, items[:2], tmp_path / "a", cfg, steps=3, batch=2, crop=20, seed=0, log=lambda *_: None)
+    src, _ = load_checkpoint(tmp_path / "a" / "last.pt")
+    pretrain(items, items[:2], tmp_path / "b", cfg, steps=1, batch=2, crop=20, lr=0.0, seed=1,
+             init=tmp_path / "a" / "last.pt", log=lambda *_: None)
+    m, obj = load_checkpoint(tmp_path / "b" / "last.pt")
+    assert obj["step"] == 1  # a new run, not a resume of a's 3 steps
+    for k, v in src.state_dict().items():
+        assert torch.allclose(m.state_dict()[k], v), k
+    with pytest.raises(ValueError, match="differs"):
+        pretrain(items, items[:2], tmp_path / "c", ExpressionConfig(**{**TINY, "width": 16}), steps=1, batch=2,
+                 crop=20, init=tmp_path / "a" / "last.pt", log=lambda *_: None)
+
+
 def test_cli_adapt_from_wav_and_csv_then_export(tmp_path):
     from pathlib import Path
 

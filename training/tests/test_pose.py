@@ -141,6 +141,38 @@ def test_dynamics_and_combined_rule():
     np.testing.assert_allclose(sc, [1.5, 1.0, 3.0], rtol=1e-6)
 
 
+def test_vq_recovered_from_its_onnx_files_is_the_same_model(tmp_path):
+    """vq_from_onnx (for retraining Pose GPT when only the shipped VQ files are left): same config and weights,
+    the folded phase embedding included (made non-zero here so that a wrong fold would show)."""
+    from adamesh_train.pose.vq import vq_from_onnx
+    torch.manual_seed(3)
+    vq = PoseVQ(VQConfig(w=4, dz=8, codebook_size=16, channels=24), np.array([1.0, -2.0, 0.5]), np.full(3, 4.0)).eval()
+    with torch.no_grad():
+        vq.phase.normal_()
+    export_vq(vq, tmp_path, "0.0.1")
+    r = vq_from_onnx(tmp_path / "pose_vq_encoder.onnx", tmp_path / "pose_vq_decoder.onnx")
+    assert r.cfg == vq.cfg
+    for k, v in vq.state_dict().items():
+        if k not in ("cluster_size", "embed_avg"):  # training-only EMA state, not in the graphs
+            assert torch.equal(r.state_dict()[k], v), k
+    codes = torch.randint(0, 16, (1, 20))
+    pose = torch.randn(1, 32, 3) * 5
+    with torch.no_grad():
+        assert torch.equal(r.decode(codes), vq.decode(codes))
+        assert torch.equal(r.encode(pose), vq.encode(pose))
+
+
+def test_vq_recovery_cli_checks_the_shipped_files(tmp_path):
+    from types import SimpleNamespace
+
+    from adamesh_train.pose.vq import load_vq, vq_from_onnx_cli
+    out = tmp_path / "vq.pt"
+    rep = vq_from_onnx_cli(SimpleNamespace(encoder_onnx=ROOT / "models" / "pose_vq_encoder.onnx",
+                                           decoder_onnx=ROOT / "models" / "pose_vq_decoder.onnx", out=out))
+    assert rep["encoder_max_abs_diff"] < 1e-4 and rep["decoder_max_abs_diff"] < 1e-4
+    assert load_vq(out).cfg.codebook_size == 256
+
+
 def test_fixtures(tmp_path):
     from adamesh_train.pose.fixtures import make_pose_fixtures
     info = make_pose_fixtures(tmp_path)

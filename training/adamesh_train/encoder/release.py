@@ -164,9 +164,12 @@ def release(ckpt: Path, corpora: list[Path], out: Path, name: str, version: str,
     model, st = load_checkpoint(ckpt)
     cfg = model.cfg
     t0 = time.time()
+    mp = st.get("masked_prediction") or {}
+    objective = ("HuBERT masked prediction of MFCC k-means units + frame phone classification"
+                 if mp.get("weight", 0) > 0 else "frame phone classification")
     fp32 = export_encoder(model, out / f"{name}.onnx", version,
                           description="streaming HuBERT (HubertModel graph, banded attention), trained here on "
-                                      "frame phone classification; see models/speech_encoder.md",
+                                      f"{objective}; see models/speech_encoder.md",
                           attention_left=",".join(map(str, cfg.left)), attention_right=",".join(map(str, cfg.right)),
                           phones=",".join(PHONES), training_step=st["step"])
     int8 = quantize_int8(fp32, out / f"{name}.int8.onnx")
@@ -175,7 +178,8 @@ def release(ckpt: Path, corpora: list[Path], out: Path, name: str, version: str,
     rep = {"checkpoint": str(ckpt), "step": st["step"], "seen_hours": st["seen_s"] / 3600,
            "train_compute_min": st.get("train_s", 0) / 60, "config": cfg.to_json(), "context": ctx, "lookahead": la,
            "params": sum(p.numel() for n, p in model.named_parameters() if not n.startswith("phone_head")),
-           "corpora": [str(c) for c in corpora], "metadata": read_metadata(fp32)}
+           "corpora": [str(c) for c in corpora], "metadata": read_metadata(fp32),
+           "masked_prediction": mp, "train_wall_min": st.get("wall_s", 0) / 60}
     splits = {}
     for sp, cap in (("test_voices", 0), ("test_real", 0), ("real_asr", 60), ("val", 60)):
         utts = _gather(corpora, sp, cap)

@@ -194,8 +194,12 @@ def train(corpus, ckpt_dir: Path, steps: int, batch_size: int, crop_s: float, lr
     opt = make_optimizer(model, lr)
     step, best, seen_s, train_s, wall_s = 0, -1.0, 0.0, 0.0, 0.0
     rng = np.random.default_rng(seed)
+    objective = {"weight": mask_weight, "units": str(units_path) if mask_weight > 0 else None, "prob": mask_prob,
+                 "span": mask_span, "unmasked_weight": unmasked_weight, "phone_input": phone_input}
+    history = []  # [(first step, objective)]: a resumed run may change the objective (recorded for the card)
     if last.exists():
         st = torch.load(last, map_location="cpu", weights_only=False)
+        history = list(st.get("objective_history") or [[0, st.get("masked_prediction") or {"weight": 0.0}]])
         if EncoderConfig.from_json(st["cfg"]) != cfg:
             log(f"note: resuming with the checkpoint's config {st['cfg']} (command-line sizes ignored)", fh)
             cfg = EncoderConfig.from_json(st["cfg"])
@@ -217,6 +221,8 @@ def train(corpus, ckpt_dir: Path, steps: int, batch_size: int, crop_s: float, lr
         rng.bit_generator.state = st["rng"]
         torch.set_rng_state(st["torch_rng"])
         log(f"resumed from {last} at step {step} (best val {best:.4f}, {seen_s / 3600:.2f} h of audio seen)", fh)
+    if not history or history[-1][1] != objective:
+        history.append([step, objective])
     crop = int(crop_s * 16000)
     t_ck = time.time()
     t_start = time.time()
@@ -229,9 +235,7 @@ def train(corpus, ckpt_dir: Path, steps: int, batch_size: int, crop_s: float, lr
         save(path, model=model.state_dict(), opt=opt.state_dict(), step=step, best=best, seen_s=seen_s,
              train_s=train_s, wall_s=wall_s + time.time() - t_start, rng=rng.bit_generator.state, torch_rng=torch.get_rng_state(), cfg=cfg.to_json(),
              phones=list(PHONES), corpus=str(corpus), seed=seed,
-             masked_prediction={"weight": mask_weight, "units": str(units_path) if units is not None else None,
-                                "prob": mask_prob, "span": mask_span, "unmasked_weight": unmasked_weight,
-                                "phone_input": phone_input})
+             masked_prediction=objective, objective_history=history)
 
     while step < steps:
         if reload_minutes and time.time() - t_reload > reload_minutes * 60:

@@ -65,9 +65,30 @@ def cmd_pretrain(a):
     pretrain(train, val, Path(a.out), cfg, steps=a.steps, batch=a.batch, crop=a.crop, lr=a.lr, seed=a.seed,
              ckpt_every_s=a.ckpt_every, time_limit_s=a.time_limit, log=log, bilabial=bil,
              lip_weight=a.lip_weight, bilabial_weight=a.bilabial_weight, time_schedule=a.time_schedule,
-             extra={"encoder": str(enc.path), "encoder_sha256": enc.sha256, "corpus": str(a.corpus),
+             init=a.init, extra={"encoder": str(enc.path), "encoder_sha256": enc.sha256, "corpus": str(a.corpus),
                     "train_utterances": len(train), "val_utterances": len(val), "aug_copies": a.aug_copies,
-                    "real_train_utterances": real_train})
+                    "real_train_utterances": real_train, "init": str(a.init) if a.init else None})
+
+
+def cmd_cache_features(a):
+    """Fills the feature cache of --encoder (clean features of the given splits, plus `--aug-copies` augmented
+    copies of the train split and of the real prompts the encoder trained on) for shard `--shard i/n`: n processes
+    with different i share the work (disjoint utterances, so no two write one file)."""
+    from ..encoder.data import encoder_split
+
+    enc = _encoder(a)
+    i, n = (int(v) for v in a.shard.split("/"))
+    rows = D.corpus_rows(a.corpus, tuple(a.splits.split(",")))
+    rows = [r for k, r in enumerate(rows) if k % n == i]
+    t0 = time.time()
+    for k, r in enumerate(rows):
+        D.cached_features(a.corpus, r, enc, a.features)
+        if a.aug_copies and (r["split"] == "train" or (r["split"] == "real" and encoder_split(r) == "train")):
+            for c in range(1, a.aug_copies + 1):
+                D.cached_aug_features(a.corpus, r, enc, a.features, c)
+        if (k + 1) % 250 == 0:
+            log(f"shard {i}/{n}: {k + 1}/{len(rows)} utterances, {time.time() - t0:.0f} s")
+    log(f"shard {i}/{n}: {len(rows)} utterances cached in {D.feature_dir(a.features, enc)} ({time.time() - t0:.0f} s)")
 
 
 def _load_wav16k(path):
@@ -236,6 +257,12 @@ def main(argv=None):
             p.add_argument("--corpus", type=Path, default=Path("data/corpus"))
         p.add_argument("--seed", type=int, default=0)
 
+    p = sub.add_parser("cache-features", help="fill the feature cache of an encoder (shardable across processes)")
+    common(p)
+    p.add_argument("--splits", default="train,val,adapt,adapt_test,test,real")
+    p.add_argument("--aug-copies", type=int, default=0)
+    p.add_argument("--shard", default="0/1", help="i/n: this process's share")
+    p.set_defaults(fn=cmd_cache_features)
     p = sub.add_parser("pretrain", help="pre-train on the neutral personas (train split; val for selection)")
     common(p)
     p.add_argument("--out", type=Path, default=Path("data/checkpoints/expression"))
@@ -263,6 +290,8 @@ def main(argv=None):
                         "reads the clean or one augmented copy's features at random")
     p.add_argument("--real-train", action="store_true",
                    help="also train on the recorded `real` prompts the encoder trained on (not its held-out fifth)")
+    p.add_argument("--init", type=Path, default=None,
+                   help="start from these weights (.pt or .amdb; step 0, fresh optimizer), e.g. a new encoder")
     p.add_argument("--no-style", action="store_true", help="ablation: w/o style encoder")
     p.add_argument("--no-identity", action="store_true", help="ablation: w/o identity encoder")
     p.set_defaults(fn=cmd_pretrain)

@@ -189,9 +189,11 @@ def val_closure(model, items, bilabial, gap=0.05):
 
 def pretrain(train_items, val_items, out_dir: Path, cfg: ExpressionConfig, steps=3000, batch=16, crop=64,
              lr=1e-3, seed=0, ckpt_every_s=180.0, time_limit_s=None, log=print, extra=None, bilabial=None,
-             lip_weight=0.0, bilabial_weight=20.0, time_schedule=False):
+             lip_weight=0.0, bilabial_weight=20.0, time_schedule=False, init=None):
     """time_schedule: the cosine decay follows max(step / steps, elapsed / time_limit_s), so a time-limited run
-    still ends with a decayed learning rate."""
+    still ends with a decayed learning rate. init: a checkpoint or weights file (load_checkpoint) whose weights
+    start a new run (step 0, fresh optimizer and schedule; its config must equal `cfg`), e.g. fine-tuning on a new
+    encoder's features. Ignored when `out_dir` already has a last.pt (that run resumes)."""
     out_dir.mkdir(parents=True, exist_ok=True)
     torch.manual_seed(seed)
     rng = np.random.default_rng(seed)
@@ -200,6 +202,13 @@ def pretrain(train_items, val_items, out_dir: Path, cfg: ExpressionConfig, steps
     step, best = 0, float("inf")
     last = out_dir / "last.pt"
     elapsed0 = 0.0
+    if init is not None and not last.exists():
+        src, _ = load_checkpoint(init)
+        if src.cfg != cfg:
+            raise ValueError(f"{init}: config {src.cfg} differs from the run's {cfg}")
+        model.load_state_dict(src.state_dict())
+        opt = torch.optim.AdamW(model.parameters(), lr=lr, weight_decay=0.01)
+        log(f"initialised from {init} (weights only: step 0, fresh optimizer)")
     if last.exists():
         model, obj = load_checkpoint(last)
         opt = torch.optim.AdamW(model.parameters(), lr=lr, weight_decay=0.01)

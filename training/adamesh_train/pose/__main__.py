@@ -55,6 +55,7 @@ def main(argv=None):
     b.add_argument("--gpt", default="data/checkpoints/pose_gpt/best.pt")
     b.add_argument("--out", default="models/pose_styles.amdb")
     b.add_argument("--entries", default="persona", choices=["persona", "sequence"])
+    b.add_argument("--version", default="1.1.0")
     e = sub.add_parser("export")
     e.add_argument("--vq", default="data/checkpoints/pose_vq/best.pt")
     e.add_argument("--gpt", default="data/checkpoints/pose_gpt/best.pt")
@@ -84,6 +85,7 @@ def main(argv=None):
     u.add_argument("--corpus", default="data/corpus")
     u.add_argument("--features", default="data/features")
     u.add_argument("--out", default="models/pose_styles.amdb")
+    u.add_argument("--version", default="1.1.0", help="the new database's version (its format is 1.1.0's)")
     eo = sub.add_parser("evaluate-onnx", help="Tables 1/3 metrics from the shipped ONNX files (evaluate_onnx.py)")
     eo.add_argument("--models", default="models")
     eo.add_argument("--corpus", default="data/corpus")
@@ -100,6 +102,12 @@ def main(argv=None):
     r.add_argument("--vq-onnx", default="models/pose_vq_encoder.onnx")
     r.add_argument("--variants", default="paper,centred,centred_dyn,global_dyn")
     r.add_argument("--json", default="")
+    vo = sub.add_parser("vq-from-onnx", help="recover the VQ checkpoint from the shipped VQ ONNX files (checked)")
+    vo.add_argument("--encoder-onnx", default="models/pose_vq_encoder.onnx")
+    vo.add_argument("--decoder-onnx", default="models/pose_vq_decoder.onnx")
+    vo.add_argument("--out", default="data/checkpoints/pose_vq/best.pt")
+    e.add_argument("--gpt-only", action="store_true",
+                   help="export only pose_gpt_step.onnx (the shipped VQ files stay as they are)")
     a_ = ap.parse_args(argv)
 
     if a_.cmd == "train-vq":
@@ -118,8 +126,14 @@ def main(argv=None):
         from .style import build_db_cli
         build_db_cli(a_)
     elif a_.cmd == "export":
-        from .export import export_all
-        print(json.dumps(export_all(a_.vq, a_.gpt, Path(a_.out), a_.version), indent=1))
+        from .export import export_all, export_gpt_only
+        if a_.gpt_only:
+            print(json.dumps(export_gpt_only(a_.gpt, Path(a_.out), a_.version), indent=1))
+        else:
+            print(json.dumps(export_all(a_.vq, a_.gpt, Path(a_.out), a_.version), indent=1))
+    elif a_.cmd == "vq-from-onnx":
+        from .vq import vq_from_onnx_cli
+        print(json.dumps(vq_from_onnx_cli(a_), indent=1))
     elif a_.cmd == "evaluate":
         from .evaluate import evaluate_cli
         evaluate_cli(a_)

@@ -17,7 +17,20 @@ from ..corpus.audio import read_wav
 from ..expression.data import corpus_rows
 from .mel import N_MELS, log_mel
 
-ENCODER_SHA = "ae8dd876eda9e984d2b5b506f1090ef1afb034c0271114b7a372aaa8ed1de13b"
+SHIPPED_ENCODER = Path("models/speech_encoder.onnx")
+
+
+def shipped_encoder_sha(path: Path | str = SHIPPED_ENCODER) -> str:
+    """sha256 of the speech encoder the pose models are trained on / shipped with (default: the bundled file,
+    relative to the repository root, where the toolkit's commands run). Its first 16 hex digits name the
+    feature cache folder (expression/data.py)."""
+    import hashlib
+
+    h = hashlib.sha256()
+    with open(path, "rb") as f:
+        for chunk in iter(lambda: f.read(1 << 20), b""):
+            h.update(chunk)
+    return h.hexdigest()
 
 
 def persona_table(corpus: Path | str) -> dict:
@@ -33,8 +46,9 @@ def archetype_of(persona: dict) -> str:
 
 
 def load_items(corpus, splits, w: int, feature_root="data/features", mel_cache="data/checkpoints/pose/mel",
-               encoder_sha=ENCODER_SHA, log=None, limit=None) -> list[dict]:
+               encoder_sha=None, log=None, limit=None) -> list[dict]:
     corpus = Path(corpus)
+    encoder_sha = encoder_sha or shipped_encoder_sha()
     fdir = Path(feature_root) / encoder_sha[:16]
     mdir = Path(mel_cache) if mel_cache else None
     if mdir:

@@ -24,7 +24,6 @@ from .gpt import PoseGPT, StepExport, empty_cache, load_gpt
 from .mel import mel_params
 from .vq import PoseVQ, load_vq
 
-ENCODER_SHA = "ae8dd876eda9e984d2b5b506f1090ef1afb034c0271114b7a372aaa8ed1de13b"
 TEMPERATURE = 1.0
 TOP_K = 50
 
@@ -98,7 +97,10 @@ def export_vq(vq: PoseVQ, out_dir: Path, version: str, prefix="pose", extra=None
     return {"encoder": me, "decoder": md}
 
 
-def gpt_meta(gpt: PoseGPT, version: str, vq_sha: str | None, encoder_sha=ENCODER_SHA) -> dict:
+def gpt_meta(gpt: PoseGPT, version: str, vq_sha: str | None, encoder_sha=None) -> dict:
+    from .data import shipped_encoder_sha
+
+    encoder_sha = encoder_sha or shipped_encoder_sha()
     c = gpt.cfg
     m = {"role": "pose_gpt", "version": version, "frame_rate": 25, "input_rate": 50, "frames_per_code": c.w,
          "codebook_size": c.codebook_size, "bos_id": c.bos_id, "max_context": c.max_context, "layers": c.layers,
@@ -113,7 +115,7 @@ def gpt_meta(gpt: PoseGPT, version: str, vq_sha: str | None, encoder_sha=ENCODER
     return m
 
 
-def export_gpt(gpt: PoseGPT, path: Path, version: str, vq_sha=None, extra=None) -> dict:
+def export_gpt(gpt: PoseGPT, path: Path, version: str, vq_sha=None, extra=None, encoder_sha=None) -> dict:
     gpt.eval()
     c = gpt.cfg
     pk, pv = empty_cache(c)
@@ -122,7 +124,7 @@ def export_gpt(gpt: PoseGPT, path: Path, version: str, vq_sha=None, extra=None) 
     names = ["code", "position", "features", "mel", "style", "past_key", "past_value", "past_length"]
     torch.onnx.export(StepExport(gpt), args, str(path), input_names=names,
                       output_names=["logits", "present_key", "present_value"], opset_version=17, dynamo=False)
-    meta = gpt_meta(gpt, version, vq_sha)
+    meta = gpt_meta(gpt, version, vq_sha, encoder_sha)
     meta.update(extra or {})
     _set_meta(path, meta)
     return meta
@@ -186,6 +188,18 @@ def time_decoder(path, n_codes, runs=300) -> dict:
         sess.run(None, feed)
         ts.append(1e3 * (time.perf_counter() - t))
     return {"codes": n_codes, "median_ms": float(np.median(ts)), "p90_ms": float(np.percentile(ts, 90))}
+
+
+def export_gpt_only(gpt_path, out: Path, version: str) -> dict:
+    """Re-exports only pose_gpt_step.onnx (e.g. retrained on a new speech encoder's features), keeping the shipped
+    VQ files byte-identical: the GPT's vq_sha256 is the VQ checkpoint sha recorded in the shipped VQ decoder."""
+    dec = onnx.load(str(out / "pose_vq_decoder.onnx"))
+    vq_sha = {p.key: p.value for p in dec.metadata_props}.get("vq_checkpoint_sha256")
+    gpt = load_gpt(gpt_path)
+    res = {"gpt": export_gpt(gpt, out / "pose_gpt_step.onnx", version, vq_sha=vq_sha,
+                             extra={"gpt_checkpoint_sha256": file_sha256(gpt_path)})}
+    res["step_time_1thread"] = time_step(out / "pose_gpt_step.onnx")
+    return res
 
 
 def export_all(vq_path, gpt_path, out: Path, version="1.0.0") -> dict:

@@ -10,10 +10,15 @@ from pathlib import Path
 import numpy as np
 import torch
 
-from .export import ENCODER_SHA, export_gpt, export_vq, file_sha256
+from .export import export_gpt, export_vq, file_sha256
+
 from .gpt import GPTConfig, PoseGPT
 from .style import FAMILIES, N_CLUSTERS, RULE, write_db
 from .vq import PoseVQ, VQConfig
+
+# what the fixtures' metadata names as their encoder (speech encoder 1.0.0; the fixtures are random-weight plumbing
+# models, so the value only has to be a well-formed sha256)
+ENCODER_SHA = "ae8dd876eda9e984d2b5b506f1090ef1afb034c0271114b7a372aaa8ed1de13b"
 
 FIX_META = {"fixture": "true", "note": "random weights: plumbing tests only"}
 
@@ -33,7 +38,8 @@ def make_pose_fixtures(out_dir) -> dict:
     vq, gpt = fixture_models()
     version = "0.0.0-fixture"
     export_vq(vq, out, version, prefix="fixture_pose", extra=FIX_META)
-    export_gpt(gpt, out / "fixture_pose_gpt_step.onnx", version, vq_sha="fixture", extra=FIX_META)
+    export_gpt(gpt, out / "fixture_pose_gpt_step.onnx", version, vq_sha="fixture", extra=FIX_META,
+               encoder_sha=ENCODER_SHA)
     rng = np.random.default_rng(0)
     offsets, cls, vecs, cnts = [0], [], [], []
     for i in range(4):

@@ -182,8 +182,8 @@ def build_db(vq, gpt, items, kmeans, entries="persona"):
             "persona": np.array(pidx, np.int64), "dynamics": np.stack(dyns).astype(np.float32)}
 
 
-def db_meta(vq, gpt, entries, encoder_sha, vq_sha, gpt_sha=None, extra=None):
-    m = {"role": "pose_styles", "version": "1.1.0", "dz": vq.cfg.dz, "n_clusters": N_CLUSTERS,
+def db_meta(vq, gpt, entries, encoder_sha, vq_sha, gpt_sha=None, extra=None, version="1.1.0"):
+    m = {"role": "pose_styles", "version": version, "dz": vq.cfg.dz, "n_clusters": N_CLUSTERS,
          "frames_per_code": vq.cfg.w, "retrieval_rule": RULE, "retrieval": "matrix+dynamics",
          "retrieval_dynamics": DYN_RULE, "latent_label": "mode of the 2w encoder-frame clusters "
          "(ties lowest id)", "entries": entries, "families": ",".join(FAMILIES), "encoder_sha256": encoder_sha,
@@ -229,14 +229,16 @@ def retrieval_eval(vq, db, items, kmeans, by="persona"):
 
 def build_db_cli(a):
     from .data import load_items
-    from .export import ENCODER_SHA, file_sha256
+    from .data import shipped_encoder_sha
+    from .export import file_sha256
     from .gpt import load_gpt
     from .vq import load_vq
     vq, gpt = load_vq(a.vq), load_gpt(a.gpt)
     km = np.load(KMEANS)
     tr = load_items(a.corpus, ["train"], vq.cfg.w, a.features, log=log)
     db = build_db(vq, gpt, tr, km, a.entries)
-    meta = db_meta(vq, gpt, a.entries, ENCODER_SHA, file_sha256(a.vq), file_sha256(a.gpt))
+    meta = db_meta(vq, gpt, a.entries, shipped_encoder_sha(), file_sha256(a.vq), file_sha256(a.gpt),
+                   version=getattr(a, "version", "1.1.0"))
     for n in ("pose_vq_encoder.onnx", "pose_gpt_step.onnx"):  # the shipped files next to the database
         q = Path(a.out).parent / n
         if q.exists():
@@ -305,7 +307,7 @@ def upgrade_db_cli(a):
     db = {k: old[k] for k in ("embeddings", "family", "persona")}
     db.update(new)
     db["dynamics"] = np.stack(dyns).astype(np.float32)
-    meta = dict(meta, version="1.1.0", retrieval="matrix+dynamics", retrieval_dynamics=DYN_RULE,
+    meta = dict(meta, version=getattr(a, "version", "1.1.0"), retrieval="matrix+dynamics", retrieval_dynamics=DYN_RULE,
                 pose_vq_encoder_onnx_sha256=file_sha256(a.vq_onnx))
     ad = load_items(a.corpus, ["adapt"], vq.cfg.w, a.features, mel_cache=None)
     acc, _ = retrieval_eval(vq, db, ad, km)

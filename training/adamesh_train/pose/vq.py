@@ -142,6 +142,68 @@ def load_vq(path) -> PoseVQ:
     return m
 
 
+def vq_from_onnx(encoder_onnx, decoder_onnx) -> PoseVQ:
+    """The PoseVQ whose encode/decode are the shipped ONNX graphs: config from the metadata, weights from the
+    initializers (they keep the state-dict names under `vq.`; the phase embedding is folded to its transpose).
+    For retraining what depends on a shipped VQ (Pose GPT on a new speech encoder) when its checkpoint is gone.
+    Training-only EMA buffers (cluster_size, embed_avg) are not in the graphs: set to ones / embed."""
+    import onnx
+    from onnx import numpy_helper
+
+    enc, dec = onnx.load(str(encoder_onnx)), onnx.load(str(decoder_onnx))
+    meta = {p.key: p.value for p in dec.metadata_props}
+    cfg = VQConfig(w=int(meta["frames_per_code"]), dz=int(meta["latent_dim"]), codebook_size=int(meta["codebook_size"]),
+                   kernel=int(meta["kernel"]))
+    inits = {}
+    for g in (enc.graph, dec.graph):
+        for t in g.initializer:
+            inits[t.name] = numpy_helper.to_array(t)
+    cfg.channels = int(inits["vq.enc.0.weight"].shape[0])
+    m = PoseVQ(cfg)
+    sd = m.state_dict()
+    new = {}
+    for k in sd:
+        if f"vq.{k}" in inits:
+            new[k] = torch.from_numpy(np.array(inits[f"vq.{k}"]))
+    want_phase = tuple(sd["phase"].t().shape)
+    folded = [v for k, v in inits.items() if not k.startswith("vq.") and tuple(v.shape) == want_phase]
+    if len(folded) != 1:
+        raise ValueError(f"{decoder_onnx}: expected one folded phase embedding {want_phase}, found {len(folded)}")
+    new["phase"] = torch.from_numpy(np.array(folded[0]).T.copy())
+    new["cluster_size"] = torch.ones(cfg.codebook_size)
+    new["embed_avg"] = new["embed"].clone()
+    missing = [k for k in sd if k not in new]
+    if missing:
+        raise ValueError(f"{encoder_onnx}/{decoder_onnx}: no initializer for {missing}")
+    m.load_state_dict(new)
+    return m.eval()
+
+
+def vq_from_onnx_cli(a) -> dict:
+    """Writes the recovered VQ as a checkpoint (`load_vq` format) and checks it against the graphs with
+    onnxruntime: latents of random poses and the decode of random codes."""
+    import onnxruntime as ort
+
+    m = vq_from_onnx(a.encoder_onnx, a.decoder_onnx)
+    rng = np.random.default_rng(0)
+    pose = (rng.standard_normal((1, 64 * m.cfg.w, 3)) * 8).astype(np.float32)
+    codes = rng.integers(0, m.cfg.codebook_size, (1, 40)).astype(np.int64)
+    se = ort.InferenceSession(str(a.encoder_onnx), providers=["CPUExecutionProvider"])
+    sd = ort.InferenceSession(str(a.decoder_onnx), providers=["CPUExecutionProvider"])
+    with torch.no_grad():
+        de = float(np.abs(m.encode(torch.from_numpy(pose)).numpy() - se.run(None, {"pose": pose})[0]).max())
+        dd = float(np.abs(m.decode(torch.from_numpy(codes)).numpy() - sd.run(None, {"codes": codes})[0]).max())
+    if max(de, dd) > 1e-4:
+        raise ValueError(f"recovered VQ differs from the graphs: encoder {de:.2e}, decoder {dd:.2e}")
+    meta = {p.key: p.value for p in __import__("onnx").load(str(a.decoder_onnx)).metadata_props}
+    state = {"cfg": asdict(m.cfg), "model": m.state_dict(), "opt": None, "step": 0,
+             "val": {"recovered_from": [str(a.encoder_onnx), str(a.decoder_onnx)],
+                     "vq_checkpoint_sha256_of_original": meta.get("vq_checkpoint_sha256")}}
+    Path(a.out).parent.mkdir(parents=True, exist_ok=True)
+    save_atomic(state, Path(a.out))
+    return {"out": str(a.out), "encoder_max_abs_diff": de, "decoder_max_abs_diff": dd, "cfg": asdict(m.cfg)}
+
+
 @torch.no_grad()
 def evaluate_vq(model: PoseVQ, items) -> dict:
     model.eval()
