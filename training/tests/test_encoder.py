@@ -382,7 +382,17 @@ def test_training_with_masked_prediction_resumes_a_checkpoint_without_the_head(t
         assert not torch.equal(old(x), new(x))  # it trained on from the loaded weights
     # and a second resume of the new-format checkpoint works as well (here with the phone CE on a clean pass)
     train([tmp_path / "c"], ck, 5, mask_weight=1.0, units_path=tmp_path / "units.npy", phone_input="clean", **kw)
-    assert torch.load(ck / "last.pt", weights_only=False)["step"] == 5
+    st3 = torch.load(ck / "last.pt", weights_only=False)
+    assert st3["step"] == 5
+    # every change of objective is recorded with the step it started at (the model card reads it)
+    hist = st3["objective_history"]
+    assert [h[0] for h in hist] == [0, 2, 4], hist
+    assert hist[0][1]["weight"] == 0.0 and hist[1][1]["weight"] == 1.0 and hist[2][1]["phone_input"] == "clean"
+    # the scheduled switch (--clean-phone-from) trains through both phases in one run
+    ck2 = tmp_path / "ck2"
+    train([tmp_path / "c"], ck2, 3, mask_weight=1.0, units_path=tmp_path / "units.npy", clean_phone_from=2, **kw)
+    st4 = torch.load(ck2 / "last.pt", weights_only=False)
+    assert st4["step"] == 3 and st4["masked_prediction"]["clean_phone_from"] == 2
 
 
 def test_export_is_unchanged_by_the_masked_prediction_parameters(tmp_path):

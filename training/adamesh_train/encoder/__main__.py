@@ -37,7 +37,7 @@ def cmd_train(a) -> int:
           ckpt_minutes=a.ckpt_minutes, eval_every=a.eval_every, max_minutes=a.max_minutes, aug=aug,
           reload_minutes=a.reload_minutes, mask_weight=a.mask_weight,
           units_path=Path(a.mfcc_kmeans) if a.mfcc_kmeans else None, mask_prob=a.mask_prob, mask_span=a.mask_span,
-          unmasked_weight=a.unmasked_weight, phone_input=a.phone_input)
+          unmasked_weight=a.unmasked_weight, phone_input=a.phone_input, clean_phone_from=a.clean_phone_from)
     return 0
 
 
@@ -142,6 +142,8 @@ def main(argv=None) -> int:
                    help="weight of the unit CE on unmasked frames, relative to the masked ones")
     t.add_argument("--phone-input", choices=("masked", "clean"), default="masked",
                    help="phone CE on the masked forward (one pass) or on a second, unmasked pass (2x compute)")
+    t.add_argument("--clean-phone-from", type=int, default=None,
+                   help="with --phone-input masked: from this step on, the phone CE uses the unmasked pass")
     t.set_defaults(func=cmd_train)
     mk = sub.add_parser("mfcc-kmeans", help="MFCC k-means units: the targets of the masked prediction objective")
     mk.add_argument("--corpus", action="append", required=True, help="corpus dir (repeatable): its training audio")

@@ -138,12 +138,14 @@ def train(corpus, ckpt_dir: Path, steps: int, batch_size: int, crop_s: float, lr
           max_minutes: float = 0.0, real_weight: float = 2.0, aug: AugConfig | None = None,
           reload_minutes: float = 0.0, mask_weight: float = 0.0, units_path: Path | None = None,
           mask_prob: float = 0.08, mask_span: int = 10, unmasked_weight: float = 0.0,
-          phone_input: str = "masked") -> Path:
+          phone_input: str = "masked", clean_phone_from: int | None = None) -> Path:
     """`mask_weight` > 0 adds mask_weight x HuBERT's masked prediction loss of the MFCC k-means units in
     `units_path` (mfcc.py) to the phone CE; 0 (default) trains exactly as before (no masking, no unit targets).
     `phone_input`: the phone CE is computed on the masked forward ("masked": one forward, the mask acting like
     SpecAugment time masking) or on a second, unmasked forward of the same batch ("clean": about twice the
     compute, the phone objective sees what run time sees)."""
+    # `clean_phone_from`: phone CE on the masked forward before this step, on the unmasked one from it on (the
+    # schedule 2.0.0 was trained with); recorded in the checkpoint's objective_history like a manual switch.
     if phone_input not in ("masked", "clean"):
         raise ValueError(f"phone_input must be masked or clean, not {phone_input!r}")
     torch.set_num_threads(threads)
@@ -196,6 +198,8 @@ def train(corpus, ckpt_dir: Path, steps: int, batch_size: int, crop_s: float, lr
     rng = np.random.default_rng(seed)
     objective = {"weight": mask_weight, "units": str(units_path) if mask_weight > 0 else None, "prob": mask_prob,
                  "span": mask_span, "unmasked_weight": unmasked_weight, "phone_input": phone_input}
+    if clean_phone_from is not None and phone_input != "clean":
+        objective["clean_phone_from"] = clean_phone_from
     history = []  # [(first step, objective)]: a resumed run may change the objective (recorded for the card)
     if last.exists():
         st = torch.load(last, map_location="cpu", weights_only=False)
@@ -257,7 +261,8 @@ def train(corpus, ckpt_dir: Path, steps: int, batch_size: int, crop_s: float, lr
             tf = (wall_s + time.time() - t_start) / (max_minutes * 60) if max_minutes else 0.0
             g["lr"] = lr_at(step, lr, min(300, steps // 10), steps, tf)
         hidden = model(x, mask)
-        logits = model.phone_head(model(x) if units is not None and phone_input == "clean" else hidden)
+        clean = phone_input == "clean" or (clean_phone_from is not None and step >= clean_phone_from)
+        logits = model.phone_head(model(x) if units is not None and clean else hidden)
         loss = F.cross_entropy(logits.reshape(-1, logits.shape[-1]), y.reshape(-1), label_smoothing=0.05)
         if units is not None:
             mloss, ms = masked_unit_loss(model, hidden, z, mask, unmasked_weight)
