@@ -63,6 +63,8 @@ pub struct LiveReport {
     pub device_reopens: u64,
     /// Frames the sink writer could not take (its queue was full).
     pub sink_dropped: u64,
+    /// Pipeline steps that failed (error or panic) and were recovered from by a reset (worker failure policy).
+    pub worker_recoveries: u64,
 }
 
 pub struct LiveOptions {
@@ -401,6 +403,8 @@ pub fn run_live_with_stats(
     let busy = worker.counters.busy_ns.load(Ordering::Relaxed) as f64 * 1e-9;
     let frames_from_worker = worker.counters.frames.load(Ordering::Relaxed);
     let frames_dropped_by_worker = worker.counters.frames_dropped.load(Ordering::Relaxed);
+    let worker_recoveries = worker.counters.clone();
+    let worker_recoveries = &worker_recoveries.recoveries;
     opts.stop.store(true, Ordering::SeqCst);
     let worker_result = worker.join();
     let sink_dropped = writer.dropped();
@@ -433,6 +437,7 @@ pub fn run_live_with_stats(
         models_ready_seconds: models_ready,
         device_reopens: reopens.load(Ordering::Relaxed),
         sink_dropped,
+        worker_recoveries: worker_recoveries.load(Ordering::Relaxed),
     })
 }
 

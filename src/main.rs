@@ -446,6 +446,7 @@ fn run(cli: Cli) -> Result<()> {
                     "wall_seconds": r.wall_seconds,
                     "device_reopens": r.device_reopens,
                     "sink_dropped": r.sink_dropped,
+                    "worker_recoveries": r.worker_recoveries,
                 });
                 std::fs::write(p, serde_json::to_string_pretty(&j)?)
                     .with_context(|| format!("writing {}", p.display()))?;

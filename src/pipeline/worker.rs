@@ -3,6 +3,11 @@
 //!
 //! Overflow policy: audio waiting beyond `max_backlog` is dropped oldest-first before processing (see
 //! [`crate::audio::ring`]); a full frame channel drops the new frame and counts it (the scheduler side stalled).
+//!
+//! Failure policy: a pipeline step that returns an error or panics loses its chunk of audio; the worker counts it,
+//! resets the pipeline (its streaming state may be half-updated) and goes on with the next chunk, continuing the
+//! frame count (the scheduler holds the last face over the gap). Only [`MAX_CONSECUTIVE_FAILURES`] failures in a
+//! row end the worker, with the last failure's message: a model that always fails is an error, not a stall.
 
 use super::{Pipeline, PipelineFrame, StreamingStage};
 use crate::audio::ring::CaptureConsumer;
@@ -14,6 +19,15 @@ use std::sync::atomic::{AtomicBool, AtomicU64, Ordering};
 use std::sync::Arc;
 use std::time::{Duration, Instant};
 
+/// Failed pipeline steps in a row (error or panic) after which the worker gives up: about 0.5 s of audio at the
+/// usual 20 ms pops.
+pub const MAX_CONSECUTIVE_FAILURES: u32 = 25;
+
+/// Environment variable for fault injection in resilience tests (`tests/resilience.rs`): a comma-separated list
+/// of `panic@N` / `error@N` (N = the 1-based pipeline step that fails that way) or `panic@all`. Unset in normal
+/// use; read once when the worker starts.
+pub const FAILPOINT_ENV: &str = "ADAMESH_FAILPOINT";
+
 /// Counters the worker publishes.
 #[derive(Debug, Default)]
 pub struct WorkerCounters {
@@ -21,7 +35,73 @@ pub struct WorkerCounters {
     pub frames_dropped: AtomicU64,
     /// Nanoseconds spent in pipeline steps.
     pub busy_ns: AtomicU64,
+    /// Failed pipeline steps (errors and panics), each one recovered from or, the last, fatal.
     pub errors: AtomicU64,
+    /// Pipeline resets after a failed step (the run went on).
+    pub recoveries: AtomicU64,
+}
+
+/// Injected failures ([`FAILPOINT_ENV`]).
+#[derive(Debug, Default, Clone, PartialEq)]
+struct Failpoints {
+    panic_at: Vec<u64>,
+    error_at: Vec<u64>,
+    panic_always: bool,
+}
+
+impl Failpoints {
+    fn parse(spec: &str) -> Result<Self, Error> {
+        let mut f = Failpoints::default();
+        for item in spec.split(',').map(str::trim).filter(|s| !s.is_empty()) {
+            let bad = || {
+                Error::Pipeline(format!(
+                    "{FAILPOINT_ENV}: cannot read {item:?} (panic@N, error@N, panic@all)"
+                ))
+            };
+            let (kind, at) = item.split_once('@').ok_or_else(bad)?;
+            match (kind, at) {
+                ("panic", "all") => f.panic_always = true,
+                ("panic", n) => f.panic_at.push(n.parse().map_err(|_| bad())?),
+                ("error", n) => f.error_at.push(n.parse().map_err(|_| bad())?),
+                _ => return Err(bad()),
+            }
+        }
+        Ok(f)
+    }
+
+    fn from_env() -> Result<Option<Self>, Error> {
+        match std::env::var(FAILPOINT_ENV) {
+            Ok(s) => Self::parse(&s).map(Some),
+            Err(_) => Ok(None),
+        }
+    }
+
+    /// Fails step `n` (1-based) the configured way.
+    fn hit(&self, n: u64) -> Result<(), Error> {
+        if self.panic_always || self.panic_at.contains(&n) {
+            panic!("injected failure at pipeline step {n} ({FAILPOINT_ENV})");
+        }
+        if self.error_at.contains(&n) {
+            return Err(Error::Pipeline(format!(
+                "injected error at pipeline step {n} ({FAILPOINT_ENV})"
+            )));
+        }
+        Ok(())
+    }
+}
+
+/// Source samples per output frame (25 fps); rates that 25 does not divide round (only the restart after a
+/// failure uses it).
+fn frame_hop(rate: u32) -> u64 {
+    ((rate as u64 + 12) / 25).max(1)
+}
+
+/// The message of a caught panic.
+fn panic_message(p: &(dyn std::any::Any + Send)) -> String {
+    p.downcast_ref::<&str>()
+        .map(|s| s.to_string())
+        .or_else(|| p.downcast_ref::<String>().cloned())
+        .unwrap_or_else(|| "a panic without a message".into())
 }
 
 /// A new audio source for the worker (after a device was reopened).
@@ -72,6 +152,10 @@ pub fn spawn_worker<C: Clock + Clone + 'static>(
     let counters = Arc::new(WorkerCounters::default());
     let stop = Arc::new(AtomicBool::new(false));
     let (c2, s2) = (counters.clone(), stop.clone());
+    let failpoints = Failpoints::from_env()?;
+    if failpoints.is_some() {
+        log::warn!("{FAILPOINT_ENV} is set: the inference worker will fail on purpose");
+    }
     let thread = std::thread::Builder::new()
         .name("adamesh-inference".into())
         .spawn(move || -> Result<(), Error> {
@@ -81,18 +165,28 @@ pub fn spawn_worker<C: Clock + Clone + 'static>(
             let mut origin: Option<f64> = None;
             let mut index_offset = 0u64;
             let mut next_index = 0u64;
+            // Ring position of the pipeline's sample 0: 0, or after a reset following a failure the first frame
+            // boundary after the failed chunk, so that the pipeline's frame k is the source's frame
+            // position_offset / hop + k (same index, same audio time, as if nothing had happened).
+            let mut position_offset = 0u64;
+            let mut hop = frame_hop(rate);
+            let mut steps = 0u64;
+            let mut failures_in_a_row = 0u32;
             let send = |f: &PipelineFrame,
                         consumer: &mut CaptureConsumer,
                         origin: f64,
                         index_offset: u64,
+                        position_offset: u64,
+                        hop: u64,
                         rate: u32| {
                 let capture_time = consumer
-                    .capture_time(f.newest_source_sample, rate)
+                    .capture_time(f.newest_source_sample + position_offset, rate)
                     .unwrap_or(origin);
-                let index = f.index + index_offset;
+                let in_source = f.index + position_offset / hop;
+                let index = in_source + index_offset;
                 let af = AnimationFrame {
                     index,
-                    audio_time: origin + f.index as f64 / 25.0,
+                    audio_time: origin + in_source as f64 / 25.0,
                     capture_time,
                     ready_time: clock.now(),
                     face: f.face.sanitized(),
@@ -123,6 +217,8 @@ pub fn spawn_worker<C: Clock + Clone + 'static>(
                     consumer = new.consumer;
                     origin = None;
                     index_offset = next_index;
+                    position_offset = 0;
+                    hop = frame_hop(rate);
                     log::info!("inference worker: new audio source at {rate} Hz, frames continue at {index_offset}");
                 }
                 consumer.enforce_backlog(settings.max_backlog);
@@ -132,7 +228,7 @@ pub fn spawn_worker<C: Clock + Clone + 'static>(
                         pipeline.finish(&mut frames)?;
                         let o = origin.unwrap_or_default();
                         for f in frames.drain(..) {
-                            send(&f, &mut consumer, o, index_offset, rate);
+                            send(&f, &mut consumer, o, index_offset, position_offset, hop, rate);
                         }
                         return Ok(());
                     }
@@ -146,17 +242,51 @@ pub fn spawn_worker<C: Clock + Clone + 'static>(
                     let o = t - end as f64 / rate as f64;
                     origin = Some(origin.map_or(o, |p: f64| p.min(o)));
                 }
+                // After a reset, the samples before the next frame boundary are not fed.
+                let skip = position_offset.saturating_sub(start).min(n as u64) as usize;
+                if skip == n {
+                    consumer.forget_before(start);
+                    continue;
+                }
+                steps += 1;
                 let t0 = Instant::now();
-                let r = pipeline.step(&buf[..n], &mut frames);
+                let r = std::panic::catch_unwind(std::panic::AssertUnwindSafe(|| {
+                    if let Some(fp) = &failpoints {
+                        fp.hit(steps)?;
+                    }
+                    pipeline.step(&buf[skip..n], &mut frames)
+                }));
                 c2.busy_ns
                     .fetch_add(t0.elapsed().as_nanos() as u64, Ordering::Relaxed);
-                if let Err(e) = r {
+                let failure = match r {
+                    Ok(Ok(())) => None,
+                    Ok(Err(e)) => Some(e.to_string()),
+                    Err(p) => Some(format!("panic: {}", panic_message(p.as_ref()))),
+                };
+                if let Some(why) = failure {
                     c2.errors.fetch_add(1, Ordering::Relaxed);
-                    return Err(e);
+                    failures_in_a_row += 1;
+                    if failures_in_a_row >= MAX_CONSECUTIVE_FAILURES {
+                        return Err(Error::Pipeline(format!(
+                            "inference failed {failures_in_a_row} times in a row; the last: {why}"
+                        )));
+                    }
+                    log::warn!(
+                        "inference step {steps} failed ({why}); {n} samples lost, pipeline reset, going on"
+                    );
+                    // The streaming state may be half-updated: start over at the next frame boundary, keeping the
+                    // frame count and the stream clock (the frames in between never come; the scheduler holds).
+                    frames.clear();
+                    pipeline.reset();
+                    c2.recoveries.fetch_add(1, Ordering::Relaxed);
+                    position_offset = (end + 1).div_ceil(hop) * hop;
+                    consumer.forget_before(start);
+                    continue;
                 }
+                failures_in_a_row = 0;
                 let o = origin.unwrap_or_default();
                 for f in frames.drain(..) {
-                    next_index = send(&f, &mut consumer, o, index_offset, rate);
+                    next_index = send(&f, &mut consumer, o, index_offset, position_offset, hop, rate);
                 }
                 consumer.forget_before(start);
             }

@@ -1,0 +1,123 @@
+//! The inference worker's failure policy (src/pipeline/worker.rs), through the CLI with injected failures
+//! (`ADAMESH_FAILPOINT`): a failed or panicking pipeline step loses its chunk, the pipeline is reset and the live
+//! run goes on to the end with frames on both sides of the gap; a pipeline that always fails ends the run with a
+//! clear error instead of hanging.
+
+mod common;
+
+use common::*;
+use std::path::Path;
+use std::process::{Command, Output};
+
+fn speech_like(rate: u32, seconds: f32) -> Vec<f32> {
+    (0..(rate as f32 * seconds) as usize)
+        .map(|i| {
+            let t = i as f32 / rate as f32;
+            let env = (0.5 + 0.5 * (std::f32::consts::TAU * 3.0 * t).sin()).powi(2);
+            0.3 * env * (std::f32::consts::TAU * 180.0 * t).sin()
+        })
+        .collect()
+}
+
+fn live_wav(wav: &Path, out: &Path, report: &Path, failpoint: &str) -> Output {
+    Command::new(env!("CARGO_BIN_EXE_adamesh"))
+        .args([
+            "--models",
+            fixture_models().to_str().unwrap(),
+            "live",
+            "--wav",
+        ])
+        .arg(wav)
+        .args(["--headless", "-o"])
+        .arg(out)
+        .arg("--report")
+        .arg(report)
+        .args(["--duration", "20"])
+        .env("ADAMESH_FAILPOINT", failpoint)
+        .output()
+        .expect("run adamesh")
+}
+
+fn write_speech(dir: &Path, seconds: f32) -> std::path::PathBuf {
+    let wav = dir.join("speech.wav");
+    let spec = hound::WavSpec {
+        channels: 1,
+        sample_rate: 16000,
+        bits_per_sample: 16,
+        sample_format: hound::SampleFormat::Int,
+    };
+    write_wav(&wav, spec, &speech_like(16000, seconds));
+    wav
+}
+
+#[test]
+fn failed_and_panicking_steps_are_recovered_and_the_run_goes_on() {
+    let dir = tempfile::tempdir().unwrap();
+    let wav = write_speech(dir.path(), 3.0);
+    let (out, report) = (
+        dir.path().join("live.jsonl"),
+        dir.path().join("report.json"),
+    );
+    let o = live_wav(&wav, &out, &report, "panic@20,error@21,panic@60");
+    let err = String::from_utf8_lossy(&o.stderr);
+    assert!(o.status.success(), "the run must survive: {err}");
+    assert!(err.contains("injected failure"), "{err}");
+    let r: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(&report).unwrap()).unwrap();
+    assert_eq!(r["worker_recoveries"], 3, "{r}");
+    let frames = adamesh::sink::jsonl::read_jsonl(&out).unwrap().1;
+    // 3 s at 25 fps = 75 frames. The restarted pipeline keeps the frame numbering and the stream clock, so the
+    // frames lost over each gap (a chunk and the lookahead refill) are held by the scheduler and the frames after
+    // it are on time: the output stays complete and the latency does not jump (the timing was wrong before:
+    // every frame after a reset came late).
+    assert!(
+        frames.len() >= 72,
+        "{} frames after three recovered failures",
+        frames.len()
+    );
+    let held = r["held"].as_u64().unwrap();
+    assert!((1..=25).contains(&held), "gap frames are held: {r}");
+    assert!(
+        r["late"].as_u64().unwrap() <= 5,
+        "frames after a reset must not come late: {r}"
+    );
+    assert!(frames.windows(2).all(|w| w[1].index == w[0].index + 1));
+    // frames come after the last failure (step 60 is ~1.2 s in)
+    let last_t = frames.last().unwrap().time;
+    assert!(last_t > 2.0, "last frame at {last_t} s");
+    assert!(frames
+        .iter()
+        .all(|f| f.face.weights.iter().all(|w| w.is_finite())));
+}
+
+#[test]
+fn a_pipeline_that_always_fails_ends_the_run_with_a_clear_error() {
+    let dir = tempfile::tempdir().unwrap();
+    let wav = write_speech(dir.path(), 3.0);
+    let (out, report) = (
+        dir.path().join("live.jsonl"),
+        dir.path().join("report.json"),
+    );
+    let t0 = std::time::Instant::now();
+    let o = live_wav(&wav, &out, &report, "panic@all");
+    let err = String::from_utf8_lossy(&o.stderr);
+    assert_eq!(o.status.code(), Some(1), "{err}");
+    assert!(err.contains("error: "), "{err}");
+    assert!(err.contains("times in a row"), "{err}");
+    // it gives up after MAX_CONSECUTIVE_FAILURES pops (~0.5 s of audio), not at the end of the file or never
+    assert!(t0.elapsed().as_secs_f64() < 15.0, "{:?}", t0.elapsed());
+}
+
+#[test]
+fn a_malformed_failpoint_is_a_clear_error() {
+    let dir = tempfile::tempdir().unwrap();
+    let wav = write_speech(dir.path(), 0.5);
+    let (out, report) = (
+        dir.path().join("live.jsonl"),
+        dir.path().join("report.json"),
+    );
+    let o = live_wav(&wav, &out, &report, "explode@3");
+    let err = String::from_utf8_lossy(&o.stderr);
+    assert_eq!(o.status.code(), Some(1), "{err}");
+    assert!(err.contains("ADAMESH_FAILPOINT"), "{err}");
+}
