@@ -98,9 +98,12 @@ def export_vq(vq: PoseVQ, out_dir: Path, version: str, prefix="pose", extra=None
 
 
 def gpt_meta(gpt: PoseGPT, version: str, vq_sha: str | None, encoder_sha=None) -> dict:
+    """encoder_sha: the speech encoder whose features it was trained on (None: the shipped one; "": none, for
+    random-weight fixtures, which the runtime then pairs with any encoder of the right width)."""
     from .data import shipped_encoder_sha
 
-    encoder_sha = encoder_sha or shipped_encoder_sha()
+    if encoder_sha is None:
+        encoder_sha = shipped_encoder_sha()
     c = gpt.cfg
     m = {"role": "pose_gpt", "version": version, "frame_rate": 25, "input_rate": 50, "frames_per_code": c.w,
          "codebook_size": c.codebook_size, "bos_id": c.bos_id, "max_context": c.max_context, "layers": c.layers,
@@ -109,6 +112,8 @@ def gpt_meta(gpt: PoseGPT, version: str, vq_sha: str | None, encoder_sha=None) -
          "position": "rotary, half-split, base 10000, absolute token index", "rope_base": c.rope_base,
          "temperature": TEMPERATURE, "top_k": TOP_K, "encoder_sha256": encoder_sha, "variant": c.variant,
          "n_styles": c.n_styles}
+    if not encoder_sha:
+        del m["encoder_sha256"]
     if vq_sha:
         m["vq_sha256"] = vq_sha
     m.update(mel_params(c.mel_bins))

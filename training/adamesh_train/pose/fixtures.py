@@ -16,8 +16,8 @@ from .gpt import GPTConfig, PoseGPT
 from .style import FAMILIES, N_CLUSTERS, RULE, write_db
 from .vq import PoseVQ, VQConfig
 
-# what the fixtures' metadata names as their encoder (speech encoder 1.0.0; the fixtures are random-weight plumbing
-# models, so the value only has to be a well-formed sha256)
+# what the fixture database's metadata names as its encoder (speech encoder 1.0.0; only metadata, the runtime does
+# not check it). The fixture GPT carries no encoder_sha256, so the runtime pairs it with the shipped encoder.
 ENCODER_SHA = "ae8dd876eda9e984d2b5b506f1090ef1afb034c0271114b7a372aaa8ed1de13b"
 
 FIX_META = {"fixture": "true", "note": "random weights: plumbing tests only"}
@@ -39,7 +39,7 @@ def make_pose_fixtures(out_dir) -> dict:
     version = "0.0.0-fixture"
     export_vq(vq, out, version, prefix="fixture_pose", extra=FIX_META)
     export_gpt(gpt, out / "fixture_pose_gpt_step.onnx", version, vq_sha="fixture", extra=FIX_META,
-               encoder_sha=ENCODER_SHA)
+               encoder_sha="")  # random weights: trained on no encoder, so it pairs with any 256-wide one
     rng = np.random.default_rng(0)
     offsets, cls, vecs, cnts = [0], [], [], []
     for i in range(4):
