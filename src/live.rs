@@ -65,6 +65,8 @@ pub struct LiveReport {
     pub sink_dropped: u64,
     /// Pipeline steps that failed (error or panic) and were recovered from by a reset (worker failure policy).
     pub worker_recoveries: u64,
+    /// Pipeline resets after the backlog policy dropped audio (the worker had fallen behind).
+    pub backlog_resyncs: u64,
 }
 
 pub struct LiveOptions {
@@ -404,7 +406,6 @@ pub fn run_live_with_stats(
     let frames_from_worker = worker.counters.frames.load(Ordering::Relaxed);
     let frames_dropped_by_worker = worker.counters.frames_dropped.load(Ordering::Relaxed);
     let worker_recoveries = worker.counters.clone();
-    let worker_recoveries = &worker_recoveries.recoveries;
     opts.stop.store(true, Ordering::SeqCst);
     let worker_result = worker.join();
     let sink_dropped = writer.dropped();
@@ -437,7 +438,8 @@ pub fn run_live_with_stats(
         models_ready_seconds: models_ready,
         device_reopens: reopens.load(Ordering::Relaxed),
         sink_dropped,
-        worker_recoveries: worker_recoveries.load(Ordering::Relaxed),
+        worker_recoveries: worker_recoveries.recoveries.load(Ordering::Relaxed),
+        backlog_resyncs: worker_recoveries.backlog_resyncs.load(Ordering::Relaxed),
     })
 }
 

@@ -447,6 +447,7 @@ fn run(cli: Cli) -> Result<()> {
                     "device_reopens": r.device_reopens,
                     "sink_dropped": r.sink_dropped,
                     "worker_recoveries": r.worker_recoveries,
+                    "backlog_resyncs": r.backlog_resyncs,
                 });
                 std::fs::write(p, serde_json::to_string_pretty(&j)?)
                     .with_context(|| format!("writing {}", p.display()))?;

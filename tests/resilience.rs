@@ -121,3 +121,37 @@ fn a_malformed_failpoint_is_a_clear_error() {
     assert_eq!(o.status.code(), Some(1), "{err}");
     assert!(err.contains("ADAMESH_FAILPOINT"), "{err}");
 }
+
+#[test]
+fn after_an_overload_that_drops_audio_the_frames_are_on_time_again() {
+    // A 900 ms stall of one step (an overloaded CPU) lets the backlog exceed audio.max_backlog_ms (400 ms), so
+    // the oldest audio is dropped. The worker restarts the pipeline after the gap: the frames after it follow the
+    // audio again. Without that resync every later frame came late and capture->ready stayed ~0.5 s too high
+    // (measured: 55 late, p50 634 ms; with it: 5 late, p50 134 ms).
+    let dir = tempfile::tempdir().unwrap();
+    let wav = write_speech(dir.path(), 3.0);
+    let (out, report) = (
+        dir.path().join("live.jsonl"),
+        dir.path().join("report.json"),
+    );
+    let o = live_wav(&wav, &out, &report, "stall@40:900");
+    let err = String::from_utf8_lossy(&o.stderr);
+    assert!(o.status.success(), "{err}");
+    let r: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(&report).unwrap()).unwrap();
+    assert!(
+        r["audio_dropped_backlog"].as_u64().unwrap() > 0,
+        "the stall must overflow the backlog: {r}"
+    );
+    assert!(r["backlog_resyncs"].as_u64().unwrap() >= 1, "{r}");
+    assert!(
+        r["late"].as_u64().unwrap() <= 15,
+        "frames after the overload must be on time: {r}"
+    );
+    let p50 = r["ready_p50_ms"].as_f64().unwrap();
+    let algorithmic = r["algorithmic_latency_ms"].as_f64().unwrap();
+    assert!(
+        p50 < algorithmic + 100.0,
+        "capture->ready p50 {p50} ms after the overload: {r}"
+    );
+}

@@ -8,6 +8,9 @@
 //! resets the pipeline (its streaming state may be half-updated) and goes on with the next chunk, continuing the
 //! frame count (the scheduler holds the last face over the gap). Only [`MAX_CONSECUTIVE_FAILURES`] failures in a
 //! row end the worker, with the last failure's message: a model that always fails is an error, not a stall.
+//! When the backlog policy drops audio (the worker fell behind: an overloaded CPU), the pipeline's sample count
+//! no longer matches the ring's positions, so the worker resets it the same way (`backlog_resyncs`): frames stay
+//! numbered and timed by the audio they show, and after the overload they are on time again.
 
 use super::{Pipeline, PipelineFrame, StreamingStage};
 use crate::audio::ring::CaptureConsumer;
@@ -39,6 +42,8 @@ pub struct WorkerCounters {
     pub errors: AtomicU64,
     /// Pipeline resets after a failed step (the run went on).
     pub recoveries: AtomicU64,
+    /// Pipeline resets after the backlog policy dropped audio.
+    pub backlog_resyncs: AtomicU64,
 }
 
 /// Injected failures ([`FAILPOINT_ENV`]).
@@ -47,6 +52,8 @@ struct Failpoints {
     panic_at: Vec<u64>,
     error_at: Vec<u64>,
     panic_always: bool,
+    /// (step, milliseconds): the step first sleeps that long (an overloaded CPU).
+    stall_at: Vec<(u64, u64)>,
 }
 
 impl Failpoints {
@@ -55,13 +62,20 @@ impl Failpoints {
         for item in spec.split(',').map(str::trim).filter(|s| !s.is_empty()) {
             let bad = || {
                 Error::Pipeline(format!(
-                    "{FAILPOINT_ENV}: cannot read {item:?} (panic@N, error@N, panic@all)"
+                    "{FAILPOINT_ENV}: cannot read {item:?} (panic@N, error@N, panic@all, stall@N:MS)"
                 ))
             };
             let (kind, at) = item.split_once('@').ok_or_else(bad)?;
             match (kind, at) {
                 ("panic", "all") => f.panic_always = true,
                 ("panic", n) => f.panic_at.push(n.parse().map_err(|_| bad())?),
+                ("stall", spec) => {
+                    let (n, ms) = spec.split_once(':').ok_or_else(bad)?;
+                    f.stall_at.push((
+                        n.parse().map_err(|_| bad())?,
+                        ms.parse().map_err(|_| bad())?,
+                    ));
+                }
                 ("error", n) => f.error_at.push(n.parse().map_err(|_| bad())?),
                 _ => return Err(bad()),
             }
@@ -78,6 +92,11 @@ impl Failpoints {
 
     /// Fails step `n` (1-based) the configured way.
     fn hit(&self, n: u64) -> Result<(), Error> {
+        for &(at, ms) in &self.stall_at {
+            if at == n {
+                std::thread::sleep(Duration::from_millis(ms));
+            }
+        }
         if self.panic_always || self.panic_at.contains(&n) {
             panic!("injected failure at pipeline step {n} ({FAILPOINT_ENV})");
         }
@@ -221,7 +240,14 @@ pub fn spawn_worker<C: Clock + Clone + 'static>(
                     hop = frame_hop(rate);
                     log::info!("inference worker: new audio source at {rate} Hz, frames continue at {index_offset}");
                 }
-                consumer.enforce_backlog(settings.max_backlog);
+                if consumer.enforce_backlog(settings.max_backlog) > 0 {
+                    // Audio was dropped: restart the pipeline at the next frame boundary after the gap, so that
+                    // frame numbers and times keep following the audio (the frames of the gap never come).
+                    frames.clear();
+                    pipeline.reset();
+                    position_offset = consumer.position().div_ceil(hop) * hop;
+                    c2.backlog_resyncs.fetch_add(1, Ordering::Relaxed);
+                }
                 let (n, start) = consumer.pop(&mut buf);
                 if n == 0 {
                     if settings.source_done.load(Ordering::SeqCst) && consumer.backlog() == 0 {
