@@ -6,7 +6,6 @@
 mod common;
 
 use common::*;
-use std::path::Path;
 use std::process::{Command, Output};
 
 fn speech_like(rate: u32, seconds: f32) -> Vec<f32> {
@@ -19,27 +18,27 @@ fn speech_like(rate: u32, seconds: f32) -> Vec<f32> {
         .collect()
 }
 
-fn live_wav(wav: &Path, out: &Path, report: &Path, failpoint: &str) -> Output {
-    Command::new(env!("CARGO_BIN_EXE_adamesh"))
-        .args([
-            "--models",
-            fixture_models().to_str().unwrap(),
-            "live",
-            "--wav",
-        ])
-        .arg(wav)
-        .args(["--headless", "-o"])
-        .arg(out)
-        .arg("--report")
-        .arg(report)
-        .args(["--duration", "20"])
-        .env("ADAMESH_FAILPOINT", failpoint)
-        .output()
-        .expect("run adamesh")
+/// A live run (paced, headless) of `seconds` of synthetic speech with `failpoint` set. Returns the process
+/// output, the report (None when the run wrote none) and the frames written.
+struct Run {
+    output: Output,
+    report: Option<serde_json::Value>,
+    frames: Vec<adamesh::frame::OutputFrame>,
 }
 
-fn write_speech(dir: &Path, seconds: f32) -> std::path::PathBuf {
-    let wav = dir.join("speech.wav");
+impl Run {
+    fn stderr(&self) -> String {
+        String::from_utf8_lossy(&self.output.stderr).to_string()
+    }
+
+    fn report(&self) -> &serde_json::Value {
+        self.report.as_ref().expect("the run wrote a report")
+    }
+}
+
+fn live_run(seconds: f32, failpoint: &str) -> Run {
+    let dir = tempfile::tempdir().unwrap();
+    let wav = dir.path().join("speech.wav");
     let spec = hound::WavSpec {
         channels: 1,
         sample_rate: 16000,
@@ -47,25 +46,48 @@ fn write_speech(dir: &Path, seconds: f32) -> std::path::PathBuf {
         sample_format: hound::SampleFormat::Int,
     };
     write_wav(&wav, spec, &speech_like(16000, seconds));
-    wav
-}
-
-#[test]
-fn failed_and_panicking_steps_are_recovered_and_the_run_goes_on() {
-    let dir = tempfile::tempdir().unwrap();
-    let wav = write_speech(dir.path(), 3.0);
     let (out, report) = (
         dir.path().join("live.jsonl"),
         dir.path().join("report.json"),
     );
-    let o = live_wav(&wav, &out, &report, "panic@20,error@21,panic@60");
-    let err = String::from_utf8_lossy(&o.stderr);
-    assert!(o.status.success(), "the run must survive: {err}");
+    let output = Command::new(env!("CARGO_BIN_EXE_adamesh"))
+        .args([
+            "--models",
+            fixture_models().to_str().unwrap(),
+            "live",
+            "--wav",
+        ])
+        .arg(&wav)
+        .args(["--headless", "-o"])
+        .arg(&out)
+        .arg("--report")
+        .arg(&report)
+        .args(["--duration", "20"])
+        .env("ADAMESH_FAILPOINT", failpoint)
+        .output()
+        .expect("run adamesh");
+    let report = std::fs::read_to_string(&report)
+        .ok()
+        .map(|t| serde_json::from_str(&t).unwrap());
+    let frames = adamesh::sink::jsonl::read_jsonl(&out)
+        .map(|(_, f)| f)
+        .unwrap_or_default();
+    Run {
+        output,
+        report,
+        frames,
+    }
+}
+
+#[test]
+fn failed_and_panicking_steps_are_recovered_and_the_run_goes_on() {
+    let run = live_run(3.0, "panic@20,error@21,panic@60");
+    let err = run.stderr();
+    assert!(run.output.status.success(), "the run must survive: {err}");
     assert!(err.contains("injected failure"), "{err}");
-    let r: serde_json::Value =
-        serde_json::from_str(&std::fs::read_to_string(&report).unwrap()).unwrap();
+    let r = run.report();
     assert_eq!(r["worker_recoveries"], 3, "{r}");
-    let frames = adamesh::sink::jsonl::read_jsonl(&out).unwrap().1;
+    let frames = &run.frames;
     // 3 s at 25 fps = 75 frames. The restarted pipeline keeps the frame numbering and the stream clock, so the
     // frames lost over each gap (a chunk and the lookahead refill) are held by the scheduler and the frames after
     // it are on time: the output stays complete and the latency does not jump (the timing was wrong before:
@@ -92,16 +114,10 @@ fn failed_and_panicking_steps_are_recovered_and_the_run_goes_on() {
 
 #[test]
 fn a_pipeline_that_always_fails_ends_the_run_with_a_clear_error() {
-    let dir = tempfile::tempdir().unwrap();
-    let wav = write_speech(dir.path(), 3.0);
-    let (out, report) = (
-        dir.path().join("live.jsonl"),
-        dir.path().join("report.json"),
-    );
     let t0 = std::time::Instant::now();
-    let o = live_wav(&wav, &out, &report, "panic@all");
-    let err = String::from_utf8_lossy(&o.stderr);
-    assert_eq!(o.status.code(), Some(1), "{err}");
+    let run = live_run(3.0, "panic@all");
+    let err = run.stderr();
+    assert_eq!(run.output.status.code(), Some(1), "{err}");
     assert!(err.contains("error: "), "{err}");
     assert!(err.contains("times in a row"), "{err}");
     // it gives up after MAX_CONSECUTIVE_FAILURES pops (~0.5 s of audio), not at the end of the file or never
@@ -110,15 +126,9 @@ fn a_pipeline_that_always_fails_ends_the_run_with_a_clear_error() {
 
 #[test]
 fn a_malformed_failpoint_is_a_clear_error() {
-    let dir = tempfile::tempdir().unwrap();
-    let wav = write_speech(dir.path(), 0.5);
-    let (out, report) = (
-        dir.path().join("live.jsonl"),
-        dir.path().join("report.json"),
-    );
-    let o = live_wav(&wav, &out, &report, "explode@3");
-    let err = String::from_utf8_lossy(&o.stderr);
-    assert_eq!(o.status.code(), Some(1), "{err}");
+    let run = live_run(0.5, "explode@3");
+    let err = run.stderr();
+    assert_eq!(run.output.status.code(), Some(1), "{err}");
     assert!(err.contains("ADAMESH_FAILPOINT"), "{err}");
 }
 
@@ -128,17 +138,9 @@ fn after_an_overload_that_drops_audio_the_frames_are_on_time_again() {
     // the oldest audio is dropped. The worker restarts the pipeline after the gap: the frames after it follow the
     // audio again. Without that resync every later frame came late and capture->ready stayed ~0.5 s too high
     // (measured: 55 late, p50 634 ms; with it: 5 late, p50 134 ms).
-    let dir = tempfile::tempdir().unwrap();
-    let wav = write_speech(dir.path(), 3.0);
-    let (out, report) = (
-        dir.path().join("live.jsonl"),
-        dir.path().join("report.json"),
-    );
-    let o = live_wav(&wav, &out, &report, "stall@40:900");
-    let err = String::from_utf8_lossy(&o.stderr);
-    assert!(o.status.success(), "{err}");
-    let r: serde_json::Value =
-        serde_json::from_str(&std::fs::read_to_string(&report).unwrap()).unwrap();
+    let run = live_run(3.0, "stall@40:900");
+    assert!(run.output.status.success(), "{}", run.stderr());
+    let r = run.report();
     assert!(
         r["audio_dropped_backlog"].as_u64().unwrap() > 0,
         "the stall must overflow the backlog: {r}"

@@ -27,8 +27,8 @@ use std::time::{Duration, Instant};
 pub const MAX_CONSECUTIVE_FAILURES: u32 = 25;
 
 /// Environment variable for fault injection in resilience tests (`tests/resilience.rs`): a comma-separated list
-/// of `panic@N` / `error@N` (N = the 1-based pipeline step that fails that way) or `panic@all`. Unset in normal
-/// use; read once when the worker starts.
+/// of `panic@N` / `error@N` (N = the 1-based pipeline step that fails that way), `panic@all`, or `stall@N:MS`
+/// (step N first sleeps MS milliseconds: an overloaded CPU). Unset in normal use; read once when the worker starts.
 pub const FAILPOINT_ENV: &str = "ADAMESH_FAILPOINT";
 
 /// Counters the worker publishes.
@@ -109,10 +109,17 @@ impl Failpoints {
     }
 }
 
-/// Source samples per output frame (25 fps); rates that 25 does not divide round (only the restart after a
-/// failure uses it).
+/// Source samples per output frame (25 fps); rates that 25 does not divide round (only [`restart`] uses it).
 fn frame_hop(rate: u32) -> u64 {
     ((rate as u64 + 12) / 25).max(1)
+}
+
+/// Resets the pipeline to start again at the first frame boundary at or after ring position `from` (after a
+/// failed step or dropped audio); returns that position, the new ring position of the pipeline's sample 0.
+fn restart(pipeline: &mut Pipeline, frames: &mut Vec<PipelineFrame>, from: u64, hop: u64) -> u64 {
+    frames.clear();
+    pipeline.reset();
+    from.div_ceil(hop) * hop
 }
 
 /// The message of a caught panic.
@@ -184,8 +191,8 @@ pub fn spawn_worker<C: Clock + Clone + 'static>(
             let mut origin: Option<f64> = None;
             let mut index_offset = 0u64;
             let mut next_index = 0u64;
-            // Ring position of the pipeline's sample 0: 0, or after a reset following a failure the first frame
-            // boundary after the failed chunk, so that the pipeline's frame k is the source's frame
+            // Ring position of the pipeline's sample 0: 0, or after a reset (a failed step, dropped audio) the
+            // first frame boundary after the gap, so that the pipeline's frame k is the source's frame
             // position_offset / hop + k (same index, same audio time, as if nothing had happened).
             let mut position_offset = 0u64;
             let mut hop = frame_hop(rate);
@@ -243,9 +250,7 @@ pub fn spawn_worker<C: Clock + Clone + 'static>(
                 if consumer.enforce_backlog(settings.max_backlog) > 0 {
                     // Audio was dropped: restart the pipeline at the next frame boundary after the gap, so that
                     // frame numbers and times keep following the audio (the frames of the gap never come).
-                    frames.clear();
-                    pipeline.reset();
-                    position_offset = consumer.position().div_ceil(hop) * hop;
+                    position_offset = restart(&mut pipeline, &mut frames, consumer.position(), hop);
                     c2.backlog_resyncs.fetch_add(1, Ordering::Relaxed);
                 }
                 let (n, start) = consumer.pop(&mut buf);
@@ -302,10 +307,8 @@ pub fn spawn_worker<C: Clock + Clone + 'static>(
                     );
                     // The streaming state may be half-updated: start over at the next frame boundary, keeping the
                     // frame count and the stream clock (the frames in between never come; the scheduler holds).
-                    frames.clear();
-                    pipeline.reset();
+                    position_offset = restart(&mut pipeline, &mut frames, end + 1, hop);
                     c2.recoveries.fetch_add(1, Ordering::Relaxed);
-                    position_offset = (end + 1).div_ceil(hop) * hop;
                     consumer.forget_before(start);
                     continue;
                 }
