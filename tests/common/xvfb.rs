@@ -17,12 +17,19 @@ impl Drop for Xvfb {
 }
 
 pub fn start_xvfb() -> Xvfb {
+    // A display is taken while its lock file names a live process; the lock and socket of a server that was
+    // killed stay behind (Xvfb itself replaces such stale locks), so they do not count.
+    let live_lock = |n: u32| {
+        std::fs::read_to_string(format!("/tmp/.X{n}-lock"))
+            .ok()
+            .and_then(|t| t.trim().parse::<u32>().ok())
+            .is_some_and(|pid| Path::new(&format!("/proc/{pid}")).exists())
+    };
     let n = (90..140)
-        .find(|n| {
-            !Path::new(&format!("/tmp/.X11-unix/X{n}")).exists()
-                && !Path::new(&format!("/tmp/.X{n}-lock")).exists()
-        })
+        .find(|&n| !live_lock(n))
         .expect("no free X display number in 90..140");
+    let _ = std::fs::remove_file(format!("/tmp/.X{n}-lock"));
+    let _ = std::fs::remove_file(format!("/tmp/.X11-unix/X{n}"));
     let display = format!(":{n}");
     let child = Command::new("Xvfb")
         .args([
