@@ -17,6 +17,12 @@ pub enum AudioError {
     UnsupportedFormat { path: PathBuf, reason: String },
     #[error("{path}: contains no audio samples")]
     Empty { path: PathBuf },
+    #[error("{path}: {seconds:.0} s of audio is more than the {limit_seconds:.0} s read into memory here")]
+    TooLong {
+        path: PathBuf,
+        seconds: f64,
+        limit_seconds: f64,
+    },
     #[error("unsupported sample rate {rate} Hz (supported: 4000 to 384000 Hz)")]
     SampleRate { rate: u32 },
     #[error("unsupported channel count {channels}")]

@@ -3,6 +3,9 @@
 use crate::arkit;
 use glam::{EulerRot, Quat};
 
+/// The model's output frame rate (frames per second): every model in the bundle runs at 25 fps.
+pub const FPS: f64 = 25.0;
+
 /// Head rotation as Euler angles in degrees (pitch about X, yaw about Y, roll about Z).
 #[derive(Debug, Clone, Copy, PartialEq, Default, serde::Serialize, serde::Deserialize)]
 pub struct HeadPose {

@@ -37,6 +37,20 @@ pub struct Manifest {
 }
 
 pub const MANIFEST_FILE: &str = "manifest.toml";
+/// Largest manifest read (a real one is a few kilobytes).
+const MAX_MANIFEST_BYTES: u64 = 1 << 20;
+
+/// An error and its causes on one line, each once.
+fn error_chain(e: &dyn std::error::Error) -> String {
+    let mut out = e.to_string();
+    let mut cause = e.source();
+    while let Some(c) = cause {
+        out.push_str(": ");
+        out.push_str(&c.to_string());
+        cause = c.source();
+    }
+    out
+}
 
 impl Manifest {
     /// Reads `<dir>/manifest.toml`.
@@ -46,7 +60,8 @@ impl Manifest {
             path: path.clone(),
             reason,
         };
-        let text = std::fs::read_to_string(&path).map_err(|e| err(e.to_string()))?;
+        let text = crate::safe_io::read_regular_text(&path, MAX_MANIFEST_BYTES)
+            .map_err(|e| err(error_chain(&e)))?;
         let mut m: Manifest = toml::from_str(&text).map_err(|e| err(e.to_string()))?;
         if m.format != 1 {
             return Err(err(format!(
@@ -91,19 +106,28 @@ impl Manifest {
     }
 }
 
-/// Checks a file's size and sha256.
+/// Checks a file's size and sha256. Only a regular file (after symlinks) of exactly the stated size is read:
+/// a FIFO, a device or a symlink to one is refused before reading a byte.
 pub fn verify_file(path: &Path, bytes: u64, sha256: &str) -> Result<(), ModelError> {
-    let meta = std::fs::metadata(path).map_err(|e| ModelError::Load {
+    let load = |reason: String| ModelError::Load {
         path: path.to_path_buf(),
-        reason: e.to_string(),
-    })?;
-    if meta.len() != bytes {
-        return Err(ModelError::Load {
-            path: path.to_path_buf(),
-            reason: format!("size is {} bytes, the manifest says {bytes}", meta.len()),
-        });
+        reason,
+    };
+    let (file, len) = match crate::safe_io::open_regular(path, bytes) {
+        Ok(v) => v,
+        Err(crate::safe_io::SafeIoError::TooLarge { len, .. }) => {
+            return Err(load(format!(
+                "size is {len} bytes, the manifest says {bytes}"
+            )))
+        }
+        Err(e) => return Err(load(error_chain(&e))),
+    };
+    if len != bytes {
+        return Err(load(format!(
+            "size is {len} bytes, the manifest says {bytes}"
+        )));
     }
-    let actual = sha256_file(path)?;
+    let actual = sha256_reader(file.take(bytes), path)?;
     if !actual.eq_ignore_ascii_case(sha256) {
         return Err(ModelError::Checksum {
             path: path.to_path_buf(),
@@ -122,15 +146,20 @@ pub fn sha256_hex(bytes: &[u8]) -> String {
         .collect()
 }
 
+/// Lowercase hex sha256 of a regular file (see [`crate::safe_io::open_regular`]).
 pub fn sha256_file(path: &Path) -> Result<String, ModelError> {
-    let mut f = std::fs::File::open(path).map_err(|e| ModelError::Load {
+    let (file, _) = crate::safe_io::open_regular(path, u64::MAX).map_err(|e| ModelError::Load {
         path: path.to_path_buf(),
-        reason: e.to_string(),
+        reason: error_chain(&e),
     })?;
+    sha256_reader(file, path)
+}
+
+fn sha256_reader(mut r: impl Read, path: &Path) -> Result<String, ModelError> {
     let mut h = Sha256::new();
     let mut buf = vec![0u8; 1 << 16];
     loop {
-        let n = f.read(&mut buf).map_err(|e| ModelError::Load {
+        let n = r.read(&mut buf).map_err(|e| ModelError::Load {
             path: path.to_path_buf(),
             reason: e.to_string(),
         })?;
@@ -183,5 +212,34 @@ mod tests {
         .unwrap();
         let e = Manifest::load(dir.path()).unwrap_err();
         assert!(e.to_string().contains("manifest.toml"), "{e}");
+    }
+
+    #[cfg(unix)]
+    #[test]
+    fn entries_that_are_fifos_or_devices_are_refused_without_blocking() {
+        let dir = tempfile::tempdir().unwrap();
+        let fifo = dir.path().join("fifo.onnx");
+        let c = std::ffi::CString::new(fifo.to_str().unwrap()).unwrap();
+        assert_eq!(unsafe { libc::mkfifo(c.as_ptr(), 0o600) }, 0);
+        std::os::unix::fs::symlink("/dev/zero", dir.path().join("zero.onnx")).unwrap();
+        let sha = "0".repeat(64);
+        std::fs::write(
+            dir.path().join(MANIFEST_FILE),
+            format!(
+                "format = 1\n[[models]]\nrole = \"speech_encoder\"\nfile = \"fifo.onnx\"\nbytes = 5\nsha256 = \"{sha}\"\n\
+                 [[models]]\nrole = \"expression\"\nfile = \"zero.onnx\"\nbytes = 5\nsha256 = \"{sha}\"\n"
+            ),
+        )
+        .unwrap();
+        let m = Manifest::load(dir.path()).unwrap();
+        let t = std::time::Instant::now();
+        let e = m
+            .verified_path(Role::SpeechEncoder)
+            .unwrap_err()
+            .to_string();
+        assert!(e.contains("FIFO"), "{e}");
+        let e = m.verified_path(Role::Expression).unwrap_err().to_string();
+        assert!(e.contains("character device"), "{e}");
+        assert!(t.elapsed() < std::time::Duration::from_secs(2));
     }
 }

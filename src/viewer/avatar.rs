@@ -15,11 +15,14 @@ const HEADER_SIZE: usize = 64;
 /// Why an avatar file could not be loaded.
 #[derive(Debug, thiserror::Error)]
 pub enum AvatarError {
-    #[error("cannot read avatar file {path}: {source}")]
+    #[error("cannot read avatar file {path}")]
     Io {
         path: PathBuf,
-        source: std::io::Error,
+        #[source]
+        source: crate::safe_io::SafeIoError,
     },
+    #[error("avatar {what} {index} is not finite (NaN or infinite)")]
+    NonFinite { what: &'static str, index: usize },
     #[error("not an AMAV avatar file (bad magic)")]
     BadMagic,
     #[error("unsupported AMAV version {0} (this build reads version {VERSION})")]
@@ -53,6 +56,9 @@ pub enum AvatarError {
     #[error("invalid avatar file: {0}")]
     Invalid(&'static str),
 }
+
+/// Largest avatar file read (the shipped head is well under 1 MB).
+pub const MAX_AVATAR_BYTES: u64 = 256 << 20;
 
 /// The materials the renderer knows; a part's material comes from its name.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Hash)]
@@ -136,9 +142,11 @@ impl Avatar {
     /// Reads an avatar file.
     pub fn load(path: impl AsRef<Path>) -> Result<Avatar, AvatarError> {
         let path = path.as_ref();
-        let data = std::fs::read(path).map_err(|source| AvatarError::Io {
-            path: path.to_path_buf(),
-            source,
+        let data = crate::safe_io::read_regular(path, MAX_AVATAR_BYTES).map_err(|source| {
+            AvatarError::Io {
+                path: path.to_path_buf(),
+                source,
+            }
         })?;
         Avatar::from_bytes(&data)
     }
@@ -230,6 +238,19 @@ impl Avatar {
 
         let positions = r.vec3s(nv)?;
         let normals = r.vec3s(nv)?;
+        // A NaN or infinite vertex renders as nothing (blank frames, no error): refuse it here.
+        if let Some(i) = positions.iter().position(|p| !p.is_finite()) {
+            return Err(AvatarError::NonFinite {
+                what: "position",
+                index: i,
+            });
+        }
+        if let Some(i) = normals.iter().position(|n| !n.is_finite()) {
+            return Err(AvatarError::NonFinite {
+                what: "normal",
+                index: i,
+            });
+        }
         let vertex_part = r.bytes(nv)?.to_vec();
         r.align();
         let lip_weight = r.unorm8s(nv)?;
@@ -436,6 +457,33 @@ mod tests {
     fn shipped() -> Vec<u8> {
         std::fs::read(Path::new(env!("CARGO_MANIFEST_DIR")).join("assets/avatar/head.amav"))
             .expect("assets/avatar/head.amav")
+    }
+
+    #[test]
+    fn a_nan_vertex_is_an_error_not_a_blank_frame() {
+        let mut data = shipped();
+        let av = Avatar::from_bytes(&data).unwrap();
+        let p = av.positions[7];
+        let pattern: Vec<u8> = [p.x, p.y, p.z]
+            .iter()
+            .flat_map(|v| v.to_le_bytes())
+            .collect();
+        let at = data
+            .windows(12)
+            .position(|w| w == pattern.as_slice())
+            .unwrap();
+        data[at..at + 4].copy_from_slice(&f32::NAN.to_le_bytes());
+        let e = Avatar::from_bytes(&data).unwrap_err();
+        assert!(
+            matches!(
+                e,
+                AvatarError::NonFinite {
+                    what: "position",
+                    index: 7
+                }
+            ),
+            "{e}"
+        );
     }
 
     #[test]
