@@ -53,7 +53,7 @@ normalised (so lips and mouth cavity do not smear each other's normals at the sh
 
 from __future__ import annotations
 
-import argparse
+import importlib.util
 import os
 import struct
 import subprocess
@@ -366,8 +366,6 @@ def find_anny_dir(explicit: str | None = None) -> Path:
         if not (p / "data" / "mpfb2").is_dir():
             raise FileNotFoundError(f"{explicit}: no anny data (expected data/mpfb2 inside)")
         return p
-    import importlib.util
-
     spec = importlib.util.find_spec("anny")
     if spec and spec.submodule_search_locations:
         p = Path(list(spec.submodule_search_locations)[0])
@@ -445,7 +443,7 @@ def _smoothstep(e0: float, e1: float, x: np.ndarray) -> np.ndarray:
 
 
 def convert(anny_dir: Path, log=print) -> Avatar:
-    from PIL import Image
+    from PIL import Image  # optional (Pillow): only the converter reads anny's textures
 
     data = anny_dir / "data"
     obj = _read_obj(data / "mpfb2" / "3dobjs" / "base.obj")
@@ -678,22 +676,18 @@ def _read_seg_colours(path: Path) -> dict[str, tuple[int, int, int]]:
     return out
 
 
-def main(argv=None) -> int:
-    ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
-    ap.add_argument("--out", required=True, help="output .amav path")
-    ap.add_argument("--anny-dir", default=None, help="anny package directory (or the unpacked wheel)")
-    args = ap.parse_args(argv)
-    anny_dir = find_anny_dir(args.anny_dir)
-    av = convert(anny_dir)
-    Path(args.out).parent.mkdir(parents=True, exist_ok=True)
-    size = save_avatar(args.out, av)
+def build_avatar(out, anny_dir=None) -> str:
+    """Converts anny's data (`anny_dir`, or found / fetched by find_anny_dir) into the `.amav` file `out`;
+    returns a one-line summary."""
+    av = convert(find_anny_dir(anny_dir))
+    Path(out).parent.mkdir(parents=True, exist_ok=True)
+    size = save_avatar(out, av)
     counts = {name: n for name, _, n in av.parts}
-    print(
-        f"wrote {args.out}: {size} bytes, {av.vertex_count} vertices, {len(av.triangles)} triangles, "
-        f"{len(av.delta_vertex)} deltas, parts {counts}, regions { {k: len(v) for k, v in av.regions.items()} }"
-    )
-    return 0
+    return (f"wrote {out}: {size} bytes, {av.vertex_count} vertices, {len(av.triangles)} triangles, "
+            f"{len(av.delta_vertex)} deltas, parts {counts}, regions { {k: len(v) for k, v in av.regions.items()} }")
 
 
-if __name__ == "__main__":
-    sys.exit(main())
+if __name__ == "__main__":  # python -m adamesh_train.avatar = python -m adamesh_train avatar
+    from .__main__ import run
+
+    run("avatar")

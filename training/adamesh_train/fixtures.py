@@ -10,9 +10,6 @@ windows, live vs offline equivalence) is tested with graphs of the real architec
 
 from __future__ import annotations
 
-import argparse
-import hashlib
-import os
 from pathlib import Path
 
 import numpy as np
@@ -21,10 +18,11 @@ import torch
 from torch import nn
 
 from .arkit import ARKIT_NAMES
+from .common import ort_session, sha256_file, torch_threads
 
 
 def tiny_hubert_config():
-    from transformers import HubertConfig
+    from transformers import HubertConfig  # heavy: only the fixture export loads it
 
     return HubertConfig(
         hidden_size=64,
@@ -101,12 +99,8 @@ def add_metadata(path: Path, meta: dict[str, str]) -> None:
     onnx.save(m, str(path))
 
 
-def sha256(path: Path) -> str:
-    return hashlib.sha256(path.read_bytes()).hexdigest()
-
-
 def export_encoder(out: Path, seed: int) -> Path:
-    from transformers import HubertModel
+    from transformers import HubertModel  # heavy: only the fixture export loads it
 
     torch.manual_seed(seed)
     model = HubertWrapper(HubertModel(tiny_hubert_config())).eval()
@@ -149,32 +143,31 @@ def write_manifest(out: Path, entries: list[tuple[str, Path]]) -> None:
              "format = 1", ""]
     for role, p in entries:
         lines += ["[[models]]", f'role = "{role}"', f'file = "{p.name}"', f"bytes = {p.stat().st_size}",
-                  f'sha256 = "{sha256(p)}"', 'description = "random weights, test fixture"', ""]
+                  f'sha256 = "{sha256_file(p)}"', 'description = "random weights, test fixture"', ""]
     (out / "manifest.toml").write_text("\n".join(lines))
 
 
-def main(argv=None) -> None:
-    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    ap.add_argument("--out", type=Path, default=Path("tests/fixtures/models"))
-    ap.add_argument("--seed", type=int, default=0)
-    a = ap.parse_args(argv)
-    a.out.mkdir(parents=True, exist_ok=True)
-    torch.set_num_threads(1)
-    enc = export_encoder(a.out, a.seed)
-    expr = export_expression(a.out, a.seed)
-    write_manifest(a.out, [("speech_encoder", enc), ("expression", expr)])
-    # Sanity: the exported encoder runs and yields 50 Hz frames.
-    import onnxruntime as ort
-
-    s = ort.InferenceSession(str(enc), providers=["CPUExecutionProvider"])
+def make_fixtures(out: Path, seed: int = 0) -> tuple[Path, Path]:
+    """Writes the encoder and expression fixtures and their manifest into `out` and checks that both run with
+    the contract's shapes (50 Hz encoder frames; half as many expression frames); returns the two paths."""
+    out.mkdir(parents=True, exist_ok=True)
+    torch_threads(1)
+    enc = export_encoder(out, seed)
+    expr = export_expression(out, seed)
+    write_manifest(out, [("speech_encoder", enc), ("expression", expr)])
+    s = ort_session(enc)
     y = s.run(None, {"input_values": np.zeros((1, 16000), np.float32)})[0]
-    assert y.shape == (1, 49, 64), y.shape
-    s = ort.InferenceSession(str(expr), providers=["CPUExecutionProvider"])
+    if y.shape != (1, 49, 64):
+        raise RuntimeError(f"{enc}: output {y.shape}, expected (1, 49, 64)")
+    s = ort_session(expr)
     for t in (2, 18, 100):
         y = s.run(None, {"features": np.zeros((1, t, 64), np.float32), "identity": np.zeros((1, 16), np.float32)})[0]
-        assert y.shape == (1, t // 2, 52), y.shape
-    print(f"wrote {enc} ({enc.stat().st_size} B), {expr} ({expr.stat().st_size} B), manifest")
+        if y.shape != (1, t // 2, 52):
+            raise RuntimeError(f"{expr}: output {y.shape} for {t} frames, expected (1, {t // 2}, 52)")
+    return enc, expr
 
 
-if __name__ == "__main__":
-    main()
+if __name__ == "__main__":  # python -m adamesh_train.fixtures = python -m adamesh_train fixtures
+    from .__main__ import run
+
+    run("fixtures")

@@ -11,14 +11,13 @@
 """
 from __future__ import annotations
 
-import argparse
-import hashlib
 from pathlib import Path
 
 import numpy as np
 
+from .common import ort_session, sha256_file
 from .corpus.audio import read_wav
-from .encoder.onnx_io import read_metadata, session, windowed
+from .encoder.onnx_io import read_metadata, windowed
 from .expression.profile import write_profile
 
 ROOT = Path(__file__).resolve().parents[2]
@@ -32,16 +31,16 @@ def make(models: Path, out: Path, seconds: float = 4.0, lookahead: int = 4) -> d
     enc_p, expr_p = models / "speech_encoder.onnx", models / "expression.onnx"
     em = read_metadata(enc_p)
     ctx = int(em["context"])
-    enc = session(enc_p)
+    enc = ort_session(enc_p)
     feats = windowed(lambda s: enc.run(["last_hidden_state"], {"input_values": s[None]})[0][0], audio, ctx, 2,
                      lookahead)
-    ex = session(expr_p)
+    ex = ort_session(expr_p)
     inputs = {"features": feats[None].astype(np.float32)}
     for i in ex.get_inputs():
         if i.name != "features":
             inputs[i.name] = np.zeros((1, int(i.shape[1])), np.float32)
     bs = ex.run(["blendshapes"], inputs)[0][0]
-    sha = lambda p: hashlib.sha256(p.read_bytes()).hexdigest()
+    sha = sha256_file
     out.mkdir(parents=True, exist_ok=True)
     path = out / "encoder_expression.amdb"
     write_profile(path, {"audio": audio, "features": feats.astype(np.float32), "blendshapes": bs.astype(np.float32)},
@@ -50,13 +49,7 @@ def make(models: Path, out: Path, seconds: float = 4.0, lookahead: int = 4) -> d
     return {"file": str(path), "bytes": path.stat().st_size, "features": list(feats.shape), "blendshapes": list(bs.shape)}
 
 
-def main(argv=None) -> None:
-    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    ap.add_argument("--models", type=Path, default=ROOT / "models")
-    ap.add_argument("--out", type=Path, default=ROOT / "tests/fixtures/golden")
-    a = ap.parse_args(argv)
-    print(make(a.models, a.out))
+if __name__ == "__main__":  # python -m adamesh_train.golden = python -m adamesh_train golden
+    from .__main__ import run
 
-
-if __name__ == "__main__":
-    main()
+    run("golden")

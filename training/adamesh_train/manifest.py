@@ -8,11 +8,11 @@ metadata; data files are given as ROLE=FILE (pose_styles, speech_clusters, profi
 
 from __future__ import annotations
 
-import argparse
-import hashlib
 from pathlib import Path
 
 import onnx
+
+from .common import sha256_file
 
 ROLES = ("speech_encoder", "speech_encoder_frontend", "speech_encoder_context", "expression", "pose_vq_encoder", "pose_vq_decoder", "pose_gpt")
 DATA_ROLES = ("pose_styles", "speech_clusters", "profile")
@@ -45,21 +45,20 @@ def build(dir: Path, files: list[str], header: str = "") -> str:
         if role in seen:
             raise SystemExit(f"role {role} given twice")
         seen.add(role)
-        sha = hashlib.sha256(p.read_bytes()).hexdigest()
+        sha = sha256_file(p)
         lines += ["[[models]]", f'role = "{role}"', f'file = "{name}"', f"bytes = {p.stat().st_size}",
                   f'sha256 = "{sha}"', ""]
     return "\n".join(lines)
 
 
-def main(argv=None) -> None:
-    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    ap.add_argument("--dir", type=Path, default=Path("models"))
-    ap.add_argument("files", nargs="+", help="ONNX file names inside --dir, or ROLE=FILE for data files; one per role")
-    a = ap.parse_args(argv)
-    text = build(a.dir, a.files)
-    (a.dir / "manifest.toml").write_text(text)
-    print(text)
+def write(dir: Path, files: list[str]) -> str:
+    """build() written to `dir`/manifest.toml; returns the text."""
+    text = build(dir, files)
+    (dir / "manifest.toml").write_text(text)
+    return text
 
 
-if __name__ == "__main__":
-    main()
+if __name__ == "__main__":  # python -m adamesh_train.manifest = python -m adamesh_train manifest
+    from .__main__ import run
+
+    run("manifest")

@@ -7,7 +7,6 @@ up to `--seconds`. The track is the project's JSONL (52 ARKit weights + head pit
 """
 from __future__ import annotations
 
-import argparse
 import json
 import wave
 from pathlib import Path
@@ -63,16 +62,7 @@ def make(corpus: Path, persona: str, out: Path, split: str = "adapt", seconds: f
     return {"wav": str(wav_path), "track": str(track_path), "seconds": len(a) / 16000, "clips": used}
 
 
-def main(argv=None) -> None:
-    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    ap.add_argument("--corpus", type=Path, default=Path("data/corpus"))
-    ap.add_argument("--persona", required=True)
-    ap.add_argument("--split", default="adapt")
-    ap.add_argument("--seconds", type=float, default=12.0)
-    ap.add_argument("--out", type=Path, required=True)
-    a = ap.parse_args(argv)
-    print(make(a.corpus, a.persona, a.out, a.split, a.seconds))
+if __name__ == "__main__":  # python -m adamesh_train.reference = python -m adamesh_train reference
+    from .__main__ import run
 
-
-if __name__ == "__main__":
-    main()
+    run("reference")

@@ -10,11 +10,11 @@ import numpy as np
 import pytest
 import torch
 
+from adamesh_train.common import ort_session
 from adamesh_train.corpus.phones import PHONES
 from adamesh_train.encoder import data as D
 from adamesh_train.encoder.model import EncoderConfig, StreamingHubert, n_frames
-from adamesh_train.encoder.onnx_io import export_encoder, full, quantize_int8, read_metadata, run, session, \
-    windowed
+from adamesh_train.encoder.onnx_io import export_encoder, full, quantize_int8, read_metadata, run, windowed
 
 TINY = EncoderConfig(hidden=32, heads=2, ffn=64, conv_dim=(16,) * 7, pos_kernel=3, pos_groups=4, left=(3, 2),
                      right=(1, 2), dropout=0.0)
@@ -48,7 +48,7 @@ def test_export_metadata_matches_the_runtime_contract(tiny):
     want = {"role": "speech_encoder", "version": "test-0", "sample_rate": "16000", "frame_rate": "50",
             "feature_dim": "32", "hop": "320", "receptive_field": "400", "context": "6", "lookahead": "4"}
     assert {k: m[k] for k in want} == want
-    s = session(path)
+    s = ort_session(path)
     (i,), (o,) = s.get_inputs(), s.get_outputs()
     assert i.name == "input_values" and i.type == "tensor(float)" and len(i.shape) == 2 and i.shape[0] == 1
     assert o.name == "last_hidden_state" and o.type == "tensor(float)" and o.shape[0] == 1 and o.shape[2] == 32
@@ -58,7 +58,7 @@ def test_export_metadata_matches_the_runtime_contract(tiny):
 def test_frame_count_and_onnx_matches_torch(tiny, n):
     model, path = tiny
     x = _audio(n, n)
-    y = run(session(path), x)
+    y = run(ort_session(path), x)
     assert y.shape == (n_frames(n), 32) == ((n - 400) // 320 + 1, 32)
     with torch.no_grad():
         yt = model(torch.from_numpy(x)[None])[0].numpy()
@@ -69,7 +69,7 @@ def test_frame_count_and_onnx_matches_torch(tiny, n):
 def test_windowed_equals_full_context(tiny, step):
     """The runtime's windows (context + step + lookahead) give the full-utterance features exactly."""
     model, path = tiny
-    s = session(path)
+    s = ort_session(path)
     f = lambda a: run(s, a)
     x = _audio(16000 * 2 + 123, 7)
     w = windowed(f, x, TINY.context, step, TINY.lookahead)
@@ -81,7 +81,7 @@ def test_windowed_equals_full_context(tiny, step):
 def test_windowed_differs_when_the_window_is_too_small(tiny):
     """Sensitivity check of the test above: one frame less of context or lookahead changes the features."""
     model, path = tiny
-    s = session(path)
+    s = ort_session(path)
     f = lambda a: run(s, a)
     x = _audio(16000 + 5000, 3)
     ref = full(f, x, TINY.lookahead, 2)
@@ -96,7 +96,7 @@ def test_int8_variant_keeps_the_contract_and_stays_close(tiny, tmp_path):
     m = read_metadata(q)
     assert m["role"] == "speech_encoder" and m["context"] == "6" and "int8" in m["quantization"]
     x = _audio(16000, 1)
-    a, b = run(session(path), x), run(session(q), x)
+    a, b = run(ort_session(path), x), run(ort_session(q), x)
     assert a.shape == b.shape
     assert np.linalg.norm(a - b) / np.linalg.norm(a) < 0.1
 
@@ -115,7 +115,7 @@ def test_real_hubert_export_path_on_a_random_config(tmp_path):
     m = read_metadata(p)
     assert m["role"] == "speech_encoder" and m["feature_dim"] == "32" and m["streaming_consistent"] == "false"
     assert m["hop"] == "320" and m["receptive_field"] == "400"
-    y = run(session(p), _audio(8000))
+    y = run(ort_session(p), _audio(8000))
     assert y.shape == (n_frames(8000), 32)
     bad = HubertConfig(conv_stride=(5, 2, 2, 2, 2, 2, 1))
     with pytest.raises(ValueError, match="hop"):
@@ -420,4 +420,4 @@ def test_export_is_unchanged_by_the_masked_prediction_parameters(tmp_path):
     x = _audio(16000, 5)
     with torch.no_grad():
         ref = model(torch.from_numpy(x)[None])[0].numpy()
-    assert np.abs(run(session(b), x) - ref).max() < 1e-4
+    assert np.abs(run(ort_session(b), x) - ref).max() < 1e-4

@@ -10,9 +10,10 @@ import pytest
 import torch
 
 from adamesh_train.arkit import ARKIT_NAMES
+from adamesh_train.common import ort_session, sha256_file
 from adamesh_train.expression import data as D
 from adamesh_train.expression import molora
-from adamesh_train.expression.export import check_onnx, export_onnx, ort_session, streaming_windows
+from adamesh_train.expression.export import check_onnx, export_onnx, streaming_windows
 from adamesh_train.expression.model import ExpressionAdapter, ExpressionConfig, StreamingExport
 from adamesh_train.expression.personalize import apply_profile, make_profile, weights_sha256
 from adamesh_train.expression.profile import ProfileError, read_profile, write_profile
@@ -256,7 +257,7 @@ def test_profile_embeds_merged_model_equal_to_export_profile(tmp_path):
     tensors, meta = read_profile(tmp_path / "me.profile")
     emb = tensors["expression_model"]
     assert emb.dtype == np.uint8 and emb.ndim == 1
-    assert meta["base_model_sha256"] == D.file_sha256(tmp_path / "base.onnx")
+    assert meta["base_model_sha256"] == sha256_file(tmp_path / "base.onnx")
     assert meta["expression_model_sha256"] == hashlib.sha256(emb.tobytes()).hexdigest()
     main(["export", "--model", ck, "--profile", str(tmp_path / "me.profile"), "--out", str(tmp_path / "me.onnx"),
           "--version", "9.9.9", "--description", "d"])

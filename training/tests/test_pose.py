@@ -8,9 +8,10 @@ import numpy as np
 import pytest
 import torch
 
+from adamesh_train.common import ort_session
 from adamesh_train.expression.profile import read_profile
 from adamesh_train.pose import mel as M
-from adamesh_train.pose.export import export_gpt, export_vq, ort_rollout, ort_session
+from adamesh_train.pose.export import export_gpt, export_vq, ort_rollout
 from adamesh_train.pose.gpt import GPTConfig, PoseGPT, generate
 from adamesh_train.pose.style import distance, latent_labels, retrieve, style_matrix
 from adamesh_train.pose.vq import PoseVQ, VQConfig
@@ -162,13 +163,11 @@ def test_vq_recovered_from_its_onnx_files_is_the_same_model(tmp_path):
         assert torch.equal(r.encode(pose), vq.encode(pose))
 
 
-def test_vq_recovery_cli_checks_the_shipped_files(tmp_path):
-    from types import SimpleNamespace
-
-    from adamesh_train.pose.vq import load_vq, vq_from_onnx_cli
+def test_vq_recovery_checks_the_shipped_files(tmp_path):
+    from adamesh_train.pose.vq import load_vq, recover_vq_checkpoint
     out = tmp_path / "vq.pt"
-    rep = vq_from_onnx_cli(SimpleNamespace(encoder_onnx=ROOT / "models" / "pose_vq_encoder.onnx",
-                                           decoder_onnx=ROOT / "models" / "pose_vq_decoder.onnx", out=out))
+    rep = recover_vq_checkpoint(ROOT / "models" / "pose_vq_encoder.onnx", ROOT / "models" / "pose_vq_decoder.onnx",
+                                out)
     assert rep["encoder_max_abs_diff"] < 1e-4 and rep["decoder_max_abs_diff"] < 1e-4
     assert load_vq(out).cfg.codebook_size == 256
 

@@ -12,13 +12,15 @@ import sys
 import time
 from pathlib import Path
 
+from .generate import run_plan
 from .plan import SIZES, UttSpec, make_plan, utt_seed, voice_split
+from .plot import plot_utterance
+from .tts import check_tools, voice_catalogue
 
 
 def _parse_voices(arg: str | None) -> tuple[set[str] | None, list[str]]:
     if not arg:
         return None, []
-    from .tts import voice_catalogue
     known = {v.id for v in voice_catalogue()}
     names = [v.strip() for v in arg.split(",") if v.strip()]
     return {n for n in names if n in known}, [n for n in names if n not in known]
@@ -64,21 +66,18 @@ def cmd_generate(a) -> int:
             print(f"corpus: error: {a.plan}: {b}; skipped", file=sys.stderr)
     if a.limit:
         plan.utterances = plan.utterances[: a.limit]
-    from .generate import run_plan
     report = run_plan(plan, Path(a.out), jobs=a.jobs)
     print(f"corpus: wall time {time.time() - t0:.1f} s; report in {Path(a.out) / 'report.json'}")
     return 0 if report["utterances"] > 0 else 1
 
 
 def cmd_plot(a) -> int:
-    from .plot import plot_utterance
     plot_utterance(Path(a.corpus), a.utt, Path(a.out))
     print(a.out)
     return 0
 
 
 def cmd_voices(a) -> int:
-    from .tts import check_tools, voice_catalogue
     tools = check_tools()
     for v in voice_catalogue():
         print(f"{v.id:28s} {v.backend:9s} speaker={v.speaker:24s} {v.sex} {v.accent:12s} "

@@ -110,7 +110,7 @@ class SphinxAligner:
     one utterance to the next and results do not depend on processing order."""
 
     def __init__(self):
-        from pocketsphinx import Decoder
+        from pocketsphinx import Decoder  # optional (requirements-corpus.txt): only the aligner needs it
         # batch cepstral mean normalization: each utterance on its own. Wide beams for alignment: with the
         # default ones the forced-alignment search often prunes the only path (telephone speech, fast endings).
         self._align = Decoder(samprate=16000, loglevel="FATAL", cmn="batch", beam=1e-80, wbeam=1e-60,

@@ -23,7 +23,7 @@ from .plan import ALLISON_DIR, Plan, UttSpec, voice_split
 from .pose import pose_track
 from .prosody import find_accents, find_cues
 from .text import TextError, lexicon, sentence_info, tokenize
-from .tts import TTSError, UnknownVoiceError, get_voice, synthesize, voice_catalogue
+from .tts import TTSError, UnknownVoiceError, _close, get_voice, synthesize, voice_catalogue
 from .writer import json_bytes, jsonl_bytes, npz_bytes, write_atomic
 
 MIN_SECONDS, MAX_SECONDS = 2.0, 15.0
@@ -97,7 +97,6 @@ def _speech(spec: UttSpec):
 
 
 def _closed(phones: list[Segment], n: int) -> list[Segment]:
-    from .tts import _close
     segs, _, _ = _close(phones, n)
     return segs
 

@@ -11,12 +11,13 @@ Splits (manifest field `split`):
 """
 from __future__ import annotations
 
-import hashlib
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
 
 import numpy as np
 
+from ..common import hash_fraction, hash_int
+from .allison import SKIP_DIRS
 from .personas import Persona, make_personas
 from .text import Sentence, sentence_pools, tokenize
 from .tts import Voice, voice_catalogue
@@ -73,18 +74,14 @@ class UttSpec:
 
 
 def utt_seed(seed: int, utt_id: str) -> int:
-    return int(hashlib.sha256(f"{seed}/{utt_id}".encode()).hexdigest()[:15], 16)
-
-
-def _h(s: str) -> float:
-    return int(hashlib.sha256(s.encode()).hexdigest()[:8], 16) / 2 ** 32
+    return hash_int(f"{seed}/{utt_id}", 15)
 
 
 def voice_split(v: Voice) -> str:
     """'test' for held-out voices (two recorded speakers and a fifth of the espeak-ng voices), else 'train'."""
     if v.speaker in HELDOUT_SPEAKERS:
         return "test"
-    if v.backend == "espeak" and _h("heldout:" + v.id) < ESPEAK_HELDOUT_FRACTION:
+    if v.backend == "espeak" and hash_fraction("heldout:" + v.id) < ESPEAK_HELDOUT_FRACTION:
         return "test"
     return "train"
 
@@ -219,7 +216,6 @@ def _backend_cycle(pool: list[tuple[Voice, float]]) -> list[Voice]:
 def allison_files() -> list[Path]:
     if not ALLISON_DIR.is_dir():
         return []
-    from .allison import SKIP_DIRS
     return sorted(p for p in ALLISON_DIR.rglob("*.wav")
                   if p.is_file() and p.relative_to(ALLISON_DIR).parts[0] not in SKIP_DIRS)
 

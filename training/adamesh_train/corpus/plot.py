@@ -28,7 +28,7 @@ def load_row(corpus: Path, utt: str) -> dict:
 
 
 def plot_utterance(corpus: Path, utt: str, out: Path) -> Path:
-    import matplotlib
+    import matplotlib  # optional: only the figure needs it
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 

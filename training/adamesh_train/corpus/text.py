@@ -13,6 +13,8 @@ from pathlib import Path
 
 import numpy as np
 
+from ..common import hash_fraction
+
 FORTUNE_DIR = Path("/usr/share/games/fortunes")
 # Collections with mostly prose; art, code, foreign-language and taste-sensitive files are left out.
 FORTUNE_FILES = ("cookie", "education", "food", "fortunes", "humorists", "kids", "law", "literature", "love",
@@ -39,7 +41,7 @@ def tokenize(text: str) -> list[str]:
 
 
 def lexicon_path() -> Path:
-    from pocketsphinx import get_model_path
+    from pocketsphinx import get_model_path  # optional (requirements-corpus.txt)
     return Path(get_model_path()) / "en-us" / "cmudict-en-us.dict"
 
 
@@ -220,7 +222,7 @@ def sentence_id(text: str) -> str:
 
 def sentence_split(text: str) -> str:
     """Split of a sentence by a hash of its words: stable across seeds and corpus sizes."""
-    h = int(hashlib.sha256(("split:" + " ".join(tokenize(text))).encode()).hexdigest()[:8], 16) / 2 ** 32
+    h = hash_fraction("split:" + " ".join(tokenize(text)))
     acc = 0.0
     for name, frac in SENTENCE_SPLITS:
         acc += frac

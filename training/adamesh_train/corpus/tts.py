@@ -10,8 +10,8 @@ phone set (and words where the synthesizer knows them), with the timing straight
 from __future__ import annotations
 
 import ctypes
-import hashlib
 import os
+import re
 import shutil
 import subprocess
 import tempfile
@@ -22,6 +22,7 @@ from pathlib import Path
 import numpy as np
 
 from ..arkit import SAMPLE_RATE
+from ..common import hash_fraction
 from .align import AlignmentError, SphinxAligner
 from .audio import read_wav, resample, to_target_samples
 from .isolate import run_isolated
@@ -65,10 +66,6 @@ _ESPEAK_VARIANTS = (("m1", "M"), ("m2", "M"), ("m3", "M"), ("m4", "M"), ("m5", "
                     ("steph", "F"), ("linda", "F"))
 
 
-def _h(s: str) -> float:
-    return int(hashlib.sha256(s.encode()).hexdigest()[:8], 16) / 2 ** 32
-
-
 @lru_cache(maxsize=1)
 def voice_catalogue() -> tuple[Voice, ...]:
     voices = [
@@ -90,8 +87,8 @@ def voice_catalogue() -> tuple[Voice, ...]:
         for var, sex in _ESPEAK_VARIANTS:
             name = f"espeak-{short}-{var.lower()}"
             # each synthetic speaker keeps its own base pitch and rate
-            pitch = int(35 + 30 * _h(name + "p")) if sex == "M" else int(50 + 30 * _h(name + "p"))
-            rate = int(150 + 40 * _h(name + "r"))
+            pitch = int(35 + 30 * hash_fraction(name + "p")) if sex == "M" else int(50 + 30 * hash_fraction(name + "p"))
+            rate = int(150 + 40 * hash_fraction(name + "r"))
             voices.append(Voice(name, "espeak", name, sex, acc, rhotic,
                                 (("voice", f"{acc}+{var}"), ("pitch", pitch), ("rate", rate))))
     return tuple(voices)
@@ -244,7 +241,6 @@ def synth_flite(voice: Voice, text: str, tempo: float, pitch: float) -> Synthesi
 
 
 def _sentences(text: str) -> list[str]:
-    import re
     parts = [p.strip() for p in re.split(r"(?<=[.!?;:])\s+", text) if p.strip()]
     return parts or [text]
 

@@ -16,9 +16,22 @@ from __future__ import annotations
 import argparse
 import json
 import sys
+import time
 from pathlib import Path
 
+import numpy as np
+
+from ..common import torch_threads
+from ..versions import SPEECH_ENCODER_VERSION
+from .card import write_card
+from .data import AugConfig, sample_training_frames
+from .hubert_export import export_pretrained
+from .mfcc import fit_units
 from .model import EncoderConfig
+from .onnx_io import bench_window, read_metadata
+from .release import release
+from .split import split
+from .train import train
 
 
 def _ints(s: str) -> tuple:
@@ -26,9 +39,6 @@ def _ints(s: str) -> tuple:
 
 
 def cmd_train(a) -> int:
-    from .data import AugConfig
-    from .train import train
-
     cfg = EncoderConfig(hidden=a.hidden, heads=a.heads, ffn=a.ffn, conv_dim=_ints(a.conv_dim),
                         pos_kernel=a.pos_kernel, left=_ints(a.left), right=_ints(a.right), dropout=a.dropout)
     print(f"encoder config: {cfg.to_json()} -> context {cfg.context} frames, lookahead {cfg.lookahead} frames")
@@ -42,14 +52,7 @@ def cmd_train(a) -> int:
 
 
 def cmd_mfcc_kmeans(a) -> int:
-    import time
-
-    import numpy as np
-    import torch
-
-    from .mfcc import fit_units, sample_training_frames
-
-    torch.set_num_threads(a.threads)
+    torch_threads(a.threads)
     t0 = time.time()
     feats, info = sample_training_frames([Path(c) for c in a.corpus], a.frames, a.seed)
     t1 = time.time()
@@ -66,13 +69,9 @@ def cmd_mfcc_kmeans(a) -> int:
 
 
 def cmd_export(a) -> int:
-    from .release import release
-
     rep = release(Path(a.ckpt), [Path(c) for c in a.corpus], Path(a.out), a.name, a.version, a.seed,
                   threads=a.threads, kmeans_frames=a.kmeans_frames, bench_repeats=a.bench_repeats)
     if a.card:
-        from .card import write_card
-
         cmd = " ".join(["python -m adamesh_train.encoder export"] + sys.argv[2:])
         write_card(Path(a.out) / f"{a.name}.eval.json", Path(a.out) / f"{a.name}.md", a.train_cmd, cmd,
                    a.card_notes)
@@ -81,31 +80,25 @@ def cmd_export(a) -> int:
 
 
 def cmd_export_hubert(a) -> int:
-    from .hubert_export import export_pretrained
-
     p = export_pretrained(a.model, Path(a.out), context=a.context, lookahead=a.lookahead, random_init=a.random_init)
     print(p)
     return 0
 
 
 def cmd_split(a) -> int:
-    from .split import split
-
     front, ctx, rep = split(Path(a.model), Path(a.out) if a.out else None)
     print(f"{front}\n{ctx}\n{rep}")
     return 0
 
 
 def cmd_bench(a) -> int:
-    from .onnx_io import bench_window, read_metadata
-
     meta = read_metadata(Path(a.onnx))
     ctx = a.context if a.context is not None else int(meta["context"])
     print(json.dumps(bench_window(Path(a.onnx), ctx, a.step, a.lookahead, a.repeats, a.threads)))
     return 0
 
 
-def main(argv=None) -> int:
+def parser() -> argparse.ArgumentParser:
     ap = argparse.ArgumentParser(prog="python -m adamesh_train.encoder", description=__doc__,
                                  formatter_class=argparse.RawDescriptionHelpFormatter)
     sub = ap.add_subparsers(dest="cmd", required=True)
@@ -159,7 +152,8 @@ def main(argv=None) -> int:
     e.add_argument("--corpus", action="append", required=True, help="corpus dir(s) for evaluation and k-means")
     e.add_argument("--out", default="models")
     e.add_argument("--name", default="speech_encoder")
-    e.add_argument("--version", default="1.0.0")
+    e.add_argument("--version", default=SPEECH_ENCODER_VERSION,
+                   help="the model's version (default: the shipped one's)")
     e.add_argument("--seed", type=int, default=0)
     e.add_argument("--threads", type=int, default=1)
     e.add_argument("--kmeans-frames", type=int, default=60000)
@@ -188,7 +182,11 @@ def main(argv=None) -> int:
     b.add_argument("--repeats", type=int, default=300)
     b.add_argument("--threads", type=int, default=1)
     b.set_defaults(func=cmd_bench)
-    a = ap.parse_args(argv)
+    return ap
+
+
+def main(argv=None) -> int:
+    a = parser().parse_args(argv)
     return a.func(a)
 
 

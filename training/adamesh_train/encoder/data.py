@@ -3,7 +3,6 @@ phone timings in samples), 50 Hz frame phone labels, splits, random crops and au
 reverb, band limits, coloured noise, gain)."""
 from __future__ import annotations
 
-import hashlib
 import json
 from dataclasses import dataclass
 from pathlib import Path
@@ -11,8 +10,10 @@ from pathlib import Path
 import numpy as np
 from scipy.signal import fftconvolve
 
+from ..common import hash_fraction
 from ..corpus.audio import read_wav
 from ..corpus.phones import PHONES, SIL
+from .mfcc import IGNORE, MFCC_HOP, SAMPLE_RATE, mfcc, mfcc_frame_of, n_mfcc_frames
 from .model import HOP, RECEPTIVE_FIELD, n_frames
 
 SIL_ID = PHONES.index(SIL)
@@ -22,7 +23,7 @@ REAL_HELDOUT_FRACTION = 0.2
 
 def real_heldout(utt_id: str) -> bool:
     """A fixed fifth of the real (Allison) prompts is held out of training, by a hash of the id."""
-    h = int(hashlib.sha256(("encoder-heldout:" + utt_id).encode()).hexdigest()[:8], 16) / 2 ** 32
+    h = hash_fraction("encoder-heldout:" + utt_id)
     return h < REAL_HELDOUT_FRACTION
 
 
@@ -59,8 +60,6 @@ class Utt:
     def units_at(self, positions: np.ndarray) -> np.ndarray:
         """Unit at (fractional) sample positions of the clean audio: that of the MFCC frame whose centre is
         nearest; positions outside the audio get mfcc.IGNORE."""
-        from .mfcc import IGNORE, mfcc_frame_of
-
         pos = np.asarray(positions, np.float64)
         out = np.full(len(pos), IGNORE, np.int64)
         if self.units is None or len(self.units) == 0:
@@ -122,6 +121,30 @@ def load_corpus(root: Path, splits: tuple[str, ...] | None = None, limit: int = 
             break
     return out
 
+
+
+def sample_training_frames(corpora, n: int, seed: int = 0, splits=("train",)) -> tuple[np.ndarray, dict]:
+    """`n` MFCC frames drawn uniformly from the training audio of `corpora` (one utterance in memory at a time)."""
+    rows = [(Path(c), r) for c in corpora for r in corpus_rows(Path(c)) if encoder_split(r) in splits]
+    if not rows:
+        raise SystemExit(f"no training utterances in {', '.join(map(str, corpora))}")
+    total = sum(n_mfcc_frames(int(r["n_samples"])) for _, r in rows) if all("n_samples" in r for _, r in rows) \
+        else 0
+    keep_p = min(1.0, 1.5 * n / total) if total else 1.0
+    rng = np.random.default_rng(seed)
+    parts, seen = [], 0
+    for root, r in rows:
+        x, sr = read_wav(root / r["wav"])
+        if sr != SAMPLE_RATE:
+            raise ValueError(f"{r['wav']}: {sr} Hz, expected {SAMPLE_RATE}")
+        f = mfcc(x)
+        seen += len(f)
+        parts.append(f[rng.random(len(f)) < keep_p] if keep_p < 1 else f)
+    feats = np.concatenate(parts)
+    if len(feats) > n:
+        feats = feats[rng.choice(len(feats), n, replace=False)]
+    return feats, {"utterances": len(rows), "frames_total": seen, "frames_sampled": len(feats),
+                   "hours": seen * MFCC_HOP / SAMPLE_RATE / 3600}
 
 # --- augmentation -------------------------------------------------------------------------------------------
 def _coloured_noise(n: int, rng: np.random.Generator) -> np.ndarray:

@@ -59,7 +59,7 @@ def _wants_normalize(src: str) -> bool:
 
 def export_pretrained(src: str, out: Path, context: int = 100, lookahead: int = 4, random_init: bool = False,
                       config=None, normalize: bool | None = None) -> Path:
-    from transformers import HubertConfig, HubertModel
+    from transformers import HubertConfig, HubertModel  # heavy: only the pretrained export loads it
 
     if config is None:
         try:

@@ -26,6 +26,7 @@ from pathlib import Path
 
 import numpy as np
 
+from .kmeans import kmeans
 from .model import HOP, RECEPTIVE_FIELD
 
 SAMPLE_RATE = 16000
@@ -155,37 +156,8 @@ class Units:
 
 def fit_units(feats: np.ndarray, k: int = 100, seed: int = 0, iters: int = 30) -> Units:
     """Standardize, then k-means (k-means++ seeding, Lloyd; the encoder export's implementation)."""
-    from .release import kmeans
-
     feats = np.asarray(feats, np.float32)
     mean = feats.mean(0)
     std = feats.std(0) + 1e-6
     c, inertia = kmeans((feats - mean) / std, k, iters=iters, seed=seed)
     return Units(c, mean.astype(np.float32), std.astype(np.float32), len(feats), inertia)
-
-
-def sample_training_frames(corpora, n: int, seed: int = 0, splits=("train",)) -> tuple[np.ndarray, dict]:
-    """`n` MFCC frames drawn uniformly from the training audio of `corpora` (one utterance in memory at a time)."""
-    from ..corpus.audio import read_wav
-    from .data import corpus_rows, encoder_split
-
-    rows = [(Path(c), r) for c in corpora for r in corpus_rows(Path(c)) if encoder_split(r) in splits]
-    if not rows:
-        raise SystemExit(f"no training utterances in {', '.join(map(str, corpora))}")
-    total = sum(n_mfcc_frames(int(r["n_samples"])) for _, r in rows) if all("n_samples" in r for _, r in rows) \
-        else 0
-    keep_p = min(1.0, 1.5 * n / total) if total else 1.0
-    rng = np.random.default_rng(seed)
-    parts, seen = [], 0
-    for root, r in rows:
-        x, sr = read_wav(root / r["wav"])
-        if sr != SAMPLE_RATE:
-            raise ValueError(f"{r['wav']}: {sr} Hz, expected {SAMPLE_RATE}")
-        f = mfcc(x)
-        seen += len(f)
-        parts.append(f[rng.random(len(f)) < keep_p] if keep_p < 1 else f)
-    feats = np.concatenate(parts)
-    if len(feats) > n:
-        feats = feats[rng.choice(len(feats), n, replace=False)]
-    return feats, {"utterances": len(rows), "frames_total": seen, "frames_sampled": len(feats),
-                   "hours": seen * MFCC_HOP / SAMPLE_RATE / 3600}

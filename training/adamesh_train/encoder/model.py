@@ -18,7 +18,7 @@ similarity / 0.1 against MFCC k-means units, mfcc.py).
 from __future__ import annotations
 
 from contextlib import contextmanager
-from dataclasses import asdict, dataclass, field
+from dataclasses import asdict, dataclass
 
 import torch
 import torch.nn.functional as F
@@ -71,7 +71,7 @@ class EncoderConfig:
 
 
 def hubert_config(cfg: EncoderConfig):
-    from transformers import HubertConfig
+    from transformers import HubertConfig  # heavy: loaded when a model is built
 
     if len(cfg.left) != len(cfg.right):
         raise ValueError("left and right must list one value per layer")
@@ -110,7 +110,7 @@ class StreamingHubert(nn.Module):
 
     def __init__(self, cfg: EncoderConfig):
         super().__init__()
-        from transformers import HubertModel
+        from transformers import HubertModel  # heavy: loaded when a model is built
 
         self.cfg = cfg
         self.hubert = HubertModel(hubert_config(cfg))

@@ -2,7 +2,6 @@
 and cost measurement."""
 from __future__ import annotations
 
-import hashlib
 import os
 import time
 from pathlib import Path
@@ -11,7 +10,8 @@ import numpy as np
 import onnx
 import torch
 
-from .model import FRAME_RATE, HOP, RECEPTIVE_FIELD, SAMPLE_RATE, ExportWrapper, n_frames
+from ..common import ort_session
+from .model import FRAME_RATE, HOP, RECEPTIVE_FIELD, SAMPLE_RATE, ExportWrapper
 
 
 def add_metadata(path: Path, meta: dict, feature_dim: int | None = None) -> None:
@@ -74,23 +74,13 @@ def export_encoder(model, path: Path, version: str, **extra) -> Path:
 
 def quantize_int8(src: Path, dst: Path) -> Path:
     """Dynamic int8 quantization of MatMul only (int8 convs were slower here, ASSETS.md); metadata kept."""
-    from onnxruntime.quantization import QuantType, quantize_dynamic
+    from onnxruntime.quantization import QuantType, quantize_dynamic  # only the int8 export needs it
 
     meta = read_metadata(src)
     quantize_dynamic(str(src), str(dst), op_types_to_quantize=["MatMul"], weight_type=QuantType.QInt8)
     meta["quantization"] = "int8 dynamic, MatMul only (onnxruntime.quantization)"
     add_metadata(dst, meta)
     return dst
-
-
-def session(path: Path, threads: int = 1):
-    import onnxruntime as ort
-
-    so = ort.SessionOptions()
-    so.intra_op_num_threads = threads
-    so.inter_op_num_threads = 1
-    so.add_session_config_entry("session.intra_op.allow_spinning", "0")
-    return ort.InferenceSession(str(path), so, providers=["CPUExecutionProvider"])
 
 
 def run(sess, x: np.ndarray) -> np.ndarray:
@@ -131,7 +121,7 @@ def bench_window(path: Path, context: int, step: int = 2, lookahead: int = 4, re
     Wall time and, with 1 thread (ONNX Runtime then computes on the calling thread), the thread's CPU time: on a
     shared, oversubscribed machine the CPU time is the figure that says what the model costs, the wall time
     includes waiting for a core."""
-    sess = session(path, threads)
+    sess = ort_session(path, threads)
     frames = context + step + lookahead
     x = (np.random.default_rng(0).standard_normal((frames - 1) * HOP + RECEPTIVE_FIELD) * 0.05).astype(np.float32)
     sec = (np.random.default_rng(1).standard_normal(16000) * 0.05).astype(np.float32)
@@ -160,7 +150,3 @@ def bench_window(path: Path, context: int, step: int = 2, lookahead: int = 4, re
             "cpu_ms_per_audio_second": round(float(np.median(s_cpu)), 3),
             "wall_ms_per_audio_second": round(float(np.median(s_wall)), 3),
             "loadavg_1min": round(os.getloadavg()[0], 2)}
-
-
-def sha256(path: Path) -> str:
-    return hashlib.sha256(Path(path).read_bytes()).hexdigest()

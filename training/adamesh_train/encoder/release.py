@@ -11,41 +11,15 @@ from pathlib import Path
 import numpy as np
 import torch
 
+from ..common import ort_session, sha256_file, torch_threads
 from ..corpus.phones import PHONES
 from .data import SIL_ID, load_corpus
+from .kmeans import kmeans
 from .model import HOP
-from .onnx_io import bench_window, export_encoder, full, quantize_int8, read_metadata, run, session, sha256, \
-    windowed
-from .train import evaluate, load_checkpoint
+from .onnx_io import bench_window, export_encoder, full, quantize_int8, read_metadata, run, windowed
+from .train import load_checkpoint
 
 KMEANS_K = 512
-
-
-def kmeans(x: np.ndarray, k: int, iters: int = 30, seed: int = 0) -> tuple[np.ndarray, float]:
-    """Lloyd's k-means (k-means++ seeding) on rows of x, squared L2. Returns (centroids [k, D] f32, inertia/N)."""
-    g = torch.Generator().manual_seed(seed)
-    X = torch.from_numpy(np.ascontiguousarray(x, np.float32))
-    n = len(X)
-    c = [X[int(torch.randint(n, (1,), generator=g))]]
-    d2 = ((X - c[0]) ** 2).sum(1)
-    for _ in range(1, k):
-        i = int(torch.multinomial(d2 / d2.sum(), 1, generator=g))
-        c.append(X[i])
-        d2 = torch.minimum(d2, ((X - X[i]) ** 2).sum(1))
-    C = torch.stack(c)
-    x2 = (X ** 2).sum(1, keepdim=True)
-    for _ in range(iters):
-        d = x2 - 2 * X @ C.T + (C ** 2).sum(1)[None]
-        a = d.argmin(1)
-        sums = torch.zeros_like(C).index_add_(0, a, X)
-        cnt = torch.bincount(a, minlength=k).float()
-        empty = cnt == 0
-        C = torch.where(empty[:, None], C, sums / cnt.clamp(min=1)[:, None])
-        if empty.any():  # re-seed empty clusters on the worst-fit points
-            worst = d.min(1).values.argsort(descending=True)[: int(empty.sum())]
-            C[empty] = X[worst]
-    d = x2 - 2 * X @ C.T + (C ** 2).sum(1)[None]
-    return C.numpy().astype(np.float32), float(d.min(1).values.clamp(min=0).mean())
 
 
 def _acc(pred: np.ndarray, y: np.ndarray) -> tuple[int, int, int, int]:
@@ -114,7 +88,7 @@ def off_contract(utts, model, sess, settings) -> dict:
 
 
 def plot_posteriors(model, sess, u, path: Path, title: str) -> None:
-    import matplotlib
+    import matplotlib  # plotting only: the other functions run without it
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
@@ -159,7 +133,7 @@ def _gather(corpora, split: str, cap: int = 0):
 
 def release(ckpt: Path, corpora: list[Path], out: Path, name: str, version: str, seed: int, threads: int = 1,
             kmeans_frames: int = 60000, bench_repeats: int = 300) -> dict:
-    torch.set_num_threads(threads)
+    torch_threads(threads)
     out.mkdir(parents=True, exist_ok=True)
     model, st = load_checkpoint(ckpt)
     cfg = model.cfg
@@ -173,7 +147,7 @@ def release(ckpt: Path, corpora: list[Path], out: Path, name: str, version: str,
                           attention_left=",".join(map(str, cfg.left)), attention_right=",".join(map(str, cfg.right)),
                           phones=",".join(PHONES), training_step=st["step"])
     int8 = quantize_int8(fp32, out / f"{name}.int8.onnx")
-    s32, s8 = session(fp32, threads), session(int8, threads)
+    s32, s8 = ort_session(fp32, threads), ort_session(int8, threads)
     ctx, la = cfg.context, cfg.lookahead
     rep = {"checkpoint": str(ckpt), "step": st["step"], "seen_hours": st["seen_s"] / 3600,
            "train_compute_min": st.get("train_s", 0) / 60, "config": cfg.to_json(), "context": ctx, "lookahead": la,
@@ -222,6 +196,6 @@ def release(ckpt: Path, corpora: list[Path], out: Path, name: str, version: str,
             plots.append(p)
     rep["export_s"] = time.time() - t0
     files = [fp32, int8, km] + plots
-    rep["files"] = {p.name: {"bytes": p.stat().st_size, "sha256": sha256(p)} for p in files}
+    rep["files"] = {p.name: {"bytes": p.stat().st_size, "sha256": sha256_file(p)} for p in files}
     (out / f"{name}.eval.json").write_text(json.dumps(rep, indent=1) + "\n")
     return rep

@@ -15,7 +15,6 @@ window equals the parent file's output to 1e-5.
 """
 from __future__ import annotations
 
-import hashlib
 import tempfile
 from pathlib import Path
 
@@ -23,7 +22,8 @@ import numpy as np
 import onnx
 from onnx import utils
 
-from .onnx_io import read_metadata, session
+from ..common import ort_session, sha256_file
+from .onnx_io import read_metadata
 
 BOUNDARY_NODE = "feature_projection/projection/Add"
 
@@ -70,7 +70,7 @@ def split(model: Path, out_dir: Path | None = None, boundary: str | None = None)
     out_dir = Path(out_dir or model.parent)
     stem = model.name[: -len(".onnx")]
     meta = read_metadata(model)
-    sha = hashlib.sha256(model.read_bytes()).hexdigest()
+    sha = sha256_file(model)
     d = int(meta["feature_dim"])
     front, ctx = out_dir / f"{stem}.frontend.onnx", out_dir / f"{stem}.context.onnx"
     with tempfile.TemporaryDirectory() as td:
@@ -96,8 +96,8 @@ def check(model: Path, front: Path, ctx: Path, seconds: float = 4.0, seed: int =
     sequence vs the parent on the whole audio."""
     rng = np.random.default_rng(seed)
     x = (rng.standard_normal(int(16000 * seconds)) * 0.1).astype(np.float32)
-    full = session(model).run(["last_hidden_state"], {"input_values": x[None]})[0][0]
-    fs, cs = session(front), session(ctx)
+    full = ort_session(model).run(["last_hidden_state"], {"input_values": x[None]})[0][0]
+    fs, cs = ort_session(front), ort_session(ctx)
     t = full.shape[0]
     rows, f = [], 0
     while f < t:

@@ -8,24 +8,18 @@ import json
 import math
 import os
 import time
+from dataclasses import replace
 from pathlib import Path
 
 import numpy as np
 import torch
 import torch.nn.functional as F
 
+from ..common import log, torch_threads
 from ..corpus.phones import PHONES
 from .data import AugConfig, SIL_ID, batch, load_corpus, span_mask
 from .mfcc import IGNORE, Units, encoder_frame_positions
 from .model import MASKED_PREDICTION_PARAMS, EncoderConfig, StreamingHubert, n_frames
-
-
-def log(msg: str, fh=None):
-    line = time.strftime("%H:%M:%S ") + msg
-    print(line, flush=True)
-    if fh is not None:
-        fh.write(line + "\n")
-        fh.flush()
 
 
 @torch.no_grad()
@@ -148,7 +142,7 @@ def train(corpus, ckpt_dir: Path, steps: int, batch_size: int, crop_s: float, lr
     # schedule 2.0.0 was trained with); recorded in the checkpoint's objective_history like a manual switch.
     if phone_input not in ("masked", "clean"):
         raise ValueError(f"phone_input must be masked or clean, not {phone_input!r}")
-    torch.set_num_threads(threads)
+    torch_threads(threads)
     ckpt_dir = Path(ckpt_dir)
     ckpt_dir.mkdir(parents=True, exist_ok=True)
     fh = open(ckpt_dir / "train_log.txt", "a")
@@ -159,8 +153,6 @@ def train(corpus, ckpt_dir: Path, steps: int, batch_size: int, crop_s: float, lr
             raise SystemExit("--mask-weight > 0 needs --mfcc-kmeans PATH (python -m adamesh_train.encoder mfcc-kmeans)")
         units = Units.load(Path(units_path))
         if units.k != cfg.n_units:
-            from dataclasses import replace
-
             cfg = replace(cfg, n_units=units.k)
         log(f"masked prediction: weight {mask_weight}, units {units_path} (K={units.k}, fitted on {units.frames} "
             f"frames), mask prob {mask_prob}, span {mask_span}, unmasked weight {unmasked_weight}, phone CE on the "

@@ -8,6 +8,8 @@
     python -m adamesh_train.expression export --model best.pt --out models/expression.onnx [--profile me.profile]
     python -m adamesh_train.expression evaluate --model best.pt --encoder ENC.onnx --corpus data/corpus \
         --persona ps003 [--modes molora,lora,full] [--json out.json]
+    python -m adamesh_train.expression tables {table,curve,ranks,real,plot} ...   (expression/tables.py; also
+        python -m adamesh_train.expression.tables ...)
 """
 from __future__ import annotations
 
@@ -15,23 +17,24 @@ import argparse
 import json
 import sys
 import time
+from math import gcd
 from pathlib import Path
 
 import numpy as np
 import torch
+from scipy.signal import resample_poly
 
 from ..arkit import SAMPLE_RATE
+from ..common import log, sha256_file, torch_threads
+from ..versions import EXPRESSION_VERSION
 from . import data as D
 from . import molora
+from . import tables
 from .evaluate import evaluate_condition, metrics, predict
 from .export import check_onnx, checkpoint_meta, export_onnx, onnx_meta, time_window
 from .model import ExpressionConfig
 from .personalize import apply_profile, make_profile, profile_model_meta, weights_sha256
 from .train import adapt, load_checkpoint, pretrain
-
-
-def log(msg):
-    print(f"{time.strftime('%H:%M:%S')} {msg}", flush=True)
 
 
 def _encoder(a):
@@ -96,10 +99,6 @@ def _load_wav16k(path):
 
     x, sr = read_wav(path)
     if sr != SAMPLE_RATE:
-        from math import gcd
-
-        from scipy.signal import resample_poly
-
         g = gcd(sr, SAMPLE_RATE)
         x = resample_poly(x, SAMPLE_RATE // g, sr // g).astype(np.float32)
     return x
@@ -142,45 +141,26 @@ def cmd_adapt(a):
     else:
         clips = [(it["features"], it["expression"]) for it in _persona_items(a, enc, "adapt")]
     if a.max_seconds:
-        clips = _cut_clips(clips, a.max_seconds)
+        clips = D.first_seconds(clips, a.max_seconds)
     version, desc, base_onnx_sha = a.version, a.description, None
     if a.base_onnx:
         bm = onnx_meta(a.base_onnx)
         version = version or bm.get("version")
         desc = desc or bm.get("description", "")
-        base_onnx_sha = D.file_sha256(a.base_onnx)
+        base_onnx_sha = sha256_file(a.base_onnx)
         diff = check_onnx(base, a.base_onnx)["ort_vs_torch"]
         if diff > 1e-4:
             sys.exit(f"{a.base_onnx} is not an export of {a.model} (max output difference {diff:.2e})")
     ranks = tuple(int(r) for r in a.ranks.split(","))
     model, ref, report = adapt(base, clips, mode=a.mode, ranks=ranks, rank=a.rank, steps=a.steps,
                                time_limit_s=a.time_limit, seed=a.seed, log=log, lip_weight=a.lip_weight,
-                               bilabial_weight=a.bilabial_weight, lr=a.lr, skip=_skip(a, a.mode))
+                               bilabial_weight=a.bilabial_weight, lr=a.lr, skip=molora.frozen_prefixes(a.mode, a.adapt_audio))
     name = a.name or Path(a.out).stem
     meta = make_profile(a.out, model, ref, base_sha, report, encoder_sha=enc.sha256, name=name,
                         model_version=version or "expression-profile", model_meta=checkpoint_meta(obj, desc),
                         base_model_sha256=base_onnx_sha)
     log(f"wrote {a.out} ({Path(a.out).stat().st_size} B): {json.dumps(meta['adaptation'])}; embedded "
         f"expression_model sha256 {meta['expression_model_sha256']}")
-
-
-def _skip(a, mode):
-    """Layers without low-rank branches: the speech path (stride-2 conv + audio Conformers) unless --adapt-audio.
-    Measured: adapting it on ~13 s forgets the p/b/m closure (ps009 93 % -> 59 %, ps028 79 % -> 42 %)."""
-    return () if a.adapt_audio or mode == "full" else molora.AUDIO_PATH
-
-
-def _cut_clips(clips, seconds):
-    """The first `seconds` of the reference clips (in order), for the adaptation-data curve."""
-    out, left = [], int(round(seconds * 25))
-    for f, t in clips:
-        if left <= 0:
-            break
-        n = min(left, len(t))
-        if n >= 8:
-            out.append((f[: 2 * n], t[:n]))
-        left -= n
-    return out
 
 
 def cmd_export(a):
@@ -199,7 +179,7 @@ def cmd_export(a):
             meta_extra = profile_model_meta(meta_extra, pmeta.get("name", ""), pmeta.get("base_model_sha256"))
     meta = export_onnx(model, a.out, a.version, meta_extra)
     chk = check_onnx(model, a.out)
-    out = {"file": str(a.out), "bytes": Path(a.out).stat().st_size, "sha256": D.file_sha256(a.out), "meta": meta,
+    out = {"file": str(a.out), "bytes": Path(a.out).stat().st_size, "sha256": sha256_file(a.out), "meta": meta,
            "check": chk}
     if a.time:
         out["timing"] = time_window(a.out, window_frames=a.window)
@@ -213,7 +193,7 @@ def cmd_evaluate(a):
     test = _persona_items(a, enc, "adapt_test")
     ref_clips = [(it["features"], it["expression"]) for it in _persona_items(a, enc, "adapt")]
     if a.max_seconds:
-        ref_clips = _cut_clips(ref_clips, a.max_seconds)
+        ref_clips = D.first_seconds(ref_clips, a.max_seconds)
     ref = np.concatenate([c[1] for c in ref_clips])
     res = {"persona": a.persona, "test_utterances": len(test), "reference_s": len(ref) / 25,
            "model_step": obj["step"]}
@@ -225,7 +205,7 @@ def cmd_evaluate(a):
         ranks = tuple(int(r) for r in a.ranks.split(","))
         m, ref2, rep = adapt(m, ref_clips, mode=mode, ranks=ranks, rank=a.rank, steps=a.steps,
                              time_limit_s=a.time_limit, seed=a.seed, log=log, lip_weight=a.lip_weight,
-                             bilabial_weight=a.bilabial_weight, lr=a.lr, skip=_skip(a, mode))
+                             bilabial_weight=a.bilabial_weight, lr=a.lr, skip=molora.frozen_prefixes(mode, a.adapt_audio))
         if mode != "full":
             molora.merge_all(m)
         r = evaluate_condition(m, test, bil, vow, reference=ref2)
@@ -243,8 +223,82 @@ def cmd_evaluate(a):
         Path(a.json).write_text(txt)
 
 
-def main(argv=None):
-    torch.set_num_threads(1)
+def cmd_tables(a):
+    st = tables.AdaptSettings(steps=a.steps, time_limit=a.time_limit, rank=a.rank, lip_weight=a.lip_weight,
+                              bilabial_weight=a.bilabial_weight, lr=a.lr, adapt_audio=a.adapt_audio, seed=a.seed)
+    if a.table == "table":
+        abl = dict(kv.split("=", 1) for kv in a.ablation.split(",") if kv) if a.ablation else {}
+        res = tables.table(a.model, a.encoder, a.corpus, a.features, a.personas.split(","),
+                           [m for m in a.modes.split(",") if m], abl, st, a.json)
+        print(json.dumps(res, indent=1))
+    elif a.table == "curve":
+        tables.curve(a.model, a.encoder, a.corpus, a.features, a.persona, [float(s) for s in a.seconds.split(",")],
+                     st, a.json)
+    elif a.table == "ranks":
+        combos = [tuple(int(x) for x in combo.split(",")) for combo in a.combos.split(";")]
+        tables.rank_combinations(a.model, a.encoder, a.corpus, a.features, a.personas.split(","), combos, st, a.json)
+    elif a.table == "real" and a.by_source:
+        tables.real_by_source(a.model.split(","), a.encoder, a.corpus, a.features, a.json)
+    elif a.table == "real":
+        res = tables.real(a.model.split(","), a.encoder, a.corpus, a.features, a.json, profile=a.profile,
+                          heldout=a.heldout)
+        print(json.dumps(res, indent=1))
+
+
+def cmd_tables_plot(a):
+    tables.plot(a.curve, a.ranks, a.out_dir)
+
+
+def add_tables_parser(sub):
+    """`tables {table,curve,ranks,real,plot}` (expression/tables.py): the paper's Tables 1-2 and Fig. 4a/4b."""
+    tp = sub.add_parser("tables", help="evaluation in the shape of the paper's Tables 1-2 and Fig. 4a/4b",
+                        description=tables.__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    tsub = tp.add_subparsers(dest="table", required=True)
+
+    def common(p):
+        p.add_argument("--model", required=True)
+        p.add_argument("--encoder", type=Path, default=Path("models/speech_encoder.onnx"))
+        p.add_argument("--features", type=Path, default=Path("data/features"))
+        p.add_argument("--corpus", type=Path, default=Path("data/corpus"))
+        p.add_argument("--seed", type=int, default=0)
+        p.add_argument("--steps", type=int, default=80, help="adaptation steps (fixed, for a fair comparison)")
+        p.add_argument("--time-limit", type=float, default=120.0)
+        p.add_argument("--rank", type=int, default=8)
+        p.add_argument("--lip-weight", type=float, default=1.0)
+        p.add_argument("--bilabial-weight", type=float, default=20.0)
+        p.add_argument("--lr", type=float, default=None)
+        p.add_argument("--adapt-audio", action="store_true",
+                       help="low-rank branches on the speech path too (v1.0.0 behaviour; default: not)")
+        p.add_argument("--json", required=True)
+        p.set_defaults(fn=cmd_tables)
+
+    p = tsub.add_parser("table"); common(p)
+    p.add_argument("--personas", default="ps009,ps028,ps001")
+    p.add_argument("--modes", default="molora,lora,full")
+    p.add_argument("--ablation", default="", help="name=checkpoint,... (MoLoRA-adapted)")
+    p = tsub.add_parser("curve"); common(p)
+    p.add_argument("--persona", default="ps009")
+    p.add_argument("--seconds", default="2.5,5,10,20")
+    p = tsub.add_parser("ranks"); common(p)
+    p.add_argument("--personas", default="ps009")
+    p.add_argument("--combos", default="4;8;16;32;4,8;4,8,16;4,8,16,32")
+    p = tsub.add_parser("real"); common(p)
+    p.add_argument("--profile", type=Path)
+    p.add_argument("--heldout", action="store_true",
+                   help="only the prompts held out of the encoder's training (and of --real-train)")
+    p.add_argument("--by-source", action="store_true",
+                   help="separate figures for held-out reliable, trained-on reliable and ASR-transcribed prompts")
+    p = tsub.add_parser("plot")
+    p.add_argument("--curve"); p.add_argument("--ranks"); p.add_argument("--out-dir", default="models")
+    p.set_defaults(fn=cmd_tables_plot)
+
+
+def run_tables(argv=None):
+    """`python -m adamesh_train.expression.tables ARGS` (the documented form) = `... expression tables ARGS`."""
+    main(["tables", *(sys.argv[1:] if argv is None else argv)])
+
+
+def parser() -> argparse.ArgumentParser:
     ap = argparse.ArgumentParser(prog="python -m adamesh_train.expression", description=__doc__,
                                  formatter_class=argparse.RawDescriptionHelpFormatter)
     sub = ap.add_subparsers(dest="cmd", required=True)
@@ -341,7 +395,8 @@ def main(argv=None):
                    "model's: feed the profile's identity/style; = the profile's embedded expression_model)")
     p.add_argument("--bake-reference", action="store_true",
                    help="with --profile: make the profile the zero point instead (zeros give the profile's face)")
-    p.add_argument("--version", default="expression-0.1")
+    p.add_argument("--version", default=EXPRESSION_VERSION,
+                   help="the model's version (default: the shipped one's)")
     p.add_argument("--description", default="")
     p.add_argument("--time", action="store_true", help="time one runtime window (1 thread)")
     p.add_argument("--window", type=int, default=34)
@@ -357,7 +412,13 @@ def main(argv=None):
     adapt_opts(p)
     p.set_defaults(fn=cmd_evaluate)
 
-    a = ap.parse_args(argv)
+    add_tables_parser(sub)
+    return ap
+
+
+def main(argv=None):
+    torch_threads(1)
+    a = parser().parse_args(argv)
     a.fn(a)
 
 

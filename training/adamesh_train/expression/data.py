@@ -7,14 +7,16 @@ data/features/<first 16 hex of the encoder's sha256>/<utterance id>.npy.
 from __future__ import annotations
 
 import csv
-import hashlib
 import json
 from pathlib import Path
 
 import numpy as np
 
 from ..arkit import ARKIT_NAMES, FPS, SAMPLE_RATE
+from ..common import hash_int, ort_session, sha256_file
 from ..corpus.audio import read_wav
+from ..corpus.phones import PHONES
+from ..encoder.data import AugConfig, augment
 
 VOWELS = ("AA", "AE", "AH", "AO", "AW", "AY", "EH", "ER", "EY", "IH", "IY", "OW", "OY", "UH", "UW")
 BILABIALS = ("P", "B", "M")
@@ -44,35 +46,22 @@ def phone_sets(corpus: Path | str) -> tuple[np.ndarray, np.ndarray]:
     if ps.exists():
         phones = json.loads(ps.read_text())["phones"]
     else:  # written at the end of a generation run; the phone set is the same for every corpus
-        from ..corpus.phones import PHONES as phones
+        phones = PHONES
     return (np.array([p in BILABIALS for p in phones]), np.array([p in VOWELS for p in phones]))
-
-
-def file_sha256(path: Path | str) -> str:
-    h = hashlib.sha256()
-    with open(path, "rb") as f:
-        for chunk in iter(lambda: f.read(1 << 20), b""):
-            h.update(chunk)
-    return h.hexdigest()
 
 
 class Encoder:
     """An ONNX speech encoder of the runtime contract, run with onnxruntime on one thread."""
 
     def __init__(self, path: Path | str):
-        import onnxruntime as ort
-
         self.path = Path(path)
-        so = ort.SessionOptions()
-        so.intra_op_num_threads = 1
-        so.inter_op_num_threads = 1
-        self.sess = ort.InferenceSession(str(self.path), so, providers=["CPUExecutionProvider"])
+        self.sess = ort_session(self.path)
         meta = self.sess.get_modelmeta().custom_metadata_map
         if meta.get("role") != "speech_encoder":
             raise ValueError(f"{self.path}: role is {meta.get('role')!r}, expected speech_encoder")
         self.meta = meta
         self.feature_dim = int(meta["feature_dim"])
-        self.sha256 = file_sha256(self.path)
+        self.sha256 = sha256_file(self.path)
 
     def __call__(self, audio: np.ndarray) -> np.ndarray:
         y = self.sess.run(None, {"input_values": audio.astype(np.float32)[None]})[0][0]
@@ -106,16 +95,12 @@ def feature_aug_config():
     """Augmentation of the expression model's training audio: the encoder's reverberation, band limits (40 % of
     them telephone band), coloured noise and gain, but no tempo / pitch change (the face track's timing must stay
     exact). Band limits are drawn more often than for the encoder (real speech here is 8 kHz telephone audio)."""
-    from ..encoder.data import AugConfig
-
     return AugConfig(p_speed=0.0, p_reverb=0.3, p_band=0.6, p_noise=0.5, snr_db=(5.0, 35.0), level_db=(-36.0, -14.0))
 
 
 def augmented_audio(x: np.ndarray, utt_id: str, copy: int) -> np.ndarray:
     """Copy `copy` (1, 2, ...) of an utterance's audio, augmented; deterministic in (id, copy)."""
-    from ..encoder.data import augment
-
-    seed = int(hashlib.sha256(f"expression-aug:{copy}:{utt_id}".encode()).hexdigest()[:8], 16)
+    seed = hash_int(f"expression-aug:{copy}:{utt_id}", 8)
     return augment(x.astype(np.float32), np.random.default_rng(seed), feature_aug_config())
 
 
@@ -133,6 +118,21 @@ def cached_aug_features(corpus: Path, row: dict, enc: Encoder, root: Path, copy:
     np.save(tmp, f)
     tmp.replace(p)
     return f
+
+
+def first_seconds(clips, seconds: float, min_frames: int = 8):
+    """The first `seconds` of (features [2T, D], track [T, 52]) clips, in order: whole clips, then the head of the
+    clip that reaches the limit (dropped if shorter than `min_frames` frames). For the adaptation-data curve and
+    `--max-seconds`."""
+    out, left = [], int(round(seconds * FPS))
+    for f, t in clips:
+        if left <= 0:
+            break
+        n = min(left, len(t))
+        if n >= min_frames:
+            out.append((f[: 2 * n], t[:n]))
+        left -= n
+    return out
 
 
 def align(features: np.ndarray, expression: np.ndarray):

@@ -1,7 +1,8 @@
 """ONNX export in the runtime's streaming form (src/model/contract.rs, role `expression`), and checks."""
 from __future__ import annotations
 
-import time
+import json
+import tempfile
 from pathlib import Path
 
 import numpy as np
@@ -9,6 +10,7 @@ import onnx
 import torch
 
 from ..arkit import ARKIT_NAMES
+from ..common import ort_session, time_runs
 from .model import ExpressionAdapter, StreamingExport
 
 
@@ -52,8 +54,6 @@ def export_onnx(model: ExpressionAdapter, path: Path | str, version: str, extra_
 
 def checkpoint_meta(obj: dict, description: str = "") -> dict:
     """Metadata entries of an exported model taken from its training checkpoint."""
-    import json
-
     extra = json.loads(obj["extra"])
     return {"description": description or "AdaMesh expression adapter (streaming)",
             "encoder_sha256": extra.get("encoder_sha256", ""), "training_step": obj["step"]}
@@ -66,21 +66,10 @@ def onnx_meta(path) -> dict:
 
 def export_onnx_bytes(model: ExpressionAdapter, version: str, extra_meta: dict | None = None) -> bytes:
     """export_onnx into a temporary file, returned as bytes (deterministic for the same weights and metadata)."""
-    import tempfile
-
     with tempfile.TemporaryDirectory() as d:
         p = Path(d) / "m.onnx"
         export_onnx(model, p, version, extra_meta)
         return p.read_bytes()
-
-
-def ort_session(path):
-    import onnxruntime as ort
-
-    so = ort.SessionOptions()
-    so.intra_op_num_threads = 1
-    so.inter_op_num_threads = 1
-    return ort.InferenceSession(str(path), so, providers=["CPUExecutionProvider"])
 
 
 def check_onnx(model: ExpressionAdapter, path, frames=100, seed=0) -> dict:
@@ -120,13 +109,6 @@ def time_window(path, window_frames=34, runs=200) -> dict:
     d, idim, sdim = int(meta["feature_dim"]), int(meta["identity_dim"]), int(meta["style_dim"])
     feed = {"features": np.random.default_rng(0).standard_normal((1, 2 * window_frames, d)).astype(np.float32),
             "identity": np.zeros((1, idim), np.float32), "style": np.zeros((1, sdim), np.float32)}
-    for _ in range(10):
-        sess.run(None, feed)
-    ts = []
-    for _ in range(runs):
-        t = time.perf_counter()
-        sess.run(None, feed)
-        ts.append(1e3 * (time.perf_counter() - t))
-    ts = np.array(ts)
+    ts = time_runs(sess, feed, runs, warmup=10)
     return {"window_frames": window_frames, "median_ms": float(np.median(ts)), "p90_ms": float(np.percentile(ts, 90)),
             "min_ms": float(ts.min()), "core_share_at_25hz": float(np.median(ts) * 25 / 1000)}

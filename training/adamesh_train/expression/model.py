@@ -15,7 +15,7 @@ The style and identity encoders run offline on the reference track (once per pro
 """
 from __future__ import annotations
 
-from dataclasses import asdict, dataclass, field
+from dataclasses import asdict, dataclass
 
 import torch
 import torch.nn.functional as F

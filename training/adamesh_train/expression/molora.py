@@ -107,6 +107,12 @@ def adaptable_layers(model: nn.Module):
 AUDIO_PATH = ("down", "audio.")  # the speech path: the stride-2 conv and the audio Conformers
 
 
+def frozen_prefixes(mode: str, adapt_audio: bool = False) -> tuple[str, ...]:
+    """Layers without low-rank branches (`skip` of setup_adaptation): the speech path unless `adapt_audio` or mode
+    "full". Measured: adapting it on ~13 s forgets the p/b/m closure (ps009 93 % -> 59 %, ps028 79 % -> 42 %)."""
+    return () if adapt_audio or mode == "full" else AUDIO_PATH
+
+
 def setup_adaptation(model: nn.Module, mode: str, ranks=DEFAULT_RANKS, rank: int = 8,
                      skip: tuple[str, ...] = ()) -> list[nn.Parameter]:
     """Freezes the model and returns the trainable parameters for `mode` (molora | lora | full). `skip`: module name

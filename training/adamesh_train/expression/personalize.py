@@ -3,12 +3,13 @@ from __future__ import annotations
 
 import copy
 import hashlib
-from pathlib import Path
 
 import numpy as np
 import torch
 
+from ..common import sha256_bytes
 from . import molora
+from .export import export_onnx_bytes
 from .model import ExpressionAdapter
 from .profile import read_profile, write_profile
 
@@ -41,8 +42,6 @@ def merged_model_bytes(adapted: ExpressionAdapter, version: str, meta_extra: dic
     """The per-profile ONNX: a copy of `adapted` with its low-rank branches merged, exported with the base model's
     zero points (identity_ref / style_ref are untouched by adaptation), so the profile's `identity` / `style`
     tensors are its inputs as they are."""
-    from .export import export_onnx_bytes
-
     m = copy.deepcopy(adapted).eval()
     molora.merge_all(m)
     return export_onnx_bytes(m, version, meta_extra)
@@ -61,7 +60,7 @@ def make_profile(path, adapted: ExpressionAdapter, track: np.ndarray, base_sha: 
         b = merged_model_bytes(adapted, model_version, profile_model_meta(model_meta or {}, name,
                                                                           base_model_sha256))
         tensors["expression_model"] = np.frombuffer(b, dtype=np.uint8)
-        model_sha = hashlib.sha256(b).hexdigest()
+        model_sha = sha256_bytes(b)
     if report["mode"] == "full":
         for k, v in adapted.state_dict().items():
             tensors[f"weights.{k}"] = v.numpy()

@@ -25,32 +25,43 @@ jaw ratio and the offset against the corpus' procedural track made from the same
 """
 from __future__ import annotations
 
-import argparse
 import json
-import time
+from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
 import torch
 
 from ..arkit import INDEX
+from ..avatar import load_avatar
+from ..common import log, ort_session, torch_threads
+from ..encoder.data import encoder_split
 from . import data as D
 from . import molora
 from .evaluate import CLOSURE_GAP, predict
+from .personalize import apply_profile
+from .profile import read_profile
 from .train import adapt, load_checkpoint
 
 JAW, CLOSE = INDEX["jawOpen"], INDEX["mouthClose"]
 ROOT = Path(__file__).resolve().parents[3]
 
 
-def log(msg):
-    print(f"{time.strftime('%H:%M:%S')} {msg}", flush=True)
+@dataclass
+class AdaptSettings:
+    """The adaptation of every adapted row: fixed steps (not a time budget) for a fair comparison."""
+    steps: int = 80
+    time_limit: float = 120.0
+    rank: int = 8
+    lip_weight: float = 1.0
+    bilabial_weight: float = 20.0
+    lr: float | None = None
+    adapt_audio: bool = False  # low-rank branches on the speech path too (v1.0.0 behaviour)
+    seed: int = 0
 
 
 class Mesh:
     def __init__(self, path=ROOT / "assets/avatar/head.amav"):
-        from ..avatar import load_avatar
-
         av = load_avatar(path)
         self.lips = av.basis(av.regions["lips"])
         self.eyes = av.basis(av.regions["eyes"])
@@ -148,24 +159,13 @@ def persona_data(corpus, enc, features, persona):
     return ad, te
 
 
-def cut(clips, seconds):
-    out, left = [], int(round(seconds * 25))
-    for f, t in clips:
-        if left <= 0:
-            break
-        n = min(left, len(t))
-        if n >= 8:
-            out.append((f[: 2 * n], t[:n]))
-        left -= n
-    return out
-
-
-def adapted_metrics(ckpt, clips, test, bil, vow, mesh, a, mode="molora", ranks=molora.DEFAULT_RANKS):
+def adapted_metrics(ckpt, clips, test, bil, vow, mesh, st: AdaptSettings, mode="molora",
+                    ranks=molora.DEFAULT_RANKS):
     m, _ = load_checkpoint(ckpt)
-    m, ref, rep = adapt(m, clips, mode=mode, ranks=ranks, rank=a.rank, steps=a.steps, time_limit_s=a.time_limit,
-                        seed=a.seed, log=lambda *_: None, lip_weight=a.lip_weight,
-                        bilabial_weight=a.bilabial_weight, lr=a.lr,
-                        skip=() if a.adapt_audio or mode == "full" else molora.AUDIO_PATH)
+    m, ref, rep = adapt(m, clips, mode=mode, ranks=ranks, rank=st.rank, steps=st.steps, time_limit_s=st.time_limit,
+                        seed=st.seed, log=lambda *_: None, lip_weight=st.lip_weight,
+                        bilabial_weight=st.bilabial_weight, lr=st.lr,
+                        skip=molora.frozen_prefixes(mode, st.adapt_audio))
     if mode != "full":
         molora.merge_all(m)
     r = all_metrics(predictions(m, test, ref), test, bil, vow, mesh)
@@ -173,10 +173,10 @@ def adapted_metrics(ckpt, clips, test, bil, vow, mesh, a, mode="molora", ranks=m
     return r
 
 
-def _setup(a):
-    torch.set_num_threads(1)
-    enc = D.Encoder(a.encoder)
-    bil, vow = D.phone_sets(a.corpus)
+def _setup(encoder, corpus):
+    torch_threads(1)
+    enc = D.Encoder(encoder)
+    bil, vow = D.phone_sets(corpus)
     return enc, bil, vow, Mesh()
 
 
@@ -185,70 +185,76 @@ def _short(r):
             if k in ("l1", "lve_mm", "eve_mm", "div_delta_mm", "closure_rate", "vowel_jaw_ratio", "offset_ms")}
 
 
-def cmd_table(a):
-    enc, bil, vow, mesh = _setup(a)
-    abl = dict(kv.split("=", 1) for kv in a.ablation.split(",") if kv) if a.ablation else {}
-    res = {"model": str(a.model), "steps": a.steps, "time_limit": a.time_limit, "personas": {}}
-    for p in a.personas.split(","):
-        ad, te = persona_data(a.corpus, enc, a.features, p)
+def table(model, encoder, corpus, features, personas: list[str], modes: list[str], ablation: dict[str, str],
+          st: AdaptSettings, json_out) -> dict:
+    """Tables 1-2: per persona the pre-trained model (neutral / with the reference) and each adaptation mode, plus
+    the ablation checkpoints (`ablation`: name -> checkpoint) pre-trained and MoLoRA-adapted; JSON to `json_out`
+    after every persona."""
+    enc, bil, vow, mesh = _setup(encoder, corpus)
+    res = {"model": str(model), "steps": st.steps, "time_limit": st.time_limit, "personas": {}}
+    for p in personas:
+        ad, te = persona_data(corpus, enc, features, p)
         clips = [(it["features"], it["expression"]) for it in ad]
         ref = np.concatenate([c[1] for c in clips])
-        base, _ = load_checkpoint(a.model)
+        base, _ = load_checkpoint(model)
         r = {"reference_s": len(ref) / 25, "test_utterances": len(te)}
         r["pretrained_neutral"] = all_metrics(predictions(base, te), te, bil, vow, mesh)
         r["pretrained_reference"] = all_metrics(predictions(base, te, ref), te, bil, vow, mesh)
         log(f"{p} pretrained: {_short(r['pretrained_neutral'])} / ref {_short(r['pretrained_reference'])}")
-        for mode in [m for m in a.modes.split(",") if m]:
-            r[mode] = adapted_metrics(a.model, clips, te, bil, vow, mesh, a, mode=mode)
+        for mode in modes:
+            r[mode] = adapted_metrics(model, clips, te, bil, vow, mesh, st, mode=mode)
             log(f"{p} {mode}: {_short(r[mode])} steps {r[mode]['adaptation']['steps']}")
-        for name, ck in abl.items():
+        for name, ck in ablation.items():
             bm, _ = load_checkpoint(ck)
             r[f"{name}_pretrained_reference"] = all_metrics(predictions(bm, te, ref), te, bil, vow, mesh)
-            r[f"{name}_molora"] = adapted_metrics(ck, clips, te, bil, vow, mesh, a)
+            r[f"{name}_molora"] = adapted_metrics(ck, clips, te, bil, vow, mesh, st)
             log(f"{p} {name}: {_short(r[f'{name}_molora'])}")
         res["personas"][p] = r
-        Path(a.json).write_text(json.dumps(res, indent=1))
-    print(json.dumps(res, indent=1))
+        Path(json_out).write_text(json.dumps(res, indent=1))
+    return res
 
 
-def cmd_curve(a):
-    enc, bil, vow, mesh = _setup(a)
-    ad, te = persona_data(a.corpus, enc, a.features, a.persona)
+def curve(model, encoder, corpus, features, persona: str, secs: list[float], st: AdaptSettings, json_out) -> dict:
+    """Fig. 4a: MoLoRA metrics against the seconds of adaptation data; JSON to `json_out` after every point."""
+    enc, bil, vow, mesh = _setup(encoder, corpus)
+    ad, te = persona_data(corpus, enc, features, persona)
     pool = [(it["features"], it["expression"]) for it in ad]
-    secs = [float(s) for s in a.seconds.split(",")]
     # more than the adapt split holds: borrow the first adapt_test sentences, evaluate on the rest (for all points)
     need, k = max(secs) * 25, 0
     while sum(len(c[1]) for c in pool) < need and k < len(te) - 3:
         pool.append((te[k]["features"], te[k]["expression"])); k += 1
     test = te[k:]
-    res = {"persona": a.persona, "pool_s": sum(len(c[1]) for c in pool) / 25, "borrowed_test_sentences": k,
-           "test_utterances": len(test), "steps": a.steps, "points": []}
+    res = {"persona": persona, "pool_s": sum(len(c[1]) for c in pool) / 25, "borrowed_test_sentences": k,
+           "test_utterances": len(test), "steps": st.steps, "points": []}
     for s in secs:
-        clips = cut(pool, s)
-        r = adapted_metrics(a.model, clips, test, bil, vow, mesh, a)
+        clips = D.first_seconds(pool, s)
+        r = adapted_metrics(model, clips, test, bil, vow, mesh, st)
         r["seconds"] = sum(len(c[1]) for c in clips) / 25
         res["points"].append(r)
         log(f"curve {s} s: {_short(r)}")
-        Path(a.json).write_text(json.dumps(res, indent=1))
+        Path(json_out).write_text(json.dumps(res, indent=1))
+    return res
 
 
-def cmd_ranks(a):
-    enc, bil, vow, mesh = _setup(a)
-    res = {"steps": a.steps, "personas": a.personas, "points": []}
-    data = {p: persona_data(a.corpus, enc, a.features, p) for p in a.personas.split(",")}
-    for combo in a.combos.split(";"):
-        ranks = tuple(int(x) for x in combo.split(","))
+def rank_combinations(model, encoder, corpus, features, personas: list[str], combos: list[tuple[int, ...]],
+                      st: AdaptSettings, json_out) -> dict:
+    """Fig. 4b: MoLoRA metrics (mean over `personas`) per rank combination; JSON to `json_out` after each."""
+    enc, bil, vow, mesh = _setup(encoder, corpus)
+    res = {"steps": st.steps, "personas": ",".join(personas), "points": []}
+    data = {p: persona_data(corpus, enc, features, p) for p in personas}
+    for ranks in combos:
         per = []
         for p, (ad, te) in data.items():
             clips = [(it["features"], it["expression"]) for it in ad]
-            per.append(adapted_metrics(a.model, clips, te, bil, vow, mesh, a, mode="molora", ranks=ranks))
+            per.append(adapted_metrics(model, clips, te, bil, vow, mesh, st, mode="molora", ranks=ranks))
         r = {k: float(np.mean([x[k] for x in per])) for k in per[0] if isinstance(per[0][k], (int, float))}
         r["ranks"] = list(ranks)
         r["trainable_parameters"] = per[0]["adaptation"]["trainable_parameters"]
         r["seconds_per_step"] = float(np.mean([x["adaptation"]["seconds"] / x["adaptation"]["steps"] for x in per]))
         res["points"].append(r)
         log(f"ranks {ranks}: {_short(r)} params {r['trainable_parameters']}")
-        Path(a.json).write_text(json.dumps(res, indent=1))
+        Path(json_out).write_text(json.dumps(res, indent=1))
+    return res
 
 
 def onnx_predictions(path, items):
@@ -256,20 +262,14 @@ def onnx_predictions(path, items):
     neutral zero point, as the runtime without a profile). Equal to the checkpoint's (export check < 1e-6).
     `profile:FILE` instead runs a profile the way the runtime does: its embedded merged model with its
     identity / style vectors."""
-    import onnxruntime as ort
-
-    so = ort.SessionOptions()
-    so.intra_op_num_threads = 1
     path = str(path)
     vectors = None
     if path.startswith("profile:"):
-        from .profile import read_profile
-
         t, _ = read_profile(path[len("profile:"):])
-        sess = ort.InferenceSession(t["expression_model"].tobytes(), so, providers=["CPUExecutionProvider"])
+        sess = ort_session(t["expression_model"].tobytes())
         vectors = (t["identity"].reshape(1, -1).astype(np.float32), t["style"].reshape(1, -1).astype(np.float32))
     else:
-        sess = ort.InferenceSession(path, so, providers=["CPUExecutionProvider"])
+        sess = ort_session(path)
     dims = {i.name: i.shape for i in sess.get_inputs()}
     zi = np.zeros((1, dims["identity"][1]), np.float32)
     zs = np.zeros((1, dims["style"][1]), np.float32)
@@ -282,19 +282,18 @@ def onnx_predictions(path, items):
     return out
 
 
-def cmd_real_by_source(a):
+def real_by_source(models: list[str], encoder, corpus, features, json_out) -> dict:
     """Lip metrics per transcript reliability of the recorded prompts (encoder/data.py encoder_split):
     `test_real` (reliable transcript, held out of every training), `train` (reliable, used by the encoder and by
-    `pretrain --real-train`), `real_asr` (plain ASR transcript: the alignment labels are often wrong)."""
-    from ..encoder.data import encoder_split
-
-    enc, bil, vow, _ = _setup(a)
-    rows = D.corpus_rows(a.corpus, ("real",))
+    `pretrain --real-train`), `real_asr` (plain ASR transcript: the alignment labels are often wrong).
+    `models`: checkpoints, exported .onnx files or `profile:FILE`."""
+    enc, bil, vow, _ = _setup(encoder, corpus)
+    rows = D.corpus_rows(corpus, ("real",))
     res = {}
     for group in ("test_real", "train", "real_asr"):
-        items = D.load_items(a.corpus, [r for r in rows if encoder_split(r) == group], enc, a.features)
+        items = D.load_items(corpus, [r for r in rows if encoder_split(r) == group], enc, features)
         res[group] = {"utterances": len(items)}
-        for ck in a.model.split(","):
+        for ck in models:
             if ck.endswith(".onnx") or ck.startswith("profile:"):
                 preds = onnx_predictions(ck, items)
             else:
@@ -304,22 +303,21 @@ def cmd_real_by_source(a):
             res[group][ck] = r
             log(f"real {group} {ck}: {_short(r)} pbm frames {r['pbm_frames']} "
                 f"false closure vowels {r['false_closure_vowels']:.3f}")
-    Path(a.json).write_text(json.dumps(res, indent=1))
+    Path(json_out).write_text(json.dumps(res, indent=1))
+    return res
 
 
-def cmd_real(a):
-    if a.by_source:
-        return cmd_real_by_source(a)
-    enc, bil, vow, mesh = _setup(a)
-    rows = D.corpus_rows(a.corpus, ("real",))
-    if a.heldout:
-        from ..encoder.data import encoder_split
-
+def real(models: list[str], encoder, corpus, features, json_out, profile=None, heldout=False) -> dict:
+    """Lip sync on the recorded `real` split (all prompts, or with `heldout` only the encoder's test_real ones) of
+    each of `models` (checkpoints, .onnx files or `profile:FILE`), and of `profile` applied to the last checkpoint."""
+    enc, bil, vow, _ = _setup(encoder, corpus)
+    rows = D.corpus_rows(corpus, ("real",))
+    if heldout:
         rows = [r for r in rows if encoder_split(r) == "test_real"]
-    items = D.load_items(a.corpus, rows, enc, a.features)
+    items = D.load_items(corpus, rows, enc, features)
     res = {"utterances": len(items), "seconds": sum(len(it["expression"]) for it in items) / 25,
-           "subset": "encoder test_real (held out of every training)" if a.heldout else "all real"}
-    for ck in a.model.split(","):
+           "subset": "encoder test_real (held out of every training)" if heldout else "all real"}
+    for ck in models:
         if ck.endswith(".onnx") or ck.startswith("profile:"):
             r = lip_metrics(onnx_predictions(ck, items), items, bil, vow)
             r["model_step"] = None
@@ -329,27 +327,26 @@ def cmd_real(a):
             r["model_step"] = obj["step"]
         res[ck] = r
         log(f"real {ck}: {_short(r)}")
-    if a.profile:
-        from .personalize import apply_profile
-
-        m, _ = load_checkpoint(a.model.split(",")[-1])
-        i, s, _, _ = apply_profile(m, a.profile)
+    if profile:
+        m, _ = load_checkpoint(models[-1])
+        i, s, _, _ = apply_profile(m, profile)
         preds = [predict(m, it["features"], i, s) for it in items]
-        res["profile"] = dict(lip_metrics(preds, items, bil, vow), file=str(a.profile))
+        res["profile"] = dict(lip_metrics(preds, items, bil, vow), file=str(profile))
         log(f"real profile: {_short(res['profile'])}")
-    Path(a.json).write_text(json.dumps(res, indent=1))
-    print(json.dumps(res, indent=1))
+    Path(json_out).write_text(json.dumps(res, indent=1))
+    return res
 
 
-def cmd_plot(a):
-    import matplotlib
+def plot(curve_json=None, ranks_json=None, out_dir="models") -> None:
+    """Fig. 4a (from `curve`'s JSON) and Fig. 4b (from `rank_combinations`' JSON) as PNG files in `out_dir`."""
+    import matplotlib  # plotting only: not needed by the other commands
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    out = Path(a.out_dir)
-    if a.curve:
-        c = json.loads(Path(a.curve).read_text())
+    out = Path(out_dir)
+    if curve_json:
+        c = json.loads(Path(curve_json).read_text())
         pts = c["points"]
         x = [p["seconds"] for p in pts]
         fig, ax = plt.subplots(figsize=(5.5, 3.8))
@@ -364,8 +361,8 @@ def cmd_plot(a):
         ax.legend(h1 + h2, l1 + l2, loc="best", fontsize=8)
         ax.set_title(f"MoLoRA vs adaptation data ({c['persona']}, {c['test_utterances']} test sentences)", fontsize=9)
         fig.tight_layout(); fig.savefig(out / "expression_fig4a_adaptation_data.png", dpi=110)
-    if a.ranks:
-        r = json.loads(Path(a.ranks).read_text())
+    if ranks_json:
+        r = json.loads(Path(ranks_json).read_text())
         pts = r["points"]
         fig, ax = plt.subplots(figsize=(5.5, 3.8))
         x = [p["trainable_parameters"] for p in pts]
@@ -384,52 +381,8 @@ def cmd_plot(a):
         fig.tight_layout(); fig.savefig(out / "expression_fig4b_ranks.png", dpi=110)
 
 
-def main(argv=None):
-    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    sub = ap.add_subparsers(dest="cmd", required=True)
 
-    def common(p):
-        p.add_argument("--model", required=True)
-        p.add_argument("--encoder", type=Path, default=Path("models/speech_encoder.onnx"))
-        p.add_argument("--features", type=Path, default=Path("data/features"))
-        p.add_argument("--corpus", type=Path, default=Path("data/corpus"))
-        p.add_argument("--seed", type=int, default=0)
-        p.add_argument("--steps", type=int, default=80, help="adaptation steps (fixed, for a fair comparison)")
-        p.add_argument("--time-limit", type=float, default=120.0)
-        p.add_argument("--rank", type=int, default=8)
-        p.add_argument("--lip-weight", type=float, default=1.0)
-        p.add_argument("--bilabial-weight", type=float, default=20.0)
-        p.add_argument("--lr", type=float, default=None)
-        p.add_argument("--adapt-audio", action="store_true",
-                       help="low-rank branches on the speech path too (v1.0.0 behaviour; default: not)")
-        p.add_argument("--json", required=True)
+if __name__ == "__main__":  # python -m adamesh_train.expression.tables = python -m adamesh_train.expression tables
+    from .__main__ import run_tables
 
-    p = sub.add_parser("table"); common(p)
-    p.add_argument("--personas", default="ps009,ps028,ps001")
-    p.add_argument("--modes", default="molora,lora,full")
-    p.add_argument("--ablation", default="", help="name=checkpoint,... (MoLoRA-adapted)")
-    p.set_defaults(fn=cmd_table)
-    p = sub.add_parser("curve"); common(p)
-    p.add_argument("--persona", default="ps009")
-    p.add_argument("--seconds", default="2.5,5,10,20")
-    p.set_defaults(fn=cmd_curve)
-    p = sub.add_parser("ranks"); common(p)
-    p.add_argument("--personas", default="ps009")
-    p.add_argument("--combos", default="4;8;16;32;4,8;4,8,16;4,8,16,32")
-    p.set_defaults(fn=cmd_ranks)
-    p = sub.add_parser("real"); common(p)
-    p.add_argument("--profile", type=Path)
-    p.add_argument("--heldout", action="store_true",
-                   help="only the prompts held out of the encoder's training (and of --real-train)")
-    p.add_argument("--by-source", action="store_true",
-                   help="separate figures for held-out reliable, trained-on reliable and ASR-transcribed prompts")
-    p.set_defaults(fn=cmd_real)
-    p = sub.add_parser("plot")
-    p.add_argument("--curve"); p.add_argument("--ranks"); p.add_argument("--out-dir", default="models")
-    p.set_defaults(fn=cmd_plot)
-    a = ap.parse_args(argv)
-    a.fn(a)
-
-
-if __name__ == "__main__":
-    main()
+    run_tables()

@@ -15,10 +15,11 @@ import json
 import sys
 from pathlib import Path
 
-from .common import log
+from ..common import log
+from ..versions import POSE_GPT_VERSION, POSE_STYLES_VERSION, POSE_VQ_VERSION
 
 
-def main(argv=None):
+def parser() -> argparse.ArgumentParser:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     sub = ap.add_subparsers(dest="cmd", required=True)
     a = sub.add_parser("train-vq")
@@ -55,12 +56,15 @@ def main(argv=None):
     b.add_argument("--gpt", default="data/checkpoints/pose_gpt/best.pt")
     b.add_argument("--out", default="models/pose_styles.amdb")
     b.add_argument("--entries", default="persona", choices=["persona", "sequence"])
-    b.add_argument("--version", default="1.1.0")
+    b.add_argument("--version", default=POSE_STYLES_VERSION,
+                   help="the database's version (default: the shipped one's)")
     e = sub.add_parser("export")
     e.add_argument("--vq", default="data/checkpoints/pose_vq/best.pt")
     e.add_argument("--gpt", default="data/checkpoints/pose_gpt/best.pt")
     e.add_argument("--out", default="models")
-    e.add_argument("--version", default="1.0.0")
+    e.add_argument("--version", default=POSE_GPT_VERSION, help="pose_gpt_step.onnx's version (default: the shipped one's)")
+    e.add_argument("--vq-version", default=POSE_VQ_VERSION,
+                   help="the VQ files' version (default: the shipped ones'); not used with --gpt-only")
     v = sub.add_parser("evaluate")
     v.add_argument("--corpus", default="data/corpus")
     v.add_argument("--features", default="data/features")
@@ -85,14 +89,15 @@ def main(argv=None):
     u.add_argument("--corpus", default="data/corpus")
     u.add_argument("--features", default="data/features")
     u.add_argument("--out", default="models/pose_styles.amdb")
-    u.add_argument("--version", default="1.1.0", help="the new database's version (its format is 1.1.0's)")
+    u.add_argument("--version", default=POSE_STYLES_VERSION,
+                   help="the new database's version (default: the shipped one's; its format is 1.1.0's)")
     eo = sub.add_parser("evaluate-onnx", help="Tables 1/3 metrics from the shipped ONNX files (evaluate_onnx.py)")
     eo.add_argument("--models", default="models")
     eo.add_argument("--corpus", default="data/corpus")
     eo.add_argument("--features", default="data/features")
     eo.add_argument("--seed", type=int, default=0)
     eo.add_argument("--json", default="models/pose.eval_onnx.json")
-    ts = sub.add_parser("tsne", help="Fig. 4d: t-SNE of the style database (evaluate_onnx.tsne_cli)")
+    ts = sub.add_parser("tsne", help="Fig. 4d: t-SNE of the style database (evaluate_onnx.tsne_plot)")
     ts.add_argument("--models", default="models")
     ts.add_argument("--seed", type=int, default=0)
     ts.add_argument("--out", default="models/pose_style_tsne.png")
@@ -108,8 +113,13 @@ def main(argv=None):
     vo.add_argument("--out", default="data/checkpoints/pose_vq/best.pt")
     e.add_argument("--gpt-only", action="store_true",
                    help="export only pose_gpt_step.onnx (the shipped VQ files stay as they are)")
-    a_ = ap.parse_args(argv)
+    return ap
 
+
+def main(argv=None):
+    a_ = parser().parse_args(argv)
+
+    # The subcommands' modules are imported when chosen: they load torch / onnx, which `--help` does not need.
     if a_.cmd == "train-vq":
         from .data import load_items
         from .vq import VQConfig, train_vq
@@ -120,42 +130,44 @@ def main(argv=None):
         _, ev = train_vq(tr, va, cfg, Path(a_.out), steps=a_.steps, seed=a_.seed, time_limit=a_.time_limit)
         log(f"final val {ev}")
     elif a_.cmd == "train-gpt":
-        from .gpt import train_gpt_cli
-        train_gpt_cli(a_)
+        from .gpt import train_gpt_on_corpus
+        train_gpt_on_corpus(a_.corpus, a_.features, a_.vq, a_.out, variant=a_.variant, steps=a_.steps, d=a_.d,
+                            layers=a_.layers, heads=a_.heads, dropout=a_.dropout, code_dropout=a_.code_dropout,
+                            weight_decay=a_.weight_decay, seed=a_.seed, time_limit=a_.time_limit)
     elif a_.cmd == "build-db":
-        from .style import build_db_cli
-        build_db_cli(a_)
+        from .style import build_db_file
+        build_db_file(a_.corpus, a_.features, a_.vq, a_.gpt, a_.out, entries=a_.entries, version=a_.version)
     elif a_.cmd == "export":
         from .export import export_all, export_gpt_only
         if a_.gpt_only:
             print(json.dumps(export_gpt_only(a_.gpt, Path(a_.out), a_.version), indent=1))
         else:
-            print(json.dumps(export_all(a_.vq, a_.gpt, Path(a_.out), a_.version), indent=1))
+            print(json.dumps(export_all(a_.vq, a_.gpt, Path(a_.out), a_.version, a_.vq_version), indent=1))
     elif a_.cmd == "vq-from-onnx":
-        from .vq import vq_from_onnx_cli
-        print(json.dumps(vq_from_onnx_cli(a_), indent=1))
+        from .vq import recover_vq_checkpoint
+        print(json.dumps(recover_vq_checkpoint(a_.encoder_onnx, a_.decoder_onnx, a_.out), indent=1))
     elif a_.cmd == "evaluate":
-        from .evaluate import evaluate_cli
-        evaluate_cli(a_)
+        from .evaluate import evaluate_models
+        evaluate_models(a_.corpus, a_.features, a_.vq, a_.gpt, a_.gpt_mel, a_.gpt_regress, a_.out,
+                        plots_dir=a_.plots, seed=a_.seed, gpt_extra=a_.gpt_extra)
     elif a_.cmd == "golden":
         from .golden import make_golden
         print(json.dumps(make_golden(Path(a_.out), Path(a_.models), Path(a_.corpus)), indent=1))
     elif a_.cmd == "upgrade-db":
-        from .style import upgrade_db_cli
-        upgrade_db_cli(a_)
+        from .style import upgrade_db
+        upgrade_db(a_.from_db, a_.vq_onnx, a_.corpus, a_.features, a_.out, version=a_.version)
     elif a_.cmd == "evaluate-onnx":
-        from .evaluate_onnx import evaluate_onnx_cli
-        evaluate_onnx_cli(a_)
+        from .evaluate_onnx import evaluate_shipped
+        evaluate_shipped(a_.models, a_.corpus, a_.features, seed=a_.seed, json_out=a_.json)
     elif a_.cmd == "tsne":
-        from .evaluate_onnx import tsne_cli
-        tsne_cli(a_)
+        from .evaluate_onnx import tsne_plot
+        tsne_plot(a_.models, a_.out, seed=a_.seed)
     elif a_.cmd == "retrieval-study":
-        from .retrieval_study import main_cli
-        main_cli(a_)
+        from .retrieval_study import study
+        study(a_.corpus, a_.features, a_.vq_onnx, a_.variants, json_out=a_.json or None)
     elif a_.cmd == "fixtures":
         from .fixtures import make_pose_fixtures
         print(json.dumps(make_pose_fixtures(Path(a_.out)), indent=1))
-
 
 if __name__ == "__main__":
     main(sys.argv[1:])

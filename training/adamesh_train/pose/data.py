@@ -13,6 +13,7 @@ from pathlib import Path
 
 import numpy as np
 
+from ..common import sha256_file
 from ..corpus.audio import read_wav
 from ..expression.data import corpus_rows
 from .mel import N_MELS, log_mel
@@ -24,15 +25,9 @@ def shipped_encoder_sha(path: Path | str | None = None) -> str:
     """sha256 of the speech encoder the pose models are trained on / shipped with (default: the bundled file,
     models/speech_encoder.onnx under the working directory, else under this checkout's root). Its first 16 hex
     digits name the feature cache folder (expression/data.py)."""
-    import hashlib
-
     if path is None:
         path = SHIPPED_ENCODER if SHIPPED_ENCODER.exists() else Path(__file__).resolve().parents[3] / SHIPPED_ENCODER
-    h = hashlib.sha256()
-    with open(path, "rb") as f:
-        for chunk in iter(lambda: f.read(1 << 20), b""):
-            h.update(chunk)
-    return h.hexdigest()
+    return sha256_file(path)
 
 
 def persona_table(corpus: Path | str) -> dict:

@@ -13,7 +13,6 @@ Metrics (pose sequences, degrees, 25 fps):
 from __future__ import annotations
 
 import json
-import math
 from pathlib import Path
 
 import numpy as np
@@ -21,8 +20,12 @@ import torch
 import torch.nn as nn
 import torch.nn.functional as F
 
-from .common import log, one_thread
-from .style import FAMILIES, KMEANS, build_db, query_from_clips, retrieval_eval, retrieve
+from ..common import log, torch_threads
+from .data import load_items
+from .export import TEMPERATURE, TOP_K
+from .gpt import generate, load_gpt
+from .style import FAMILIES, KMEANS, build_db, retrieval_eval
+from .vq import load_vq
 
 WIN, STRIDE = 64, 32
 
@@ -107,7 +110,6 @@ def bias_err(gen, gt):
 
 @torch.no_grad()
 def run_condition(gpt, vq, items, style_of, temperature, top_k, seed):
-    from .gpt import generate
     out = []
     for k, it in enumerate(items):
         emb = style_of(it)
@@ -121,21 +123,21 @@ def run_condition(gpt, vq, items, style_of, temperature, top_k, seed):
     return out
 
 
-def evaluate_cli(a):
-    from .data import load_items
-    from .gpt import load_gpt
-    from .vq import load_vq
-    from .export import TEMPERATURE, TOP_K
-    one_thread()
-    rng = np.random.default_rng(a.seed)
-    vq, gpt = load_vq(a.vq), load_gpt(a.gpt)
+def evaluate_models(corpus, features, vq_path, gpt_path, gpt_mel, gpt_regress, out, plots_dir=None, seed=0,
+                    gpt_extra=None) -> dict:
+    """Tables 1 / 3 from the training checkpoints (VQ, full GPT, the mel-only and regression ablations where they
+    exist, `gpt_extra` as an extra row): retrieval accuracy, FID / LSD / Div / bias error on adapt_test, written to
+    `out` (JSON); the figures into `plots_dir` when given."""
+    torch_threads(1)
+    rng = np.random.default_rng(seed)
+    vq, gpt = load_vq(vq_path), load_gpt(gpt_path)
     w = vq.cfg.w
     km = np.load(KMEANS)
-    tr = load_items(a.corpus, ["train"], w, a.features, log=log)
-    va = load_items(a.corpus, ["val"], w, a.features)
-    ad = load_items(a.corpus, ["adapt"], w, a.features)
-    at = load_items(a.corpus, ["adapt_test"], w, a.features)
-    te = load_items(a.corpus, ["test"], w, a.features)
+    tr = load_items(corpus, ["train"], w, features, log=log)
+    va = load_items(corpus, ["val"], w, features)
+    ad = load_items(corpus, ["adapt"], w, features)
+    at = load_items(corpus, ["adapt_test"], w, features)
+    te = load_items(corpus, ["test"], w, features)
     res = {"temperature": TEMPERATURE, "top_k": TOP_K}
     # retrieval
     dbs = {e: build_db(vq, gpt, tr, km, e) for e in ("persona", "sequence")}
@@ -170,8 +172,8 @@ def evaluate_cli(a):
     gt = [it["pose"] for it in at]
     conds = {"ours": (gpt, lambda it: emb_of(gpt, retrieved[it["persona"]]))}
     conds["w/o style matrix (random style)"] = (gpt, lambda it: emb_of(gpt, rand_idx[it["persona"]]))
-    extra = [("ours, GPT 4x256 (not shipped)", a.gpt_extra)] if getattr(a, "gpt_extra", None) else []
-    for name, path in [("w/o encoder features (mel only)", a.gpt_mel), ("w/o VQ-VAE (regression)", a.gpt_regress)] + extra:
+    extra = [("ours, GPT 4x256 (not shipped)", gpt_extra)] if gpt_extra else []
+    for name, path in [("w/o encoder features (mel only)", gpt_mel), ("w/o VQ-VAE (regression)", gpt_regress)] + extra:
         if Path(path).exists():
             mm = load_gpt(path)
             conds[name] = (mm, (lambda mm_: (lambda it: emb_of(mm_, retrieved[it["persona"]])))(mm))
@@ -181,7 +183,7 @@ def evaluate_cli(a):
     res["ground_truth"] = {"LSD": lsd(gt), "Div": div(fg, rng), "windows": int(len(fg)), "sequences": len(gt)}
     gens = {}
     for name, (model, st) in conds.items():
-        g = run_condition(model, vq, at, st, TEMPERATURE, TOP_K, a.seed)
+        g = run_condition(model, vq, at, st, TEMPERATURE, TOP_K, seed)
         gens[name] = g
         f = feat_of(fm, g)
         res[name] = {"FID": fid(fg, f), "LSD": lsd(g), "Div": div(f, rng), "bias_error_deg": bias_err(g, gt)}
@@ -192,14 +194,15 @@ def evaluate_cli(a):
     fr = feat_of(fm, rec)
     res["vq_reconstruction"] = {"FID": fid(fg, fr), "LSD": lsd(rec), "Div": div(fr, rng),
                                 "l1_deg": float(np.mean([np.abs(r - t).mean() for r, t in zip(rec, gt)]))}
-    Path(a.out).write_text(json.dumps(res, indent=1))
+    Path(out).write_text(json.dumps(res, indent=1))
     log(json.dumps(res, indent=1))
-    if a.plots:
-        plots(Path(a.plots), at, gens, vq, db, ad, km)
+    if plots_dir:
+        plots(Path(plots_dir), at, gens, vq, db, ad, km)
+    return res
 
 
 def plots(out, at, gens, vq, db, ad, km):
-    import matplotlib
+    import matplotlib  # plotting only: the other functions run without it
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
     k = int(np.argmax([it["pose"].shape[0] for it in at[:40]]))

@@ -15,11 +15,12 @@ from pathlib import Path
 
 import numpy as np
 
-from .common import log, one_thread
+from ..common import log, ort_session, torch_threads
 from .evaluate import bias_err, div, feat_of, fid, lsd, train_feat
-from .export import ort_session
 from .gpt import sample_logits
-from .style import KMEANS, OnnxVQ, query_from_clips, read_db, retrieve, retrieve_combined
+from .data import load_items
+from .onnx_vq import OnnxVQ
+from .style import KMEANS, query_from_clips, read_db, retrieve, retrieve_combined
 
 
 def rollout(sess, meta, features, mel, style, temperature, top_k, seed):
@@ -45,12 +46,12 @@ def rollout(sess, meta, features, mel, style, temperature, top_k, seed):
     return np.array(codes, np.int64)
 
 
-def evaluate_onnx_cli(a):
-    from .data import load_items
-
-    one_thread()
-    models = Path(a.models)
-    rng = np.random.default_rng(a.seed)
+def evaluate_shipped(models, corpus, features, seed=0, json_out=None) -> dict:
+    """Tables 1 / 3 metrics of the shipped ONNX files and database in `models` for each retrieval rule
+    (matrix+dynamics, matrix, a random entry); written to `json_out` (JSON) when given."""
+    torch_threads(1)
+    models = Path(models)
+    rng = np.random.default_rng(seed)
     gpt = ort_session(models / "pose_gpt_step.onnx")
     meta = gpt.get_modelmeta().custom_metadata_map
     dec = ort_session(models / "pose_vq_decoder.onnx")
@@ -59,12 +60,12 @@ def evaluate_onnx_cli(a):
     db, dbm = read_db(models / "pose_styles.amdb")
     km = np.load(models / Path(KMEANS).name)
     temperature, top_k = float(meta["temperature"]), int(meta["top_k"])
-    tr = load_items(a.corpus, ["train"], w, a.features, log=log)
-    va = load_items(a.corpus, ["val"], w, a.features)
-    ad = load_items(a.corpus, ["adapt"], w, a.features)
-    at = load_items(a.corpus, ["adapt_test"], w, a.features)
+    tr = load_items(corpus, ["train"], w, features, log=log)
+    va = load_items(corpus, ["val"], w, features)
+    ad = load_items(corpus, ["adapt"], w, features)
+    at = load_items(corpus, ["adapt_test"], w, features)
     res = {"temperature": temperature, "top_k": top_k, "database_version": dbm.get("version"),
-           "utterances": len(at), "seed": a.seed}
+           "utterances": len(at), "seed": seed}
     # retrieval per stylized persona, by each rule
     by = {}
     for it in sorted(ad, key=lambda x: x["id"]):
@@ -89,25 +90,26 @@ def evaluate_onnx_cli(a):
         gen = []
         for k, it in enumerate(at):
             codes = rollout(gpt, meta, it["features"], it["mel"], db["embeddings"][pk[it["persona"]]], temperature,
-                            top_k, a.seed + k)
+                            top_k, seed + k)
             gen.append(dec.run(None, {"codes": codes[None]})[0][0])
         f = feat_of(fm, gen)
         res[rule] = {"FID": fid(fg, f), "LSD": lsd(gen), "Div": div(f, rng), "bias_error_deg": bias_err(gen, gt)}
         log(f"{rule}: retrieval {res[f'retrieval_{rule}']:.3f} {res[rule]}")
-    Path(a.json).write_text(json.dumps(res, indent=1))
+    if json_out:
+        Path(json_out).write_text(json.dumps(res, indent=1))
     return res
 
 
-def tsne_cli(a):
+def tsne_plot(models, out, seed=0) -> Path:
     """Fig. 4d: t-SNE of the database's style matrices (eq. 3, dense 512 x dz with zeros where unobserved) and of
     its dynamics descriptors, coloured by style family."""
-    import matplotlib
+    import matplotlib  # plotting only: the other functions run without it
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
-    from sklearn.manifold import TSNE
+    from sklearn.manifold import TSNE  # optional: only the t-SNE figure needs it
 
-    db, meta = read_db(Path(a.models) / "pose_styles.amdb")
+    db, meta = read_db(Path(models) / "pose_styles.amdb")
     families = meta["families"].split(",")
     off = db["offsets"]
     dense = []
@@ -123,13 +125,14 @@ def tsne_cli(a):
     axes = np.atleast_1d(axes)
     fam = db["family"]
     for ax, (title, x) in zip(axes, views):
-        p = TSNE(n_components=2, perplexity=30, init="pca", random_state=a.seed).fit_transform(x)
+        p = TSNE(n_components=2, perplexity=30, init="pca", random_state=seed).fit_transform(x)
         for f, name in enumerate(families):
             ax.scatter(p[fam == f, 0], p[fam == f, 1], s=12, label=name)
         ax.set_title(f"t-SNE of the {len(x)} database entries: {title}", fontsize=9)
     axes[0].legend(fontsize=7)
     fig.tight_layout()
-    out = Path(a.out)
+    out = Path(out)
     fig.savefig(out, dpi=90)
     plt.close(fig)
     log(f"wrote {out}")
+    return out

@@ -12,28 +12,21 @@ pose_gpt_step.onnx    code int64 [1, 1], position int64 [1], features f32 [1, 2w
 """
 from __future__ import annotations
 
-import hashlib
-import time
 from pathlib import Path
 
 import numpy as np
 import onnx
 import torch
 
+from ..common import ort_session, sha256_file, time_runs
+from ..versions import POSE_GPT_VERSION, POSE_VQ_VERSION
+from .data import shipped_encoder_sha
 from .gpt import PoseGPT, StepExport, empty_cache, load_gpt
 from .mel import mel_params
 from .vq import PoseVQ, load_vq
 
 TEMPERATURE = 1.0
 TOP_K = 50
-
-
-def file_sha256(path) -> str:
-    h = hashlib.sha256()
-    with open(path, "rb") as f:
-        for chunk in iter(lambda: f.read(1 << 20), b""):
-            h.update(chunk)
-    return h.hexdigest()
 
 
 def _set_meta(path, meta: dict, static: dict | None = None):
@@ -100,8 +93,6 @@ def export_vq(vq: PoseVQ, out_dir: Path, version: str, prefix="pose", extra=None
 def gpt_meta(gpt: PoseGPT, version: str, vq_sha: str | None, encoder_sha=None) -> dict:
     """encoder_sha: the speech encoder whose features it was trained on (None: the shipped one; "": none, for
     random-weight fixtures, which the runtime then pairs with any encoder of the right width)."""
-    from .data import shipped_encoder_sha
-
     if encoder_sha is None:
         encoder_sha = shipped_encoder_sha()
     c = gpt.cfg
@@ -135,14 +126,6 @@ def export_gpt(gpt: PoseGPT, path: Path, version: str, vq_sha=None, extra=None, 
     return meta
 
 
-def ort_session(path):
-    import onnxruntime as ort
-    so = ort.SessionOptions()
-    so.intra_op_num_threads = 1
-    so.inter_op_num_threads = 1
-    return ort.InferenceSession(str(path), so, providers=["CPUExecutionProvider"])
-
-
 def ort_rollout(sess, meta, features_w, mel_w, style, codes_in, zero_cache=None):
     """Teacher-forced rollout of the step graph: features_w/mel_w [N, 2w, .] (already shifted: token n's window),
     codes_in [N] (the previous codes, codes_in[0] = bos). Returns logits [N, K]."""
@@ -171,27 +154,13 @@ def time_step(path, runs=300) -> dict:
             "mel": rng.standard_normal((1, w2, mb)).astype(np.float32), "style": np.zeros((1, E), np.float32),
             "past_key": rng.standard_normal((L, H, C, Dh)).astype(np.float32),
             "past_value": rng.standard_normal((L, H, C, Dh)).astype(np.float32), "past_length": np.array([C], np.int64)}
-    for _ in range(20):
-        sess.run(None, feed)
-    ts = []
-    for _ in range(runs):
-        t = time.perf_counter()
-        sess.run(None, feed)
-        ts.append(1e3 * (time.perf_counter() - t))
-    ts = np.array(ts)
+    ts = time_runs(sess, feed, runs, warmup=20)
     return {"median_ms": float(np.median(ts)), "p90_ms": float(np.percentile(ts, 90)), "min_ms": float(ts.min())}
 
 
 def time_decoder(path, n_codes, runs=300) -> dict:
     sess = ort_session(path)
-    feed = {"codes": np.zeros((1, n_codes), np.int64)}
-    for _ in range(20):
-        sess.run(None, feed)
-    ts = []
-    for _ in range(runs):
-        t = time.perf_counter()
-        sess.run(None, feed)
-        ts.append(1e3 * (time.perf_counter() - t))
+    ts = time_runs(sess, {"codes": np.zeros((1, n_codes), np.int64)}, runs, warmup=20)
     return {"codes": n_codes, "median_ms": float(np.median(ts)), "p90_ms": float(np.percentile(ts, 90))}
 
 
@@ -202,15 +171,16 @@ def export_gpt_only(gpt_path, out: Path, version: str) -> dict:
     vq_sha = {p.key: p.value for p in dec.metadata_props}.get("vq_checkpoint_sha256")
     gpt = load_gpt(gpt_path)
     res = {"gpt": export_gpt(gpt, out / "pose_gpt_step.onnx", version, vq_sha=vq_sha,
-                             extra={"gpt_checkpoint_sha256": file_sha256(gpt_path)})}
+                             extra={"gpt_checkpoint_sha256": sha256_file(gpt_path)})}
     res["step_time_1thread"] = time_step(out / "pose_gpt_step.onnx")
     return res
 
 
-def export_all(vq_path, gpt_path, out: Path, version="1.0.0") -> dict:
+def export_all(vq_path, gpt_path, out: Path, version=POSE_GPT_VERSION, vq_version=POSE_VQ_VERSION) -> dict:
+    """Exports the VQ files (version `vq_version`) and the GPT step graph (version `version`) into `out`."""
     vq, gpt = load_vq(vq_path), load_gpt(gpt_path)
-    vq_sha = file_sha256(vq_path)
-    res = export_vq(vq, out, version, extra={"vq_checkpoint_sha256": vq_sha})
+    vq_sha = sha256_file(vq_path)
+    res = export_vq(vq, out, vq_version, extra={"vq_checkpoint_sha256": vq_sha})
     res["gpt"] = export_gpt(gpt, out / "pose_gpt_step.onnx", version, vq_sha=vq_sha)
     res["step_time_1thread"] = time_step(out / "pose_gpt_step.onnx")
     res["decoder_time_1thread"] = time_decoder(out / "pose_vq_decoder.onnx", vq.cfg.context_codes() + 1)

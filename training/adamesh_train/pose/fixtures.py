@@ -10,8 +10,8 @@ from pathlib import Path
 import numpy as np
 import torch
 
-from .export import export_gpt, export_vq, file_sha256
-
+from ..common import sha256_file
+from .export import export_gpt, export_vq
 from .gpt import GPTConfig, PoseGPT
 from .style import FAMILIES, N_CLUSTERS, RULE, write_db
 from .vq import PoseVQ, VQConfig
@@ -59,4 +59,4 @@ def make_pose_fixtures(out_dir) -> dict:
     write_db(out / "fixture_pose_styles.amdb", db, meta)
     names = ["fixture_pose_vq_encoder.onnx", "fixture_pose_vq_decoder.onnx", "fixture_pose_gpt_step.onnx",
              "fixture_pose_styles.amdb"]
-    return {n: {"bytes": (out / n).stat().st_size, "sha256": file_sha256(out / n)} for n in names}
+    return {n: {"bytes": (out / n).stat().st_size, "sha256": sha256_file(out / n)} for n in names}

@@ -26,9 +26,9 @@ from pathlib import Path
 
 import numpy as np
 
+from ..common import ort_session, sha256_file
 from ..corpus.audio import read_wav
 from ..expression.data import Encoder, corpus_rows
-from .export import file_sha256, ort_session
 from .mel import log_mel, mel_params
 from .style import (KMEANS, assign_clusters, dynamics, latent_labels, read_db, retrieve, retrieve_combined,
                     style_matrix, write_db)
@@ -47,7 +47,7 @@ def make_golden(out: Path, models: Path, corpus: Path) -> dict:
     vm = enc_s.get_modelmeta().custom_metadata_map
     gm = gpt_s.get_modelmeta().custom_metadata_map
     w, ctx = int(vm["frames_per_code"]), int(vm["context_codes"])
-    shas = {f"{n}_sha256": file_sha256(models / n) for n in
+    shas = {f"{n}_sha256": sha256_file(models / n) for n in
             ("pose_vq_encoder.onnx", "pose_vq_decoder.onnx", "pose_gpt_step.onnx", "pose_styles.amdb")}
     res = {}
 
@@ -66,7 +66,7 @@ def make_golden(out: Path, models: Path, corpus: Path) -> dict:
     p = pose[None, :T]
     lat = enc_s.run(None, {"pose": p})[0]
     emb = None
-    from .vq import load_vq  # codes: nearest codebook rows of the latents (as the VQ quantizer)
+    # codes: nearest codebook rows of the latents (as the VQ quantizer)
     codes = None
     try:
         import onnx

@@ -26,7 +26,9 @@ import torch
 import torch.nn as nn
 import torch.nn.functional as F
 
-from .common import log, one_thread, save_atomic
+from ..common import log, save_atomic, sha256_file, torch_threads
+from .data import load_items
+from .vq import load_vq
 
 
 @dataclass
@@ -342,7 +344,7 @@ def load_gpt(path) -> PoseGPT:
 
 def train_gpt(train_items, val_items, vq, cfg: GPTConfig, out: Path, steps=4000, batch=16, L=96, lr=1e-3, seed=0,
               time_limit=None, vq_sha=None, wd=0.05):
-    one_thread()
+    torch_threads(1)
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
     torch.manual_seed(seed)
@@ -409,15 +411,16 @@ def train_gpt(train_items, val_items, vq, cfg: GPTConfig, out: Path, steps=4000,
     return model, best
 
 
-def train_gpt_cli(a):
-    from .data import load_items
-    from .export import file_sha256
-    from .vq import load_vq
-    vq = load_vq(a.vq)
-    tr = load_items(a.corpus, ["train"], vq.cfg.w, a.features, log=log)
-    va = load_items(a.corpus, ["val"], vq.cfg.w, a.features, log=log)
-    cfg = GPTConfig(codebook_size=vq.cfg.codebook_size, w=vq.cfg.w, variant=a.variant, d=a.d, layers=a.layers,
-                    heads=a.heads, dropout=a.dropout, code_dropout=a.code_dropout)
-    _, best = train_gpt(tr, va, vq, cfg, Path(a.out), steps=a.steps, seed=a.seed, time_limit=a.time_limit,
-                        vq_sha=file_sha256(a.vq), wd=a.weight_decay)
+def train_gpt_on_corpus(corpus, features, vq_path, out, variant="full", steps=4000, d=256, layers=4, heads=4,
+                        dropout=0.3, code_dropout=0.15, weight_decay=0.1, seed=0, time_limit=None) -> float:
+    """train_gpt on the corpus' train split (val for selection) over the VQ checkpoint `vq_path`; returns the best
+    validation loss."""
+    vq = load_vq(vq_path)
+    tr = load_items(corpus, ["train"], vq.cfg.w, features, log=log)
+    va = load_items(corpus, ["val"], vq.cfg.w, features, log=log)
+    cfg = GPTConfig(codebook_size=vq.cfg.codebook_size, w=vq.cfg.w, variant=variant, d=d, layers=layers,
+                    heads=heads, dropout=dropout, code_dropout=code_dropout)
+    _, best = train_gpt(tr, va, vq, cfg, Path(out), steps=steps, seed=seed, time_limit=time_limit,
+                        vq_sha=sha256_file(vq_path), wd=weight_decay)
     log(f"best val {best:.4f}")
+    return best

@@ -25,27 +25,12 @@ from pathlib import Path
 
 import numpy as np
 
+from .data import load_items
+from .onnx_vq import OnnxVQEncoder
 from .style import FAMILIES, KMEANS, assign_clusters, distance, latent_labels
 
 VARIANTS = ("paper", "centred", "centred_dyn", "global_dyn", "global_std", "global_delta", "combined",
             "cluster_delta")
-
-
-class OnnxVQEncoder:
-    """pose_vq_encoder.onnx: pose [T, 3] degrees -> latents [T / w, dz]."""
-
-    def __init__(self, path):
-        import onnxruntime as ort
-
-        so = ort.SessionOptions()
-        so.intra_op_num_threads = 1
-        self.sess = ort.InferenceSession(str(path), so, providers=["CPUExecutionProvider"])
-        meta = self.sess.get_modelmeta().custom_metadata_map
-        self.w = int(meta["frames_per_code"])
-        self.dz = int(meta["latent_dim"])
-
-    def __call__(self, pose: np.ndarray) -> np.ndarray:
-        return self.sess.run(None, {"pose": np.ascontiguousarray(pose, np.float32)[None]})[0][0]
 
 
 def clip_parts(vq: OnnxVQEncoder, pose, features, kmeans, centre: bool):
@@ -130,22 +115,22 @@ def accuracy(vq, kmeans, db_groups, query_items, variant):
     return float(np.mean(ok)), len(ok)
 
 
-def main_cli(a):
-    from .data import load_items
-
-    vq = OnnxVQEncoder(a.vq_onnx)
+def study(corpus, features, vq_onnx, variants, json_out=None) -> dict:
+    """Family accuracy of each descriptor variant (comma list `variants`, of VARIANTS) on the adapt personas and
+    on the unseen test personas' first seconds; written to `json_out` when given."""
+    vq = OnnxVQEncoder(vq_onnx)
     km = np.load(KMEANS)
-    tr = load_items(a.corpus, ["train"], vq.w, a.features, mel_cache=None)
-    ad = load_items(a.corpus, ["adapt"], vq.w, a.features, mel_cache=None)
-    te = first_seconds(load_items(a.corpus, ["test"], vq.w, a.features, mel_cache=None))
+    tr = load_items(corpus, ["train"], vq.w, features, mel_cache=None)
+    ad = load_items(corpus, ["adapt"], vq.w, features, mel_cache=None)
+    te = first_seconds(load_items(corpus, ["test"], vq.w, features, mel_cache=None))
     db_groups = groups_of(tr)
     res = {"entries": len(db_groups), "chance": 1 / len(FAMILIES)}
-    for v in a.variants.split(","):
+    for v in variants.split(","):
         acc_a, na = accuracy(vq, km, db_groups, ad, v)
         acc_t, nt = accuracy(vq, km, db_groups, te, v)
         res[v] = {"family_accuracy_adapt": acc_a, "adapt_personas": na,
                   "family_accuracy_test_personas": acc_t, "test_personas": nt}
         print(f"{v}: adapt {acc_a:.3f} ({na}) test {acc_t:.3f} ({nt})", flush=True)
-    if a.json:
-        Path(a.json).write_text(json.dumps(res, indent=1))
+    if json_out:
+        Path(json_out).write_text(json.dumps(res, indent=1))
     return res

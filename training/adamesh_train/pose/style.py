@@ -49,8 +49,13 @@ from pathlib import Path
 import numpy as np
 import torch
 
+from ..common import log, sha256_file
 from ..expression.profile import read_profile, write_profile
-from .common import log
+from ..versions import POSE_STYLES_VERSION
+from .data import load_items, shipped_encoder_sha
+from .gpt import load_gpt
+from .onnx_vq import OnnxVQ
+from .vq import load_vq
 
 N_CLUSTERS = 512
 KMEANS = "models/speech_encoder.kmeans512.npy"
@@ -182,7 +187,7 @@ def build_db(vq, gpt, items, kmeans, entries="persona"):
             "persona": np.array(pidx, np.int64), "dynamics": np.stack(dyns).astype(np.float32)}
 
 
-def db_meta(vq, gpt, entries, encoder_sha, vq_sha, gpt_sha=None, extra=None, version="1.1.0"):
+def db_meta(vq, gpt, entries, encoder_sha, vq_sha, gpt_sha=None, extra=None, version=POSE_STYLES_VERSION):
     m = {"role": "pose_styles", "version": version, "dz": vq.cfg.dz, "n_clusters": N_CLUSTERS,
          "frames_per_code": vq.cfg.w, "retrieval_rule": RULE, "retrieval": "matrix+dynamics",
          "retrieval_dynamics": DYN_RULE, "latent_label": "mode of the 2w encoder-frame clusters "
@@ -227,57 +232,38 @@ def retrieval_eval(vq, db, items, kmeans, by="persona"):
     return acc, res
 
 
-def build_db_cli(a):
-    from .data import load_items
-    from .data import shipped_encoder_sha
-    from .export import file_sha256
-    from .gpt import load_gpt
-    from .vq import load_vq
-    vq, gpt = load_vq(a.vq), load_gpt(a.gpt)
+def build_db_file(corpus, features, vq_path, gpt_path, out, entries="persona",
+                  version=POSE_STYLES_VERSION) -> dict:
+    """The style database of the VQ / GPT checkpoints from the corpus' train split, written to `out` (with the
+    sha256 of the shipped ONNX files next to it and the family accuracy on the adapt split); returns its meta."""
+    vq, gpt = load_vq(vq_path), load_gpt(gpt_path)
     km = np.load(KMEANS)
-    tr = load_items(a.corpus, ["train"], vq.cfg.w, a.features, log=log)
-    db = build_db(vq, gpt, tr, km, a.entries)
-    meta = db_meta(vq, gpt, a.entries, shipped_encoder_sha(), file_sha256(a.vq), file_sha256(a.gpt),
-                   version=getattr(a, "version", "1.1.0"))
+    tr = load_items(corpus, ["train"], vq.cfg.w, features, log=log)
+    db = build_db(vq, gpt, tr, km, entries)
+    meta = db_meta(vq, gpt, entries, shipped_encoder_sha(), sha256_file(vq_path), sha256_file(gpt_path),
+                   version=version)
     for n in ("pose_vq_encoder.onnx", "pose_gpt_step.onnx"):  # the shipped files next to the database
-        q = Path(a.out).parent / n
+        q = Path(out).parent / n
         if q.exists():
-            meta[n.replace(".onnx", "_onnx_sha256")] = file_sha256(q)
-    ad = load_items(a.corpus, ["adapt"], vq.cfg.w, a.features)
+            meta[n.replace(".onnx", "_onnx_sha256")] = sha256_file(q)
+    ad = load_items(corpus, ["adapt"], vq.cfg.w, features)
     acc, _ = retrieval_eval(vq, db, ad, km)
     meta["retrieval_family_accuracy_adapt"] = acc
-    Path(a.out).parent.mkdir(parents=True, exist_ok=True)
-    write_db(a.out, db, meta)
-    log(f"{a.out}: {len(db['offsets']) - 1} entries, {len(db['clusters'])} rows, family accuracy on adapt {acc:.3f}")
+    Path(out).parent.mkdir(parents=True, exist_ok=True)
+    write_db(out, db, meta)
+    log(f"{out}: {len(db['offsets']) - 1} entries, {len(db['clusters'])} rows, family accuracy on adapt {acc:.3f}")
+    return meta
 
 
-class OnnxVQ:
-    """pose_vq_encoder.onnx with the interface of vq.PoseVQ that clip_latents uses (cfg.w, cfg.dz, encode)."""
-
-    def __init__(self, path):
-        from types import SimpleNamespace
-
-        from .retrieval_study import OnnxVQEncoder
-
-        self._enc = OnnxVQEncoder(path)
-        self.cfg = SimpleNamespace(w=self._enc.w, dz=self._enc.dz)
-
-    def encode(self, pose: torch.Tensor) -> torch.Tensor:
-        return torch.from_numpy(self._enc(pose[0].numpy()))[None]
-
-
-def upgrade_db_cli(a):
-    """Database 1.1.0 from a 1.0.0 file and the shipped VQ encoder ONNX (no training checkpoints needed): the same
-    entries, embeddings and families; the style matrices recomputed (checked against the stored ones) and the
-    dynamics added."""
-    from .data import load_items
-    from .export import file_sha256
-
-    old, meta = read_db(a.from_db)
-    vq = OnnxVQ(a.vq_onnx)
+def upgrade_db(from_db, vq_onnx, corpus, features, out, version=POSE_STYLES_VERSION) -> dict:
+    """Database 1.1.0 (format) from a 1.0.0 file and the shipped VQ encoder ONNX (no training checkpoints needed):
+    the same entries, embeddings and families; the style matrices recomputed (checked against the stored ones) and
+    the dynamics added. Written to `out` with version `version`; returns its meta."""
+    old, meta = read_db(from_db)
+    vq = OnnxVQ(vq_onnx)
     km = np.load(KMEANS)
     personas = meta["personas"].split(",")
-    tr = load_items(a.corpus, ["train"], vq.cfg.w, a.features, mel_cache=None, log=log)
+    tr = load_items(corpus, ["train"], vq.cfg.w, features, mel_cache=None, log=log)
     groups = {}
     for it in tr:
         groups.setdefault(it["persona"], []).append(it)
@@ -307,10 +293,11 @@ def upgrade_db_cli(a):
     db = {k: old[k] for k in ("embeddings", "family", "persona")}
     db.update(new)
     db["dynamics"] = np.stack(dyns).astype(np.float32)
-    meta = dict(meta, version=getattr(a, "version", "1.1.0"), retrieval="matrix+dynamics", retrieval_dynamics=DYN_RULE,
-                pose_vq_encoder_onnx_sha256=file_sha256(a.vq_onnx))
-    ad = load_items(a.corpus, ["adapt"], vq.cfg.w, a.features, mel_cache=None)
+    meta = dict(meta, version=version, retrieval="matrix+dynamics", retrieval_dynamics=DYN_RULE,
+                pose_vq_encoder_onnx_sha256=sha256_file(vq_onnx))
+    ad = load_items(corpus, ["adapt"], vq.cfg.w, features, mel_cache=None)
     acc, _ = retrieval_eval(vq, db, ad, km)
     meta["retrieval_family_accuracy_adapt"] = acc
-    write_db(a.out, db, meta)
-    log(f"{a.out}: {len(off) - 1} entries; family accuracy on adapt {acc:.3f}")
+    write_db(out, db, meta)
+    log(f"{out}: {len(off) - 1} entries; family accuracy on adapt {acc:.3f}")
+    return meta

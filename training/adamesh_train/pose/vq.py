@@ -10,18 +10,20 @@ Loss: L1 + a_vel L1(velocity) + a_acc L1(acceleration) (on normalized angles) + 
 """
 from __future__ import annotations
 
-import argparse
 import math
 import time
 from dataclasses import asdict, dataclass
 from pathlib import Path
 
 import numpy as np
+import onnx
 import torch
 import torch.nn as nn
 import torch.nn.functional as F
 
-from .common import log, one_thread, save_atomic
+from onnx import numpy_helper
+
+from ..common import log, ort_session, save_atomic, torch_threads
 
 
 @dataclass
@@ -147,9 +149,6 @@ def vq_from_onnx(encoder_onnx, decoder_onnx) -> PoseVQ:
     initializers (they keep the state-dict names under `vq.`; the phase embedding is folded to its transpose).
     For retraining what depends on a shipped VQ (Pose GPT on a new speech encoder) when its checkpoint is gone.
     Training-only EMA buffers (cluster_size, embed_avg) are not in the graphs: set to ones / embed."""
-    import onnx
-    from onnx import numpy_helper
-
     enc, dec = onnx.load(str(encoder_onnx)), onnx.load(str(decoder_onnx))
     meta = {p.key: p.value for p in dec.metadata_props}
     cfg = VQConfig(w=int(meta["frames_per_code"]), dz=int(meta["latent_dim"]), codebook_size=int(meta["codebook_size"]),
@@ -179,29 +178,25 @@ def vq_from_onnx(encoder_onnx, decoder_onnx) -> PoseVQ:
     return m.eval()
 
 
-def vq_from_onnx_cli(a) -> dict:
-    """Writes the recovered VQ as a checkpoint (`load_vq` format) and checks it against the graphs with
-    onnxruntime: latents of random poses and the decode of random codes."""
-    import onnxruntime as ort
-
-    m = vq_from_onnx(a.encoder_onnx, a.decoder_onnx)
+def recover_vq_checkpoint(encoder_onnx, decoder_onnx, out) -> dict:
+    """Writes the VQ recovered from the shipped graphs (vq_from_onnx) as a checkpoint at `out` (`load_vq` format)
+    and checks it against the graphs with onnxruntime: latents of random poses and the decode of random codes."""
+    m = vq_from_onnx(encoder_onnx, decoder_onnx)
     rng = np.random.default_rng(0)
     pose = (rng.standard_normal((1, 64 * m.cfg.w, 3)) * 8).astype(np.float32)
     codes = rng.integers(0, m.cfg.codebook_size, (1, 40)).astype(np.int64)
-    se = ort.InferenceSession(str(a.encoder_onnx), providers=["CPUExecutionProvider"])
-    sd = ort.InferenceSession(str(a.decoder_onnx), providers=["CPUExecutionProvider"])
+    se, sd = ort_session(encoder_onnx), ort_session(decoder_onnx)
     with torch.no_grad():
         de = float(np.abs(m.encode(torch.from_numpy(pose)).numpy() - se.run(None, {"pose": pose})[0]).max())
         dd = float(np.abs(m.decode(torch.from_numpy(codes)).numpy() - sd.run(None, {"codes": codes})[0]).max())
     if max(de, dd) > 1e-4:
         raise ValueError(f"recovered VQ differs from the graphs: encoder {de:.2e}, decoder {dd:.2e}")
-    meta = {p.key: p.value for p in __import__("onnx").load(str(a.decoder_onnx)).metadata_props}
+    meta = {p.key: p.value for p in onnx.load(str(decoder_onnx)).metadata_props}
     state = {"cfg": asdict(m.cfg), "model": m.state_dict(), "opt": None, "step": 0,
-             "val": {"recovered_from": [str(a.encoder_onnx), str(a.decoder_onnx)],
+             "val": {"recovered_from": [str(encoder_onnx), str(decoder_onnx)],
                      "vq_checkpoint_sha256_of_original": meta.get("vq_checkpoint_sha256")}}
-    Path(a.out).parent.mkdir(parents=True, exist_ok=True)
-    save_atomic(state, Path(a.out))
-    return {"out": str(a.out), "encoder_max_abs_diff": de, "decoder_max_abs_diff": dd, "cfg": asdict(m.cfg)}
+    save_atomic(state, Path(out))
+    return {"out": str(out), "encoder_max_abs_diff": de, "decoder_max_abs_diff": dd, "cfg": asdict(m.cfg)}
 
 
 @torch.no_grad()
@@ -226,7 +221,7 @@ def evaluate_vq(model: PoseVQ, items) -> dict:
 
 def train_vq(items, val_items, cfg: VQConfig, out: Path, steps=3000, batch=128, crop=64, lr=2e-3, seed=0,
              time_limit=None):
-    one_thread()
+    torch_threads(1)
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
     torch.manual_seed(seed)
