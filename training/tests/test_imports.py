@@ -1,7 +1,8 @@
 """The package's import graph is acyclic: every `import` / `from ... import` of a package module by another, at
 module level or inside a function (an import inside a function must not hide a cycle), read with `ast`. Imports
 under a module-level `if __name__ == "__main__":` run only when that module is the program (`python -m
-adamesh_train.golden` forwarding to adamesh_train/__main__.py), never on import, so they are not edges."""
+adamesh_train.golden` forwarding to adamesh_train/__main__.py), never on import, so they are not edges. Library
+modules import package modules at the top; every module imports."""
 from __future__ import annotations
 
 import ast
@@ -103,6 +104,19 @@ def test_cycle_check_sees_relative_function_level_imports(tmp_path):
     (pkg / "sub" / "b.py").write_text("import json\n\n\ndef f():\n    from .. import __name__ as n\n")
     graph = import_graph(pkg)
     assert graph["pkg.sub.b"] == {"pkg"} and find_cycle(graph) is None
+
+
+def test_library_modules_import_the_package_at_the_top():
+    """Only the CLIs (`__main__.py`) import package modules when a subcommand needs them (torch loads slowly)."""
+    late = []
+    for mod, (path, _) in modules(PACKAGE_DIR).items():
+        if mod.endswith(".__main__"):
+            continue
+        for node in ast.walk(ast.parse(path.read_text(encoding="utf-8"))):
+            if isinstance(node, (ast.FunctionDef, ast.AsyncFunctionDef)):
+                late += [f"{mod}:{n.lineno}" for n in ast.walk(node) if isinstance(n, ast.ImportFrom)
+                         and (n.level or (n.module or "").startswith(PACKAGE_DIR.name))]
+    assert not late, f"package imports inside functions: {late}"
 
 
 @pytest.mark.parametrize("name", sorted(modules(PACKAGE_DIR)))

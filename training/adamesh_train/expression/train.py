@@ -13,6 +13,7 @@ import torch.nn.functional as F
 from . import molora
 from ..arkit import INDEX as ARKIT_INDEX
 from .model import ExpressionAdapter, ExpressionConfig, count_params
+from .profile import read_profile, write_profile
 
 
 JAW, CLOSE = ARKIT_INDEX["jawOpen"], ARKIT_INDEX["mouthClose"]
@@ -69,8 +70,6 @@ WEIGHTS_ROLE = "expression_weights"
 def save_weights(path: Path | str, model, step: int, extra: dict | None = None) -> None:
     """The pre-trained weights in the project's container (no pickle): what `adapt` starts from. Shipped as
     models/expression.weights.amdb next to the ONNX export of the same weights."""
-    from .profile import write_profile
-
     tensors = {k: v.detach().cpu().numpy().astype(np.float32) for k, v in model.state_dict().items()}
     write_profile(path, tensors, {"role": WEIGHTS_ROLE, "config": model.cfg.to_json(), "step": int(step),
                                   "extra": json.dumps(extra or {})})
@@ -79,8 +78,6 @@ def save_weights(path: Path | str, model, step: int, extra: dict | None = None) 
 def load_checkpoint(path: Path | str):
     """A training checkpoint (.pt, tensors only, weights_only) or a weights container (.amdb, save_weights)."""
     if str(path).endswith(".amdb"):
-        from .profile import read_profile
-
         tensors, meta = read_profile(path)
         if meta.get("role") != WEIGHTS_ROLE:
             raise ValueError(f"{path}: role {meta.get('role')!r}, expected {WEIGHTS_ROLE}")
