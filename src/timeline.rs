@@ -22,7 +22,9 @@ use crate::frame::FPS;
 
 /// Lateness (seconds) beyond which a block counts towards a gap: one output frame.
 pub const GAP_THRESHOLD: f64 = 1.0 / FPS;
-/// How much audio (seconds) must arrive late in a row before the timeline moves.
+/// How long (seconds, of audio and of wall time both) blocks must arrive late in a row before the timeline
+/// moves. Wall time counts too: a catch-up burst delivers much audio in an instant, late at first and on time by
+/// its end, and must not count as a gap.
 pub const GAP_CONFIRM: f64 = 0.1;
 
 /// Maps stream positions of one source to capture times and frame numbers.
@@ -35,8 +37,8 @@ pub struct Timeline {
     frame_shift: u64,
     /// Seconds of zero moved forward by gaps, of which `frame_shift` frames have been renumbered.
     shifted: f64,
-    /// While blocks come late: the first late position and the smallest excess seen since.
-    late_run: Option<(u64, f64)>,
+    /// While blocks come late: the first late position, its capture time, and the smallest excess seen since.
+    late_run: Option<(u64, f64, f64)>,
     gaps: u64,
 }
 
@@ -81,12 +83,13 @@ impl Timeline {
             self.late_run = None;
             return Observed::OnTime;
         }
-        let (first, smallest) = match self.late_run {
-            Some((first, smallest)) => (first, smallest.min(excess)),
-            None => (end, excess),
+        let (first, first_t, smallest) = match self.late_run {
+            Some((first, first_t, smallest)) => (first, first_t, smallest.min(excess)),
+            None => (end, t, excess),
         };
-        self.late_run = Some((first, smallest));
-        if (end.saturating_sub(first)) as f64 / (self.rate as f64) < GAP_CONFIRM {
+        self.late_run = Some((first, first_t, smallest));
+        let audio = end.saturating_sub(first) as f64 / self.rate as f64;
+        if audio < GAP_CONFIRM || t - first_t < GAP_CONFIRM {
             return Observed::Late;
         }
         self.late_run = None;
@@ -215,6 +218,18 @@ mod tests {
         // The writer now sends everything it held back at once: blocks look early.
         feed(&mut tl, &mut pos, 1.0, 100, |_| 0.0);
         assert_eq!(tl.frame_shift(), shift);
+    }
+
+    #[test]
+    fn a_catch_up_burst_after_a_stall_is_not_a_gap() {
+        // The server stops for 1 s, then delivers the second it held back within 5 ms, then goes on at pace.
+        let mut tl = Timeline::new(RATE);
+        let mut pos = 0;
+        feed(&mut tl, &mut pos, 0.0, 100, |_| 0.0);
+        let seen = feed(&mut tl, &mut pos, 1.0, 100, |k| 1.0 - k as f64 * 0.01 + k as f64 * 0.00005);
+        let seen2 = feed(&mut tl, &mut pos, 2.0, 100, |_| 0.0);
+        assert!(seen.iter().chain(&seen2).all(|o| !matches!(o, Observed::Gap { .. })));
+        assert_eq!(tl.frame_shift(), 0);
     }
 
     #[test]

@@ -64,6 +64,15 @@ impl VirtualMic {
         );
     }
 
+    /// Freezes the audio server for `d` (SIGSTOP, then SIGCONT): a stalled device whose stream resumes.
+    #[allow(dead_code)]
+    pub fn stall(&self, d: std::time::Duration) {
+        let pid = self.pid().expect("virtual mic pid");
+        assert_eq!(unsafe { libc::kill(pid, libc::SIGSTOP) }, 0);
+        std::thread::sleep(d);
+        assert_eq!(unsafe { libc::kill(pid, libc::SIGCONT) }, 0);
+    }
+
     /// Environment a client needs to see the `wavmic` device.
     pub fn env(&self) -> Vec<(String, String)> {
         let d = self.dir.path().display();
