@@ -101,6 +101,8 @@ pub enum Error {
     Sink(#[from] SinkError),
     #[error("pipeline: {0}")]
     Pipeline(String),
+    #[error(transparent)]
+    Stage(#[from] crate::pipeline::stage::StageError),
 }
 
 pub type Result<T, E = Error> = std::result::Result<T, E>;

@@ -5,10 +5,11 @@
 mod common;
 
 use adamesh::container::Container;
-use adamesh::model::{OnnxModel, Role};
+use adamesh::model::{names, OnnxModel, Role};
+use adamesh::pipeline::{FeatureFrame, StreamingStage};
 use adamesh::pose::mel::{MelSpectrogram, MelStream};
 use adamesh::pose::style::{dynamics, latent_labels, Clusters, StyleDb, StyleMatrix};
-use adamesh::pose::{PoseSampling, PoseStage};
+use adamesh::pose::{PoseInput, PoseSampling, PoseStage};
 use common::*;
 use std::path::{Path, PathBuf};
 
@@ -46,22 +47,30 @@ fn run_stage(
     feats: &[Vec<f32>],
     chunk: usize,
 ) -> Vec<(u64, [f32; 3])> {
-    let mut out = Vec::new();
-    let total_frames = feats.len() as u64 / 2;
-    for (i, part) in feats.chunks(chunk).enumerate() {
+    let mut poses = Vec::new();
+    let frames: Vec<FeatureFrame> = feats
+        .iter()
+        .enumerate()
+        .map(|(i, v)| FeatureFrame {
+            index: i as u64,
+            values: v.clone(),
+            newest_sample: 0,
+        })
+        .collect();
+    for (i, part) in frames.chunks(chunk).enumerate() {
         let a = (i * chunk * 320).min(audio.len());
         let b = ((i + 1) * chunk * 320).min(audio.len());
-        let rows: Vec<&[f32]> = part.iter().map(|r| r.as_slice()).collect();
-        stage.push(&audio[a..b], &rows).unwrap();
-        while let Some((k, p)) = stage.ready.pop_front() {
-            out.push((k, [p.pitch, p.yaw, p.roll]));
-        }
+        let input = PoseInput {
+            audio_16k: &audio[a..b],
+            features: part,
+        };
+        stage.step(&input, &mut poses).unwrap();
     }
-    stage.finish(total_frames).unwrap();
-    while let Some((k, p)) = stage.ready.pop_front() {
-        out.push((k, [p.pitch, p.yaw, p.roll]));
-    }
-    out
+    stage.finish(&mut poses).unwrap();
+    poses
+        .iter()
+        .map(|p| (p.index, [p.head.pitch, p.head.yaw, p.head.roll]))
+        .collect()
 }
 
 fn synthetic(frames: usize) -> (Vec<f32>, Vec<Vec<f32>>) {
@@ -146,7 +155,10 @@ fn vq_models_and_windowed_decoding_match_the_toolkit() {
     let mut dec = model(&dir, "pose_vq_decoder.onnx", Role::PoseVqDecoder);
     let (ps, pose) = g.f32("enc_pose").unwrap();
     let (_, lat) = g.f32("enc_latents").unwrap();
-    let got = enc.run(&[("pose", ps, pose)], "latents").unwrap().1;
+    let got = enc
+        .run(&[(names::POSE, ps, pose)], names::LATENTS)
+        .unwrap()
+        .1;
     let worst = got
         .iter()
         .zip(lat)
@@ -156,15 +168,19 @@ fn vq_models_and_windowed_decoding_match_the_toolkit() {
     let (_, codes) = g.i64("dec_codes").unwrap();
     let (_, want) = g.f32("dec_pose").unwrap();
     let ctx = dec.info.context;
-    let w: usize = dec.info.meta_num("frames_per_code", &dec.path).unwrap();
+    let w = dec.info.pose_vq_decoder().unwrap().token_frames;
     // The runtime decodes each new code with its `context_codes` predecessors: equal to the full decode.
     for n in 0..codes.len() {
         let lo = n.saturating_sub(ctx);
         let c = &codes[lo..=n];
         let out = dec
             .run_typed(
-                &[adamesh::model::onnx::Input::I64("codes", &[1, c.len()], c)],
-                &["pose"],
+                &[adamesh::model::onnx::Input::I64(
+                    names::CODES,
+                    &[1, c.len()],
+                    c,
+                )],
+                &[names::POSE],
             )
             .unwrap()
             .remove(0)
@@ -204,20 +220,25 @@ fn pose_gpt_rolling_cache_rollout_matches_the_toolkit() {
         PoseStage::new(gpt, dec, MelStream::new(mel_spec), style.to_vec(), greedy).unwrap();
     let d = fs[1];
     let rows: Vec<&[f32]> = feats.chunks(d).collect();
-    let w = st.geometry().w;
+    let w = st.geometry().token_frames;
     assert!(
         codes.len() > st.geometry().max_context,
         "the golden rollout must pass the cache size"
     );
     // Features and mel arrive 2 frames (one 40 ms step) at a time, as live.
-    let mut got = Vec::new();
+    let mut poses = Vec::new();
     for (i, r) in rows.chunks(2).enumerate() {
-        st.push_rows(&mel[i * 2 * ms[1]..(i * 2 + r.len()) * ms[1]], r)
-            .unwrap();
-        while let Some((k, p)) = st.ready.pop_front() {
-            got.push((k, [p.pitch, p.yaw, p.roll]));
-        }
+        st.push_rows(
+            &mel[i * 2 * ms[1]..(i * 2 + r.len()) * ms[1]],
+            r,
+            &mut poses,
+        )
+        .unwrap();
     }
+    let got: Vec<(u64, [f32; 3])> = poses
+        .iter()
+        .map(|p| (p.index, [p.head.pitch, p.head.yaw, p.head.roll]))
+        .collect();
     // Every token whose audio window is complete was sampled: tokens 0..=N-1 need frames < 2 w (N - 1).
     assert!(got.len() >= (codes.len() - 1) * w);
     let mut worst = 0.0f32;

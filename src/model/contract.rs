@@ -1,25 +1,30 @@
 //! The model contract (DESIGN.md): every ONNX file carries `metadata_props` that say what it is, and its inputs and
 //! outputs have fixed names, dtypes and ranks per role. Checked at load; a mismatch is a typed error naming the
-//! file and the difference.
+//! file and the difference. [`CONTRACTS`] is the one table of what each role requires (metadata keys with their
+//! types, tensors with names, dtypes and dimensions; the names are the constants of [`super::names`]);
+//! validation parses every key once into [`ModelInfo`] and the typed per-role info ([`RoleInfo`]).
 //!
-//! Metadata keys (all values are strings):
-//! - `role`: `speech_encoder` | `expression`
-//! - `version`: model version string
+//! Metadata keys (all values are strings; see the table for which role needs which):
+//! - `role`: a [`Role`]; `version`: model version string
 //! - `sample_rate`: input audio rate (speech encoder: 16000)
-//! - `frame_rate`: output frames per second (speech encoder: 50; expression: 25)
+//! - `frame_rate`: output frames per second (speech encoder: 50; expression and pose models: 25)
 //! - `input_rate`: input frames per second (expression: 50)
-//! - `feature_dim`: width of the encoder's features / the expression model's input features
+//! - `feature_dim`: width of the encoder's features / the expression model's and Pose GPT's input features
 //! - `hop`: input samples per output frame (speech encoder: 320)
 //! - `receptive_field`: input samples that produce one output frame (speech encoder: 400)
 //! - `context`: left context the model was trained with, in its output frames
 //! - `lookahead`: right context the model was trained with, in its output frames
 //! - `output_names`: comma-separated output channel names (expression: the 52 ARKit names in order)
+//! - pose models: `frames_per_code` (w), `codebook_size`, `latent_dim`, `context_codes`, and for Pose GPT
+//!   `bos_id`, `max_context`, `layers`, `heads`, `head_dim`, `style_dim`, `mel_*`, `temperature`, `top_k`
 //!
 //! Tensors:
 //! - speech_encoder: `input_values` f32 [1, samples] -> `last_hidden_state` f32 [1, frames, feature_dim]
 //! - expression: `features` f32 [1, frames, feature_dim] (+ optional `identity` f32 [1, I], `style` f32 [1, S])
 //!   -> `blendshapes` f32 [1, frames / 2, 52]
+//! - pose models: see [`PoseGptInfo`] and the table.
 
+use super::names;
 use crate::arkit;
 use crate::error::ModelError;
 use std::collections::BTreeMap;
@@ -112,6 +117,459 @@ pub struct TensorDecl {
     pub shape: Vec<i64>,
 }
 
+/// Element type of a contract tensor.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum DType {
+    F32,
+    I64,
+}
+
+impl DType {
+    /// The name [`TensorDecl::dtype`] uses.
+    pub fn as_str(self) -> &'static str {
+        match self {
+            DType::F32 => "f32",
+            DType::I64 => "i64",
+        }
+    }
+}
+
+/// One dimension of a contract tensor. A dimension the model leaves dynamic (-1) passes every rule.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Dim {
+    /// Any size.
+    Any,
+    /// Exactly this size.
+    Is(i64),
+    /// The value of a numeric metadata key.
+    Meta(&'static str),
+    /// Twice the value of a numeric metadata key.
+    TwiceMeta(&'static str),
+    /// A static width the model chooses (conditioning inputs); must not be dynamic.
+    Width,
+}
+
+/// A tensor the contract requires (or allows).
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub struct TensorSpec {
+    pub name: &'static str,
+    pub dtype: DType,
+    pub dims: &'static [Dim],
+}
+
+/// How a metadata value is parsed.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum MetaType {
+    /// A non-negative integer.
+    Uint,
+    /// A signed integer.
+    Int,
+    Float,
+    Text,
+}
+
+/// A metadata key of a role. A required key must be present and parse; an optional one that is absent or does
+/// not parse counts as absent (its default applies).
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub struct MetaSpec {
+    pub key: &'static str,
+    pub ty: MetaType,
+    pub required: bool,
+}
+
+/// What one ONNX role requires.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub struct RoleContract {
+    pub role: Role,
+    pub metadata: &'static [MetaSpec],
+    pub inputs: &'static [TensorSpec],
+    pub outputs: &'static [TensorSpec],
+    /// Inputs the model may also have (their [`Dim::Width`] is recorded as conditioning).
+    pub optional_inputs: &'static [TensorSpec],
+    /// No inputs beyond `inputs` and `optional_inputs` are allowed.
+    pub closed_inputs: bool,
+}
+
+const fn req(key: &'static str, ty: MetaType) -> MetaSpec {
+    MetaSpec {
+        key,
+        ty,
+        required: true,
+    }
+}
+
+const fn opt(key: &'static str, ty: MetaType) -> MetaSpec {
+    MetaSpec {
+        key,
+        ty,
+        required: false,
+    }
+}
+
+const fn f32_tensor(name: &'static str, dims: &'static [Dim]) -> TensorSpec {
+    TensorSpec {
+        name,
+        dtype: DType::F32,
+        dims,
+    }
+}
+
+const fn i64_tensor(name: &'static str, dims: &'static [Dim]) -> TensorSpec {
+    TensorSpec {
+        name,
+        dtype: DType::I64,
+        dims,
+    }
+}
+
+use Dim::{Any, Is, Meta, TwiceMeta, Width};
+use MetaType::{Float, Int, Text, Uint};
+
+const SPEECH_META: &[MetaSpec] = &[
+    req("feature_dim", Uint),
+    req("frame_rate", Uint),
+    req("context", Uint),
+    req("lookahead", Uint),
+    req("sample_rate", Uint),
+    req("hop", Uint),
+    req("receptive_field", Uint),
+    // Band-limited attention (presence is what counts: [`ModelInfo::window_independent`]).
+    opt("attention_left", Text),
+    opt("attention_right", Text),
+];
+const SAMPLES: TensorSpec = f32_tensor(names::INPUT_VALUES, &[Is(1), Any]);
+const FRAME_ROWS: TensorSpec =
+    f32_tensor(names::FRAME_FEATURES, &[Is(1), Any, Meta("feature_dim")]);
+const HIDDEN: TensorSpec = f32_tensor(names::LAST_HIDDEN_STATE, &[Is(1), Any, Meta("feature_dim")]);
+const CACHE: &[Dim] = &[
+    Meta("layers"),
+    Meta("heads"),
+    Meta("max_context"),
+    Meta("head_dim"),
+];
+
+const fn onnx_role(
+    role: Role,
+    metadata: &'static [MetaSpec],
+    inputs: &'static [TensorSpec],
+    outputs: &'static [TensorSpec],
+) -> RoleContract {
+    RoleContract {
+        role,
+        metadata,
+        inputs,
+        outputs,
+        optional_inputs: &[],
+        closed_inputs: false,
+    }
+}
+
+/// The contract of every ONNX role (see `training/adamesh_train/pose/export.py` for the pose models).
+pub const CONTRACTS: &[RoleContract] = &[
+    onnx_role(Role::SpeechEncoder, SPEECH_META, &[SAMPLES], &[HIDDEN]),
+    onnx_role(
+        Role::SpeechEncoderFrontend,
+        SPEECH_META,
+        &[SAMPLES],
+        &[FRAME_ROWS],
+    ),
+    onnx_role(
+        Role::SpeechEncoderContext,
+        SPEECH_META,
+        &[FRAME_ROWS],
+        &[HIDDEN],
+    ),
+    RoleContract {
+        role: Role::Expression,
+        metadata: &[
+            req("feature_dim", Uint),
+            req("frame_rate", Uint),
+            req("context", Uint),
+            req("lookahead", Uint),
+            req("input_rate", Uint),
+            req("output_names", Text),
+            opt("receptive_field_frames", Uint),
+        ],
+        inputs: &[f32_tensor(
+            names::FEATURES,
+            &[Is(1), Any, Meta("feature_dim")],
+        )],
+        outputs: &[f32_tensor(
+            names::BLENDSHAPES,
+            &[Is(1), Any, Is(arkit::COUNT as i64)],
+        )],
+        optional_inputs: &[
+            f32_tensor(names::IDENTITY, &[Is(1), Width]),
+            f32_tensor(names::STYLE, &[Is(1), Width]),
+        ],
+        closed_inputs: true,
+    },
+    // `pose` f32 [1, T, 3] (degrees) -> `latents` f32 [1, T/w, latent_dim].
+    onnx_role(
+        Role::PoseVqEncoder,
+        &[
+            req("frames_per_code", Uint),
+            req("frame_rate", Uint),
+            req("latent_dim", Uint),
+        ],
+        &[f32_tensor(names::POSE, &[Is(1), Any, Is(3)])],
+        &[f32_tensor(
+            names::LATENTS,
+            &[Is(1), Any, Meta("latent_dim")],
+        )],
+    ),
+    // `codes` i64 [1, N] -> `pose` f32 [1, N w, 3], causal in codes within `context_codes`.
+    onnx_role(
+        Role::PoseVqDecoder,
+        &[
+            req("frames_per_code", Uint),
+            req("frame_rate", Uint),
+            req("codebook_size", Uint),
+            req("context_codes", Uint),
+        ],
+        &[i64_tensor(names::CODES, &[Is(1), Any])],
+        &[f32_tensor(names::POSE, &[Is(1), Any, Is(3)])],
+    ),
+    // One token: the previous code, its position, the audio window (encoder features and mel, 2 w frames),
+    // the style, and the rolling cache -> the next code's logits and the cache rolled by one.
+    onnx_role(
+        Role::PoseGpt,
+        &[
+            req("frames_per_code", Uint),
+            req("frame_rate", Uint),
+            req("codebook_size", Uint),
+            req("bos_id", Int),
+            req("max_context", Uint),
+            req("layers", Uint),
+            req("heads", Uint),
+            req("head_dim", Uint),
+            req("feature_dim", Uint),
+            req("style_dim", Uint),
+            req("mel_bins", Uint),
+            req("mel_n_fft", Uint),
+            req("mel_win", Uint),
+            req("mel_hop", Uint),
+            req("mel_fmin", Float),
+            req("mel_fmax", Float),
+            opt("mel_window", Text),
+            opt("mel_scale", Text),
+            opt("mel_norm", Text),
+            opt("mel_log", Text),
+            opt("temperature", Float),
+            opt("top_k", Uint),
+            opt("encoder_sha256", Text),
+        ],
+        &[
+            i64_tensor(names::CODE, &[Is(1), Is(1)]),
+            i64_tensor(names::POSITION, &[Is(1)]),
+            i64_tensor(names::PAST_LENGTH, &[Is(1)]),
+            f32_tensor(
+                names::FEATURES,
+                &[Is(1), TwiceMeta("frames_per_code"), Meta("feature_dim")],
+            ),
+            f32_tensor(
+                names::MEL,
+                &[Is(1), TwiceMeta("frames_per_code"), Meta("mel_bins")],
+            ),
+            f32_tensor(names::STYLE, &[Is(1), Meta("style_dim")]),
+            f32_tensor(names::PAST_KEY, CACHE),
+            f32_tensor(names::PAST_VALUE, CACHE),
+        ],
+        &[
+            f32_tensor(names::PRESENT_KEY, CACHE),
+            f32_tensor(names::PRESENT_VALUE, CACHE),
+            f32_tensor(names::LOGITS, &[Is(1), Meta("codebook_size")]),
+        ],
+    ),
+];
+
+impl RoleContract {
+    /// The contract of an ONNX role; `None` for data files.
+    pub fn of(role: Role) -> Option<&'static RoleContract> {
+        CONTRACTS.iter().find(|c| c.role == role)
+    }
+}
+
+/// A parsed metadata value.
+#[derive(Debug, Clone, PartialEq)]
+enum MetaValue {
+    Uint(usize),
+    Int(i64),
+    Float(f64),
+    Text(String),
+}
+
+/// The metadata of one model, each key of its role's table parsed once.
+struct Parsed(BTreeMap<&'static str, MetaValue>);
+
+impl Parsed {
+    fn read(
+        spec: &[MetaSpec],
+        meta: &BTreeMap<String, String>,
+        path: &Path,
+    ) -> Result<Parsed, ModelError> {
+        let mut out = BTreeMap::new();
+        for s in spec {
+            let Some(raw) = meta.get(s.key) else {
+                if s.required {
+                    return Err(mismatch(
+                        path,
+                        format!("metadata key `{}` is missing", s.key),
+                    ));
+                }
+                continue;
+            };
+            let t = raw.trim();
+            let v = match s.ty {
+                Uint => t.parse().ok().map(MetaValue::Uint),
+                Int => t.parse().ok().map(MetaValue::Int),
+                Float => t.parse().ok().map(MetaValue::Float),
+                Text => Some(MetaValue::Text(raw.clone())),
+            };
+            match v {
+                Some(v) => {
+                    out.insert(s.key, v);
+                }
+                None if s.required => {
+                    return Err(mismatch(
+                        path,
+                        format!("metadata `{}` = {raw:?} is not a valid number", s.key),
+                    ))
+                }
+                None => {}
+            }
+        }
+        Ok(Parsed(out))
+    }
+
+    /// A numeric key of the table (0 when absent: only required keys are read this way).
+    fn uint(&self, key: &str) -> usize {
+        match self.0.get(key) {
+            Some(MetaValue::Uint(v)) => *v,
+            Some(MetaValue::Int(v)) => (*v).max(0) as usize,
+            _ => 0,
+        }
+    }
+
+    fn int(&self, key: &str) -> i64 {
+        match self.0.get(key) {
+            Some(MetaValue::Int(v)) => *v,
+            Some(MetaValue::Uint(v)) => *v as i64,
+            _ => 0,
+        }
+    }
+
+    fn opt_uint(&self, key: &str) -> Option<usize> {
+        match self.0.get(key) {
+            Some(MetaValue::Uint(v)) => Some(*v),
+            _ => None,
+        }
+    }
+
+    fn opt_float(&self, key: &str) -> Option<f64> {
+        match self.0.get(key) {
+            Some(MetaValue::Float(v)) => Some(*v),
+            _ => None,
+        }
+    }
+
+    fn float(&self, key: &str) -> f64 {
+        self.opt_float(key).unwrap_or(0.0)
+    }
+
+    fn text(&self, key: &str) -> Option<&str> {
+        match self.0.get(key) {
+            Some(MetaValue::Text(v)) => Some(v.as_str()),
+            _ => None,
+        }
+    }
+
+    /// The size a contract dimension requires (`None` = any).
+    fn dim(&self, d: Dim) -> Option<i64> {
+        match d {
+            Any | Width => None,
+            Is(n) => Some(n),
+            Meta(k) => Some(self.int(k)),
+            TwiceMeta(k) => Some(2 * self.int(k)),
+        }
+    }
+}
+
+/// The VQ encoder's sizes.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub struct PoseVqEncoderInfo {
+    /// Pose frames per code (w).
+    pub token_frames: usize,
+    pub latent_dim: usize,
+}
+
+/// The VQ decoder's sizes.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub struct PoseVqDecoderInfo {
+    /// Pose frames per code (w).
+    pub token_frames: usize,
+    pub codebook: usize,
+    /// Earlier codes each decoded code depends on.
+    pub context_codes: usize,
+}
+
+/// The mel spectrogram Pose GPT was trained on.
+#[derive(Debug, Clone, PartialEq)]
+pub struct PoseMelInfo {
+    pub n_fft: usize,
+    pub win: usize,
+    pub hop: usize,
+    pub bins: usize,
+    pub fmin: f64,
+    pub fmax: f64,
+    /// `mel_window`, `mel_scale`, `mel_norm`, `mel_log` ("" when absent).
+    pub window: String,
+    pub scale: String,
+    pub norm: String,
+    pub log: String,
+}
+
+/// Pose GPT's sizes and defaults.
+#[derive(Debug, Clone, PartialEq)]
+pub struct PoseGptInfo {
+    /// Pose frames per token (w); each token's audio window is 2 w encoder / mel frames.
+    pub token_frames: usize,
+    pub codebook: usize,
+    /// The start token (outside the codebook).
+    pub bos: i64,
+    /// Tokens the rolling key-value cache holds.
+    pub max_context: usize,
+    pub layers: usize,
+    pub heads: usize,
+    pub head_dim: usize,
+    pub feature_dim: usize,
+    pub style_dim: usize,
+    pub mel_bins: usize,
+    pub mel: PoseMelInfo,
+    /// Default sampling (metadata `temperature`, `top_k`), when given.
+    pub temperature: Option<f32>,
+    pub top_k: Option<usize>,
+    /// The speech encoder the model was trained on, when recorded.
+    pub encoder_sha256: Option<String>,
+}
+
+impl PoseGptInfo {
+    /// Values in one cache tensor (`layers * heads * max_context * head_dim`).
+    pub fn cache_len(&self) -> usize {
+        self.layers * self.heads * self.max_context * self.head_dim
+    }
+}
+
+/// What is known of a model beyond the common [`ModelInfo`] fields.
+#[derive(Debug, Clone, PartialEq)]
+pub enum RoleInfo {
+    /// Speech encoder graphs and the expression model: the common fields say it all.
+    Common,
+    PoseVqEncoder(PoseVqEncoderInfo),
+    PoseVqDecoder(PoseVqDecoderInfo),
+    PoseGpt(Box<PoseGptInfo>),
+}
+
 /// The validated description of a model.
 #[derive(Debug, Clone, PartialEq)]
 pub struct ModelInfo {
@@ -128,6 +586,12 @@ pub struct ModelInfo {
     pub output_names: Vec<String>,
     /// Optional conditioning inputs and their widths (expression: identity, style).
     pub conditioning: BTreeMap<String, usize>,
+    /// The typed per-role information.
+    pub role_info: RoleInfo,
+    /// Speech encoder: declares band-limited attention (`attention_left` and `attention_right`).
+    pub bounded_attention: bool,
+    /// Expression: `receptive_field_frames`, when declared.
+    pub receptive_field_frames: Option<usize>,
     pub metadata: BTreeMap<String, String>,
 }
 
@@ -138,16 +602,35 @@ impl ModelInfo {
     /// rendering may batch. A model with full attention (e.g. a stock HuBERT) depends on its window length.
     pub fn window_independent(&self) -> bool {
         match self.role {
-            Role::SpeechEncoder | Role::SpeechEncoderContext => {
-                self.metadata.contains_key("attention_left")
-                    && self.metadata.contains_key("attention_right")
-            }
+            Role::SpeechEncoder | Role::SpeechEncoderContext => self.bounded_attention,
             Role::Expression => self
-                .metadata
-                .get("receptive_field_frames")
-                .and_then(|v| v.trim().parse::<usize>().ok())
+                .receptive_field_frames
                 .is_some_and(|rf| rf <= self.context),
             _ => false,
+        }
+    }
+
+    /// Pose GPT's typed info (`None` for other roles).
+    pub fn pose_gpt(&self) -> Option<&PoseGptInfo> {
+        match &self.role_info {
+            RoleInfo::PoseGpt(g) => Some(g),
+            _ => None,
+        }
+    }
+
+    /// The VQ decoder's typed info (`None` for other roles).
+    pub fn pose_vq_decoder(&self) -> Option<PoseVqDecoderInfo> {
+        match &self.role_info {
+            RoleInfo::PoseVqDecoder(d) => Some(*d),
+            _ => None,
+        }
+    }
+
+    /// The VQ encoder's typed info (`None` for other roles).
+    pub fn pose_vq_encoder(&self) -> Option<PoseVqEncoderInfo> {
+        match &self.role_info {
+            RoleInfo::PoseVqEncoder(e) => Some(*e),
+            _ => None,
         }
     }
 }
@@ -157,30 +640,6 @@ fn mismatch(path: &Path, m: impl Into<String>) -> ModelError {
         path: path.to_path_buf(),
         mismatch: m.into(),
     }
-}
-
-fn get<'a>(
-    meta: &'a BTreeMap<String, String>,
-    key: &str,
-    path: &Path,
-) -> Result<&'a str, ModelError> {
-    meta.get(key)
-        .map(String::as_str)
-        .ok_or_else(|| mismatch(path, format!("metadata key `{key}` is missing")))
-}
-
-fn num<T: FromStr>(
-    meta: &BTreeMap<String, String>,
-    key: &str,
-    path: &Path,
-) -> Result<T, ModelError> {
-    let v = get(meta, key, path)?;
-    v.trim().parse::<T>().map_err(|_| {
-        mismatch(
-            path,
-            format!("metadata `{key}` = {v:?} is not a valid number"),
-        )
-    })
 }
 
 fn find<'a>(
@@ -198,18 +657,21 @@ fn find<'a>(
     })
 }
 
-fn expect_tensor(
+/// Checks a declared tensor against its spec; returns its static [`Dim::Width`], if the spec has one.
+fn check_tensor(
     t: &TensorDecl,
-    rank: usize,
-    fixed: &[(usize, i64)],
+    spec: &TensorSpec,
+    meta: &Parsed,
     path: &Path,
-) -> Result<(), ModelError> {
-    if t.dtype != "f32" {
+) -> Result<Option<usize>, ModelError> {
+    let dtype = spec.dtype.as_str();
+    if t.dtype != dtype {
         return Err(mismatch(
             path,
-            format!("`{}` has dtype {}, expected f32", t.name, t.dtype),
+            format!("`{}` has dtype {}, expected {dtype}", t.name, t.dtype),
         ));
     }
+    let rank = spec.dims.len();
     if t.shape.len() != rank {
         return Err(mismatch(
             path,
@@ -221,206 +683,244 @@ fn expect_tensor(
             ),
         ));
     }
-    for &(axis, want) in fixed {
-        let got = t.shape[axis];
-        if got >= 0 && got != want {
-            return Err(mismatch(
-                path,
-                format!(
-                    "`{}` dimension {axis} is {got}, expected {want} (shape {:?})",
-                    t.name, t.shape
-                ),
-            ));
+    let mut width = None;
+    for (axis, (&d, &got)) in spec.dims.iter().zip(&t.shape).enumerate() {
+        if d == Width {
+            if got <= 0 {
+                return Err(mismatch(path, format!("`{}` needs a static width", t.name)));
+            }
+            width = Some(got as usize);
         }
-    }
-    Ok(())
-}
-
-/// Checks a tensor's dtype, rank and fixed dimensions.
-fn expect_typed(
-    t: &TensorDecl,
-    dtype: &str,
-    rank: usize,
-    fixed: &[(usize, i64)],
-    path: &Path,
-) -> Result<(), ModelError> {
-    if t.dtype != dtype {
-        return Err(mismatch(
-            path,
-            format!("`{}` has dtype {}, expected {dtype}", t.name, t.dtype),
-        ));
-    }
-    let as_f32 = TensorDecl {
-        dtype: "f32".into(),
-        ..t.clone()
-    };
-    expect_tensor(&as_f32, rank, fixed, path)
-}
-
-/// The pose models' contract (see `training/adamesh_train/pose/export.py`):
-/// - `pose_vq_encoder`: `pose` f32 [1, T, 3] (degrees) -> `latents` f32 [1, T/w, latent_dim];
-/// - `pose_vq_decoder`: `codes` i64 [1, N] -> `pose` f32 [1, N w, 3], causal in codes within `context_codes`;
-/// - `pose_gpt`: one token: `code` i64 [1, 1], `position` i64 [1], `features` f32 [1, 2w, feature_dim],
-///   `mel` f32 [1, 2w, mel_bins], `style` f32 [1, style_dim], `past_key`/`past_value` f32 [L, H, C, Dh],
-///   `past_length` i64 [1] -> `logits` f32 [1, codebook_size], `present_key`/`present_value` (rolled by one).
-fn validate_pose(
-    path: &Path,
-    role: Role,
-    version: String,
-    meta: &BTreeMap<String, String>,
-    inputs: &[TensorDecl],
-    outputs: &[TensorDecl],
-) -> Result<ModelInfo, ModelError> {
-    let w: usize = num(meta, "frames_per_code", path)?;
-    if w == 0 {
-        return Err(mismatch(path, "frames_per_code is 0"));
-    }
-    let frame_rate: u32 = num(meta, "frame_rate", path)?;
-    if frame_rate != 25 {
-        return Err(mismatch(
-            path,
-            format!("frame_rate is {frame_rate}, expected 25"),
-        ));
-    }
-    let mut info = ModelInfo {
-        role,
-        version,
-        sample_rate: 0,
-        frame_rate,
-        input_rate: 0,
-        feature_dim: 0,
-        hop: 0,
-        receptive_field: 0,
-        context: 0,
-        lookahead: 0,
-        output_names: Vec::new(),
-        conditioning: BTreeMap::new(),
-        metadata: meta.clone(),
-    };
-    match role {
-        Role::PoseVqEncoder => {
-            let dz: i64 = num(meta, "latent_dim", path)?;
-            expect_typed(
-                find(inputs, "pose", "input", path)?,
-                "f32",
-                3,
-                &[(0, 1), (2, 3)],
-                path,
-            )?;
-            expect_typed(
-                find(outputs, "latents", "output", path)?,
-                "f32",
-                3,
-                &[(0, 1), (2, dz)],
-                path,
-            )?;
-            info.feature_dim = dz as usize;
-        }
-        Role::PoseVqDecoder => {
-            let _: usize = num(meta, "codebook_size", path)?;
-            info.context = num(meta, "context_codes", path)?;
-            expect_typed(
-                find(inputs, "codes", "input", path)?,
-                "i64",
-                2,
-                &[(0, 1)],
-                path,
-            )?;
-            expect_typed(
-                find(outputs, "pose", "output", path)?,
-                "f32",
-                3,
-                &[(0, 1), (2, 3)],
-                path,
-            )?;
-        }
-        _ => {
-            let k: i64 = num(meta, "codebook_size", path)?;
-            let bos: i64 = num(meta, "bos_id", path)?;
-            if bos < k {
+        if let Some(want) = meta.dim(d) {
+            if got >= 0 && got != want {
                 return Err(mismatch(
                     path,
-                    format!("bos_id {bos} is inside the codebook (size {k})"),
+                    format!(
+                        "`{}` dimension {axis} is {got}, expected {want} (shape {:?})",
+                        t.name, t.shape
+                    ),
                 ));
             }
-            let c: i64 = num(meta, "max_context", path)?;
-            let l: i64 = num(meta, "layers", path)?;
-            let h: i64 = num(meta, "heads", path)?;
-            let dh: i64 = num(meta, "head_dim", path)?;
-            let d: i64 = num(meta, "feature_dim", path)?;
-            let e: i64 = num(meta, "style_dim", path)?;
-            let m: i64 = num(meta, "mel_bins", path)?;
-            let aw = 2 * w as i64;
-            let cache = [(0, l), (1, h), (2, c), (3, dh)];
-            expect_typed(
-                find(inputs, "code", "input", path)?,
-                "i64",
-                2,
-                &[(0, 1), (1, 1)],
-                path,
-            )?;
-            expect_typed(
-                find(inputs, "position", "input", path)?,
-                "i64",
-                1,
-                &[(0, 1)],
-                path,
-            )?;
-            expect_typed(
-                find(inputs, "past_length", "input", path)?,
-                "i64",
-                1,
-                &[(0, 1)],
-                path,
-            )?;
-            expect_typed(
-                find(inputs, "features", "input", path)?,
-                "f32",
-                3,
-                &[(0, 1), (1, aw), (2, d)],
-                path,
-            )?;
-            expect_typed(
-                find(inputs, "mel", "input", path)?,
-                "f32",
-                3,
-                &[(0, 1), (1, aw), (2, m)],
-                path,
-            )?;
-            expect_typed(
-                find(inputs, "style", "input", path)?,
-                "f32",
-                2,
-                &[(0, 1), (1, e)],
-                path,
-            )?;
-            for name in ["past_key", "past_value"] {
-                expect_typed(find(inputs, name, "input", path)?, "f32", 4, &cache, path)?;
-            }
-            for name in ["present_key", "present_value"] {
-                expect_typed(find(outputs, name, "output", path)?, "f32", 4, &cache, path)?;
-            }
-            expect_typed(
-                find(outputs, "logits", "output", path)?,
-                "f32",
-                2,
-                &[(0, 1), (1, k)],
-                path,
-            )?;
-            info.feature_dim = d as usize;
-            info.context = c as usize;
         }
     }
-    Ok(info)
+    Ok(width)
+}
+
+/// Checks the declared tensors against the role's table; returns the widths of the optional inputs present.
+fn check_tensors(
+    c: &RoleContract,
+    meta: &Parsed,
+    inputs: &[TensorDecl],
+    outputs: &[TensorDecl],
+    path: &Path,
+) -> Result<BTreeMap<String, usize>, ModelError> {
+    for spec in c.inputs {
+        check_tensor(find(inputs, spec.name, "input", path)?, spec, meta, path)?;
+    }
+    let mut conditioning = BTreeMap::new();
+    for t in inputs
+        .iter()
+        .filter(|t| !c.inputs.iter().any(|s| s.name == t.name))
+    {
+        match c.optional_inputs.iter().find(|s| s.name == t.name) {
+            Some(spec) => {
+                if let Some(w) = check_tensor(t, spec, meta, path)? {
+                    conditioning.insert(t.name.clone(), w);
+                }
+            }
+            None if c.closed_inputs => {
+                let allowed: Vec<&str> = c
+                    .inputs
+                    .iter()
+                    .chain(c.optional_inputs)
+                    .map(|s| s.name)
+                    .collect();
+                return Err(mismatch(
+                    path,
+                    format!(
+                        "unexpected input `{}` (allowed: {})",
+                        t.name,
+                        allowed.join(", ")
+                    ),
+                ));
+            }
+            None => {}
+        }
+    }
+    for spec in c.outputs {
+        check_tensor(find(outputs, spec.name, "output", path)?, spec, meta, path)?;
+    }
+    Ok(conditioning)
+}
+
+/// The checks beyond single keys and tensors, and the typed info, per role.
+fn role_info(
+    role: Role,
+    m: &Parsed,
+    info: &mut ModelInfo,
+    path: &Path,
+) -> Result<RoleInfo, ModelError> {
+    match role {
+        Role::SpeechEncoder | Role::SpeechEncoderFrontend | Role::SpeechEncoderContext => {
+            if info.feature_dim == 0 {
+                return Err(mismatch(path, "feature_dim is 0"));
+            }
+            info.sample_rate = m.uint("sample_rate") as u32;
+            info.hop = m.uint("hop");
+            info.receptive_field = m.uint("receptive_field");
+            info.bounded_attention =
+                m.text("attention_left").is_some() && m.text("attention_right").is_some();
+            if info.sample_rate != crate::audio::MODEL_RATE {
+                return Err(mismatch(
+                    path,
+                    format!("sample_rate is {}, expected 16000", info.sample_rate),
+                ));
+            }
+            if info.hop == 0 || !(info.sample_rate as usize).is_multiple_of(info.hop) {
+                return Err(mismatch(
+                    path,
+                    format!("hop {} does not divide the sample rate", info.hop),
+                ));
+            }
+            if info.sample_rate as usize / info.hop != info.frame_rate as usize {
+                return Err(mismatch(
+                    path,
+                    format!(
+                        "frame_rate {} != sample_rate / hop = {}",
+                        info.frame_rate,
+                        info.sample_rate as usize / info.hop
+                    ),
+                ));
+            }
+            if info.receptive_field < info.hop {
+                return Err(mismatch(path, "receptive_field is smaller than hop"));
+            }
+            Ok(RoleInfo::Common)
+        }
+        Role::Expression => {
+            if info.feature_dim == 0 {
+                return Err(mismatch(path, "feature_dim is 0"));
+            }
+            info.input_rate = m.uint("input_rate") as u32;
+            info.receptive_field_frames = m.opt_uint("receptive_field_frames");
+            let frame_rate = info.frame_rate;
+            if frame_rate == 0 || info.input_rate != 2 * frame_rate {
+                return Err(mismatch(
+                    path,
+                    format!(
+                        "input_rate {} must be twice frame_rate {frame_rate}",
+                        info.input_rate
+                    ),
+                ));
+            }
+            let names = m.text("output_names").unwrap_or_default();
+            info.output_names = names.split(',').map(|s| s.trim().to_string()).collect();
+            if info.output_names.len() != arkit::COUNT {
+                return Err(mismatch(
+                    path,
+                    format!(
+                        "output_names lists {} channels, expected the 52 ARKit names",
+                        info.output_names.len()
+                    ),
+                ));
+            }
+            for (i, (got, want)) in info
+                .output_names
+                .iter()
+                .zip(arkit::NAMES.iter())
+                .enumerate()
+            {
+                if got != want {
+                    return Err(mismatch(
+                        path,
+                        format!("output channel {i} is {got:?}, expected {want:?}"),
+                    ));
+                }
+            }
+            Ok(RoleInfo::Common)
+        }
+        Role::PoseVqEncoder | Role::PoseVqDecoder | Role::PoseGpt => {
+            let w = m.uint("frames_per_code");
+            if w == 0 {
+                return Err(mismatch(path, "frames_per_code is 0"));
+            }
+            if info.frame_rate != 25 {
+                return Err(mismatch(
+                    path,
+                    format!("frame_rate is {}, expected 25", info.frame_rate),
+                ));
+            }
+            Ok(match role {
+                Role::PoseVqEncoder => {
+                    let latent_dim = m.uint("latent_dim");
+                    info.feature_dim = latent_dim;
+                    RoleInfo::PoseVqEncoder(PoseVqEncoderInfo {
+                        token_frames: w,
+                        latent_dim,
+                    })
+                }
+                Role::PoseVqDecoder => {
+                    let context_codes = m.uint("context_codes");
+                    info.context = context_codes;
+                    RoleInfo::PoseVqDecoder(PoseVqDecoderInfo {
+                        token_frames: w,
+                        codebook: m.uint("codebook_size"),
+                        context_codes,
+                    })
+                }
+                _ => {
+                    let codebook = m.uint("codebook_size");
+                    let bos = m.int("bos_id");
+                    if bos < codebook as i64 {
+                        return Err(mismatch(
+                            path,
+                            format!("bos_id {bos} is inside the codebook (size {codebook})"),
+                        ));
+                    }
+                    let text = |k| m.text(k).unwrap_or_default().to_string();
+                    let g = PoseGptInfo {
+                        token_frames: w,
+                        codebook,
+                        bos,
+                        max_context: m.uint("max_context"),
+                        layers: m.uint("layers"),
+                        heads: m.uint("heads"),
+                        head_dim: m.uint("head_dim"),
+                        feature_dim: m.uint("feature_dim"),
+                        style_dim: m.uint("style_dim"),
+                        mel_bins: m.uint("mel_bins"),
+                        mel: PoseMelInfo {
+                            n_fft: m.uint("mel_n_fft"),
+                            win: m.uint("mel_win"),
+                            hop: m.uint("mel_hop"),
+                            bins: m.uint("mel_bins"),
+                            fmin: m.float("mel_fmin"),
+                            fmax: m.float("mel_fmax"),
+                            window: text("mel_window"),
+                            scale: text("mel_scale"),
+                            norm: text("mel_norm"),
+                            log: text("mel_log"),
+                        },
+                        temperature: m.opt_float("temperature").map(|t| t as f32),
+                        top_k: m.opt_uint("top_k"),
+                        encoder_sha256: m.text("encoder_sha256").map(str::to_string),
+                    };
+                    info.feature_dim = g.feature_dim;
+                    info.context = g.max_context;
+                    RoleInfo::PoseGpt(Box::new(g))
+                }
+            })
+        }
+        Role::Profile | Role::PoseStyles | Role::SpeechClusters => Err(mismatch(
+            path,
+            format!("role `{role}` is a data file, not an ONNX model"),
+        )),
+    }
 }
 
 impl ModelInfo {
-    /// A numeric metadata value (pose models keep their sizes there).
-    pub fn meta_num<T: FromStr>(&self, key: &str, path: &Path) -> Result<T, ModelError> {
-        num(&self.metadata, key, path)
-    }
-
-    /// Validates metadata and declared tensors against the contract for the role in the metadata.
+    /// Validates metadata and declared tensors against the contract ([`CONTRACTS`]) for the role in the
+    /// metadata.
     pub fn validate(
         path: &Path,
         meta: &BTreeMap<String, String>,
@@ -428,7 +928,11 @@ impl ModelInfo {
         outputs: &[TensorDecl],
         expected_role: Option<Role>,
     ) -> Result<ModelInfo, ModelError> {
-        let role: Role = get(meta, "role", path)?
+        let get = |key: &str| {
+            meta.get(key)
+                .ok_or_else(|| mismatch(path, format!("metadata key `{key}` is missing")))
+        };
+        let role: Role = get("role")?
             .parse()
             .map_err(|e: String| mismatch(path, e))?;
         if let Some(want) = expected_role {
@@ -436,151 +940,34 @@ impl ModelInfo {
                 return Err(mismatch(path, format!("role is {role}, expected {want}")));
             }
         }
-        let version = get(meta, "version", path)?.to_string();
-        if matches!(
-            role,
-            Role::PoseVqEncoder | Role::PoseVqDecoder | Role::PoseGpt
-        ) {
-            return validate_pose(path, role, version, meta, inputs, outputs);
-        }
-        let feature_dim: usize = num(meta, "feature_dim", path)?;
-        if feature_dim == 0 {
-            return Err(mismatch(path, "feature_dim is 0"));
-        }
-        let frame_rate: u32 = num(meta, "frame_rate", path)?;
-        let context: usize = num(meta, "context", path)?;
-        let lookahead: usize = num(meta, "lookahead", path)?;
+        let version = get("version")?.to_string();
+        let Some(contract) = RoleContract::of(role) else {
+            return Err(mismatch(
+                path,
+                format!("role `{role}` is a data file, not an ONNX model"),
+            ));
+        };
+        let m = Parsed::read(contract.metadata, meta, path)?;
         let mut info = ModelInfo {
             role,
             version,
             sample_rate: 0,
-            frame_rate,
+            frame_rate: m.uint("frame_rate") as u32,
             input_rate: 0,
-            feature_dim,
+            feature_dim: m.uint("feature_dim"),
             hop: 0,
             receptive_field: 0,
-            context,
-            lookahead,
+            context: m.uint("context"),
+            lookahead: m.uint("lookahead"),
             output_names: Vec::new(),
             conditioning: BTreeMap::new(),
+            role_info: RoleInfo::Common,
+            bounded_attention: false,
+            receptive_field_frames: None,
             metadata: meta.clone(),
         };
-        match role {
-            Role::SpeechEncoder | Role::SpeechEncoderFrontend | Role::SpeechEncoderContext => {
-                info.sample_rate = num(meta, "sample_rate", path)?;
-                info.hop = num(meta, "hop", path)?;
-                info.receptive_field = num(meta, "receptive_field", path)?;
-                if info.sample_rate != crate::audio::MODEL_RATE {
-                    return Err(mismatch(
-                        path,
-                        format!("sample_rate is {}, expected 16000", info.sample_rate),
-                    ));
-                }
-                if info.hop == 0 || !(info.sample_rate as usize).is_multiple_of(info.hop) {
-                    return Err(mismatch(
-                        path,
-                        format!("hop {} does not divide the sample rate", info.hop),
-                    ));
-                }
-                if info.sample_rate as usize / info.hop != frame_rate as usize {
-                    return Err(mismatch(
-                        path,
-                        format!(
-                            "frame_rate {frame_rate} != sample_rate / hop = {}",
-                            info.sample_rate as usize / info.hop
-                        ),
-                    ));
-                }
-                if info.receptive_field < info.hop {
-                    return Err(mismatch(path, "receptive_field is smaller than hop"));
-                }
-                let (input, output) = match role {
-                    Role::SpeechEncoderFrontend => ("input_values", "frame_features"),
-                    Role::SpeechEncoderContext => ("frame_features", "last_hidden_state"),
-                    _ => ("input_values", "last_hidden_state"),
-                };
-                let x = find(inputs, input, "input", path)?;
-                if input == "input_values" {
-                    expect_tensor(x, 2, &[(0, 1)], path)?;
-                } else {
-                    expect_tensor(x, 3, &[(0, 1), (2, feature_dim as i64)], path)?;
-                }
-                let y = find(outputs, output, "output", path)?;
-                expect_tensor(y, 3, &[(0, 1), (2, feature_dim as i64)], path)?;
-            }
-            Role::Expression => {
-                info.input_rate = num(meta, "input_rate", path)?;
-                if frame_rate == 0 || info.input_rate != 2 * frame_rate {
-                    return Err(mismatch(
-                        path,
-                        format!(
-                            "input_rate {} must be twice frame_rate {frame_rate}",
-                            info.input_rate
-                        ),
-                    ));
-                }
-                let names = get(meta, "output_names", path)?;
-                info.output_names = names.split(',').map(|s| s.trim().to_string()).collect();
-                if info.output_names.len() != arkit::COUNT {
-                    return Err(mismatch(
-                        path,
-                        format!(
-                            "output_names lists {} channels, expected the 52 ARKit names",
-                            info.output_names.len()
-                        ),
-                    ));
-                }
-                for (i, (got, want)) in info
-                    .output_names
-                    .iter()
-                    .zip(arkit::NAMES.iter())
-                    .enumerate()
-                {
-                    if got != want {
-                        return Err(mismatch(
-                            path,
-                            format!("output channel {i} is {got:?}, expected {want:?}"),
-                        ));
-                    }
-                }
-                let x = find(inputs, "features", "input", path)?;
-                expect_tensor(x, 3, &[(0, 1), (2, feature_dim as i64)], path)?;
-                for t in inputs.iter().filter(|t| t.name != "features") {
-                    match t.name.as_str() {
-                        "identity" | "style" => {
-                            expect_tensor(t, 2, &[(0, 1)], path)?;
-                            let w = t.shape[1];
-                            if w <= 0 {
-                                return Err(mismatch(
-                                    path,
-                                    format!("`{}` needs a static width", t.name),
-                                ));
-                            }
-                            info.conditioning.insert(t.name.clone(), w as usize);
-                        }
-                        other => {
-                            return Err(mismatch(
-                                path,
-                                format!(
-                                "unexpected input `{other}` (allowed: features, identity, style)"
-                            ),
-                            ))
-                        }
-                    }
-                }
-                let y = find(outputs, "blendshapes", "output", path)?;
-                expect_tensor(y, 3, &[(0, 1), (2, arkit::COUNT as i64)], path)?;
-            }
-            Role::PoseVqEncoder | Role::PoseVqDecoder | Role::PoseGpt => {
-                return validate_pose(path, role, info.version, meta, inputs, outputs)
-            }
-            Role::Profile | Role::PoseStyles | Role::SpeechClusters => {
-                return Err(mismatch(
-                    path,
-                    format!("role `{role}` is a data file, not an ONNX model"),
-                ))
-            }
-        }
+        info.role_info = role_info(role, &m, &mut info, path)?;
+        info.conditioning = check_tensors(contract, &m, inputs, outputs, path)?;
         Ok(info)
     }
 

@@ -1,6 +1,6 @@
 //! An ONNX session with its validated contract. One intra-op thread, no spinning (2-core target).
 
-use super::contract::{ModelInfo, Role, TensorDecl};
+use super::contract::{DType, ModelInfo, Role, TensorDecl};
 use super::runtime;
 use crate::error::ModelError;
 use ort::session::builder::GraphOptimizationLevel;
@@ -17,10 +17,10 @@ pub struct OnnxModel {
 
 fn dtype_name(t: TensorElementType) -> String {
     match t {
-        TensorElementType::Float32 => "f32".into(),
+        TensorElementType::Float32 => DType::F32.as_str().into(),
         TensorElementType::Float16 => "f16".into(),
         TensorElementType::Float64 => "f64".into(),
-        TensorElementType::Int64 => "i64".into(),
+        TensorElementType::Int64 => DType::I64.as_str().into(),
         TensorElementType::Int32 => "i32".into(),
         TensorElementType::Int8 => "i8".into(),
         TensorElementType::Uint8 => "u8".into(),

@@ -1,35 +1,31 @@
 //! Expression stage: 50 Hz encoder features -> 52 ARKit weights at 25 fps, in windows of context + new frames +
 //! lookahead (in output frames), matching how the model was trained.
 
-use super::stage::{ExpressionFrame, FeatureFrame, StreamingStage};
+use super::stage::{ExpressionFrame, FeatureFrame, StageError, StreamingStage};
+use super::window::{Span, StreamWindow, Window};
 use crate::arkit;
 use crate::error::Error;
-use crate::model::OnnxModel;
+use crate::model::{names, OnnxModel};
 use std::collections::BTreeMap;
 
-#[derive(Debug, Clone, Copy, PartialEq, Eq)]
-pub struct ExpressionWindow {
-    pub context: usize,
-    pub step: usize,
-    pub lookahead: usize,
-}
+/// Window geometry, in output frames (25 fps; two feature frames each).
+pub type ExpressionWindow = Window;
+
+/// Feature frames per output frame.
+const FEATURES_PER_FRAME: usize = 2;
 
 pub struct ExpressionStage {
     model: OnnxModel,
-    win: ExpressionWindow,
     dim: usize,
-    /// Feature frames from index `buf_start` on, flattened.
-    buf: Vec<f32>,
+    /// Feature frames, `dim` values each.
+    input: StreamWindow,
+    /// The newest 16 kHz sample each buffered feature frame depends on (in step with `input`).
     deps: Vec<u64>,
-    buf_start: u64,
-    received: u64,
-    next_frame: u64,
     conditioning: BTreeMap<String, Vec<f32>>,
     /// The active profile's merged model (None = the base model).
     custom: Option<OnnxModel>,
     /// The profile being faded out after a switch: its model, conditioning, and the frames left.
     fading: Option<Fade>,
-    finished: bool,
     non_finite_outputs: u64,
 }
 
@@ -53,18 +49,22 @@ fn infer(
 ) -> Result<Vec<f32>, Error> {
     let shape = [1usize, frames, dim];
     let cond_shapes: Vec<[usize; 2]> = conditioning.values().map(|v| [1usize, v.len()]).collect();
-    let mut inputs: Vec<(&str, &[usize], &[f32])> = vec![("features", &shape, feats)];
+    let mut inputs: Vec<(&str, &[usize], &[f32])> = vec![(names::FEATURES, &shape, feats)];
     for ((k, v), s) in conditioning.iter().zip(&cond_shapes) {
         inputs.push((k.as_str(), s, v.as_slice()));
     }
-    let (oshape, data) = model.run(&inputs, "blendshapes")?;
+    let (oshape, data) = model.run(&inputs, names::BLENDSHAPES)?;
     if oshape.get(2).copied() != Some(arkit::COUNT)
         || oshape.get(1).copied().unwrap_or(0) < need_out
     {
-        return Err(Error::Pipeline(format!(
-            "expression model {} returned shape {oshape:?} for {frames} feature frames",
-            model.path.display()
-        )));
+        return Err(StageError::OutputShape {
+            what: "expression model",
+            model: model.path.clone(),
+            shape: oshape,
+            input: format!("{frames} feature frames"),
+            expected: format!("[1, >={need_out}, {}]", arkit::COUNT),
+        }
+        .into());
     }
     Ok(data)
 }
@@ -81,20 +81,12 @@ impl ExpressionStage {
             .collect();
         Self {
             model,
-            win: ExpressionWindow {
-                step: win.step.max(1),
-                ..win
-            },
             dim,
-            buf: Vec::new(),
+            input: StreamWindow::new(win, FEATURES_PER_FRAME, FEATURES_PER_FRAME, dim, 0),
             deps: Vec::new(),
-            buf_start: 0,
-            received: 0,
-            next_frame: 0,
             conditioning,
             custom: None,
             fading: None,
-            finished: false,
             non_finite_outputs: 0,
         }
     }
@@ -137,31 +129,20 @@ impl ExpressionStage {
     }
 
     pub fn window(&self) -> ExpressionWindow {
-        self.win
+        self.input.window()
     }
 
-    /// Feature frames (exclusive end) needed to emit output frames up to `last` inclusive.
-    fn needed(&self, last: u64) -> u64 {
-        2 * (last + 1 + self.win.lookahead as u64)
-    }
-
-    fn run_window(
-        &mut self,
-        first: u64,
-        count: usize,
-        out: &mut Vec<ExpressionFrame>,
-    ) -> Result<(), Error> {
-        let last = first + count as u64 - 1;
-        let w_first = first.saturating_sub(self.win.context as u64);
-        let f_from = 2 * w_first;
-        let f_to = self.needed(last);
-        let a = (f_from - self.buf_start) as usize;
-        let b = (f_to - self.buf_start) as usize;
-        let frames = b - a;
-        let feats = &self.buf[a * self.dim..b * self.dim];
-        let newest = self.deps[a..b].iter().copied().max().unwrap_or(0);
+    fn run_window(&mut self, span: Span, out: &mut Vec<ExpressionFrame>) -> Result<(), Error> {
+        let (first, count) = (span.first, span.count);
+        let frames = span.to - span.from;
+        let feats = self.input.values(&span);
+        let newest = self.deps[span.from..span.to]
+            .iter()
+            .copied()
+            .max()
+            .unwrap_or(0);
         let dim = self.dim;
-        let offset = (first - w_first) as usize;
+        let offset = span.offset();
         let model = self.custom.as_mut().unwrap_or(&mut self.model);
         let mut data = infer(
             model,
@@ -215,31 +196,14 @@ impl ExpressionStage {
                 newest_sample: newest,
             });
         }
-        let keep_from = 2 * (first + count as u64).saturating_sub(self.win.context as u64);
-        if keep_from > self.buf_start {
-            let n = ((keep_from - self.buf_start) as usize).min(self.deps.len());
-            self.buf.drain(..n * self.dim);
-            self.deps.drain(..n);
-            self.buf_start += n as u64;
-        }
+        let dropped = self.input.complete(&span);
+        self.deps.drain(..dropped.min(self.deps.len()));
         Ok(())
-    }
-
-    fn emit_ready(&mut self, out: &mut Vec<ExpressionFrame>) -> Result<(), Error> {
-        loop {
-            let last = self.next_frame + self.win.step as u64 - 1;
-            if self.needed(last) > self.received {
-                return Ok(());
-            }
-            let first = self.next_frame;
-            self.run_window(first, self.win.step, out)?;
-            self.next_frame += self.win.step as u64;
-        }
     }
 }
 
 impl StreamingStage for ExpressionStage {
-    type Input = [FeatureFrame];
+    type Input<'a> = [FeatureFrame];
     type Output = ExpressionFrame;
 
     fn step(
@@ -247,64 +211,59 @@ impl StreamingStage for ExpressionStage {
         input: &[FeatureFrame],
         out: &mut Vec<ExpressionFrame>,
     ) -> Result<(), Error> {
-        if self.finished {
-            return Err(Error::Pipeline(
-                "expression stage: step after finish (call reset)".into(),
-            ));
+        if self.input.is_finished() {
+            return Err(StageError::AfterFinish {
+                stage: "expression",
+            }
+            .into());
         }
         for f in input {
-            if f.index != self.received || f.values.len() != self.dim {
-                return Err(Error::Pipeline(format!(
-                    "expression stage: got feature frame {} of width {}, expected frame {} of width {}",
-                    f.index,
-                    f.values.len(),
-                    self.received,
-                    self.dim
-                )));
+            if f.index != self.input.received() || f.values.len() != self.dim {
+                return Err(StageError::OutOfOrder {
+                    stage: "expression",
+                    what: "feature frame",
+                    index: f.index,
+                    width: f.values.len(),
+                    expected_index: self.input.received(),
+                    expected_width: self.dim,
+                }
+                .into());
             }
-            self.buf.extend_from_slice(&f.values);
+            self.input.push(&f.values);
             self.deps.push(f.newest_sample);
-            self.received += 1;
         }
-        self.emit_ready(out)
+        while let Some(span) = self.input.next_full() {
+            self.run_window(span, out)?;
+        }
+        Ok(())
     }
 
     /// Emits the remaining output frames covering the received features; missing lookahead features are zeros.
     fn finish(&mut self, out: &mut Vec<ExpressionFrame>) -> Result<(), Error> {
-        if self.finished {
+        if self.input.is_finished() {
             return Ok(());
         }
-        let total_out = self.received / 2;
-        if total_out > self.next_frame {
-            let need = self.needed(total_out - 1);
+        let total_out = self.input.received() / FEATURES_PER_FRAME as u64;
+        if total_out > self.input.next_frame() {
             let last_dep = self.deps.last().copied().unwrap_or(0);
-            while self.received < need {
-                self.buf.extend(std::iter::repeat_n(0.0, self.dim));
-                self.deps.push(last_dep);
-                self.received += 1;
-            }
+            let padded = self.input.pad_to(self.input.needed_end(total_out - 1), 0.0);
+            self.deps
+                .extend(std::iter::repeat_n(last_dep, padded as usize));
             // Full steps while they fit, then one shorter window for the rest: no frames past the audio.
             let mut tmp = Vec::new();
-            while self.next_frame < total_out {
-                let count = ((total_out - self.next_frame) as usize).min(self.win.step);
-                let first = self.next_frame;
-                self.run_window(first, count, &mut tmp)?;
-                self.next_frame += count as u64;
+            while let Some(span) = self.input.next_until(total_out) {
+                self.run_window(span, &mut tmp)?;
             }
             out.extend(tmp);
         }
-        self.finished = true;
+        self.input.set_finished();
         Ok(())
     }
 
     fn reset(&mut self) {
         self.fading = None;
-        self.buf.clear();
+        self.input.reset();
         self.deps.clear();
-        self.buf_start = 0;
-        self.received = 0;
-        self.next_frame = 0;
-        self.finished = false;
         self.non_finite_outputs = 0;
     }
 }

@@ -7,6 +7,7 @@ pub mod encoder;
 pub mod expression;
 pub mod offline;
 pub mod stage;
+pub mod window;
 pub mod worker;
 
 use crate::audio::resample::StreamResampler;
@@ -178,6 +179,8 @@ pub const PROFILE_QUEUE: usize = 2;
 pub struct Pipeline {
     expression_sha256: String,
     pose: Option<crate::pose::PoseStage>,
+    /// Decoded head poses not yet attached to an expression frame (the pose stage's output).
+    poses: Vec<crate::pose::PoseFrame>,
     default_pose_style: Vec<f32>,
     /// The last head pose attached to a frame (held if a pose frame is ever missing).
     last_head: crate::frame::HeadPose,
@@ -272,6 +275,7 @@ impl Pipeline {
         Ok(Pipeline {
             expression_sha256: models.expression_sha256.clone(),
             pose,
+            poses: Vec::with_capacity(64),
             default_pose_style,
             last_head: Default::default(),
             profiles: crossbeam_channel::bounded(PROFILE_QUEUE),
@@ -434,10 +438,13 @@ impl Pipeline {
         let Some(pose) = self.pose.as_mut() else {
             return Ok(());
         };
-        let rows: Vec<&[f32]> = self.feats.iter().map(|f| f.values.as_slice()).collect();
-        pose.push(&self.s16, &rows)?;
-        if let Some(total) = finish_at {
-            pose.finish(total)?;
+        let input = crate::pose::PoseInput {
+            audio_16k: &self.s16,
+            features: &self.feats,
+        };
+        pose.step(&input, &mut self.poses)?;
+        if finish_at.is_some() {
+            pose.finish(&mut self.poses)?;
         }
         Ok(())
     }
@@ -447,8 +454,8 @@ impl Pipeline {
             let newest = (((e.newest_sample + 1) as u128 * self.source_rate as u128)
                 .div_ceil(MODEL_RATE as u128) as u64)
                 .saturating_sub(1);
-            if let Some(p) = self.pose.as_mut() {
-                if let Some(h) = p.take(e.index) {
+            if self.pose.is_some() {
+                if let Some(h) = crate::pose::take_pose(&mut self.poses, e.index) {
                     self.last_head = h;
                 }
             }
@@ -465,7 +472,7 @@ impl Pipeline {
 }
 
 impl StreamingStage for Pipeline {
-    type Input = [f32];
+    type Input<'a> = [f32];
     type Output = PipelineFrame;
 
     fn step(&mut self, input: &[f32], out: &mut Vec<PipelineFrame>) -> Result<(), Error> {
@@ -521,6 +528,7 @@ impl StreamingStage for Pipeline {
         if let Some(p) = self.pose.as_mut() {
             p.reset();
         }
+        self.poses.clear();
         self.last_head = Default::default();
         self.s16.clear();
         self.feats.clear();

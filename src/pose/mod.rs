@@ -10,7 +10,7 @@ pub mod style;
 
 use crate::error::ModelError;
 use crate::model::{Manifest, OnnxModel, Role};
-pub use stage::{PoseGeometry, PoseSampling, PoseStage};
+pub use stage::{pose_pair, take_pose, PoseFrame, PoseInput, PoseSampling, PoseStage};
 pub use style::{Clusters, StyleDb, StyleMatrix};
 
 /// The pose models of a manifest.
@@ -36,7 +36,7 @@ impl PoseModels {
             path: db_path.clone(),
             reason: e.to_string(),
         })?;
-        let geo = PoseGeometry::read(&gpt, &decoder)?;
+        let (geo, _) = pose_pair(&gpt, &decoder)?;
         if db.style_dim != geo.style_dim {
             return Err(ModelError::Contract {
                 path: db_path,
@@ -49,48 +49,54 @@ impl PoseModels {
         Ok(Some(PoseModels { gpt, decoder, db }))
     }
 
+    /// The Pose GPT's typed contract info.
+    fn gpt_info(&self) -> Result<&crate::model::contract::PoseGptInfo, ModelError> {
+        self.gpt
+            .info
+            .pose_gpt()
+            .ok_or_else(|| ModelError::Contract {
+                path: self.gpt.path.clone(),
+                mismatch: format!("role is {}, expected {}", self.gpt.info.role, Role::PoseGpt),
+            })
+    }
+
     /// A mel spectrogram with the Pose GPT's parameters (checked against the runtime's implementation).
     pub fn mel(&self) -> Result<mel::MelSpectrogram, ModelError> {
-        let (g, p) = (&self.gpt.info, self.gpt.path.as_path());
+        let m = &self.gpt_info()?.mel;
         let bad = |m: String| ModelError::Contract {
-            path: p.to_path_buf(),
+            path: self.gpt.path.clone(),
             mismatch: m,
         };
-        for (key, want) in [
-            ("mel_n_fft", mel::N_FFT),
-            ("mel_win", mel::WIN),
-            ("mel_hop", mel::HOP),
+        for (key, v, want) in [
+            ("mel_n_fft", m.n_fft, mel::N_FFT),
+            ("mel_win", m.win, mel::WIN),
+            ("mel_hop", m.hop, mel::HOP),
         ] {
-            let v: usize = g.meta_num(key, p)?;
             if v != want {
                 return Err(bad(format!("{key} is {v}; the runtime's mel uses {want}")));
             }
         }
-        for (key, want) in [
-            ("mel_window", "hann_periodic"),
-            ("mel_scale", "htk"),
-            ("mel_norm", "none"),
-            ("mel_log", "ln"),
+        for (key, v, want) in [
+            ("mel_window", &m.window, "hann_periodic"),
+            ("mel_scale", &m.scale, "htk"),
+            ("mel_norm", &m.norm, "none"),
+            ("mel_log", &m.log, "ln"),
         ] {
-            let v = g.metadata.get(key).map(String::as_str).unwrap_or("");
             if v != want {
                 return Err(bad(format!(
                     "{key} is {v:?}; the runtime's mel uses {want:?}"
                 )));
             }
         }
-        let bins: usize = g.meta_num("mel_bins", p)?;
-        let fmin: f64 = g.meta_num("mel_fmin", p)?;
-        let fmax: f64 = g.meta_num("mel_fmax", p)?;
-        Ok(mel::MelSpectrogram::new(bins, fmin, fmax))
+        Ok(mel::MelSpectrogram::new(m.bins, m.fmin, m.fmax))
     }
 
     /// The Pose GPT's default sampling (metadata `temperature`, `top_k`) with `seed`.
     pub fn default_sampling(&self, seed: u64) -> PoseSampling {
-        let p = self.gpt.path.as_path();
+        let g = self.gpt.info.pose_gpt();
         PoseSampling {
-            temperature: self.gpt.info.meta_num("temperature", p).unwrap_or(1.0),
-            top_k: self.gpt.info.meta_num("top_k", p).unwrap_or(0),
+            temperature: g.and_then(|g| g.temperature).unwrap_or(1.0),
+            top_k: g.and_then(|g| g.top_k).unwrap_or(0),
             seed,
         }
     }

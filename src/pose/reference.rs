@@ -63,7 +63,14 @@ pub fn retrieve_pose_style(
         path: db_path.clone(),
         reason: e.to_string(),
     })?;
-    let w: usize = vq.info.meta_num("frames_per_code", &vq.path)?;
+    let w = vq
+        .info
+        .pose_vq_encoder()
+        .map(|e| e.token_frames)
+        .ok_or_else(|| ModelError::Contract {
+            path: vq.path.clone(),
+            mismatch: format!("role is {}, expected {}", vq.info.role, Role::PoseVqEncoder),
+        })?;
     let dz = vq.info.feature_dim;
     if dz != db.dz {
         return Err(Error::Pipeline(format!(

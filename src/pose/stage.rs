@@ -11,8 +11,11 @@ use super::mel::MelStream;
 use super::sampler::Sampler;
 use crate::error::{Error, ModelError};
 use crate::frame::HeadPose;
+use crate::model::contract::{PoseGptInfo, PoseVqDecoderInfo};
 use crate::model::onnx::Input;
-use crate::model::OnnxModel;
+use crate::model::{names, OnnxModel};
+use crate::pipeline::stage::{FeatureFrame, StageError, StreamingStage};
+use crate::pipeline::window::{Span, StreamWindow, Window};
 use std::collections::VecDeque;
 
 /// Sampling settings.
@@ -23,69 +26,83 @@ pub struct PoseSampling {
     pub seed: u64,
 }
 
-/// Sizes read from the models' metadata.
-#[derive(Debug, Clone, Copy)]
-pub struct PoseGeometry {
-    pub w: usize,
-    pub codebook: usize,
-    pub bos: i64,
-    pub max_context: usize,
-    pub layers: usize,
-    pub heads: usize,
-    pub head_dim: usize,
-    pub feature_dim: usize,
-    pub mel_bins: usize,
-    pub style_dim: usize,
-    pub context_codes: usize,
+/// The Pose GPT's and the VQ decoder's typed contract info, checked to fit each other.
+pub fn pose_pair(
+    gpt: &OnnxModel,
+    decoder: &OnnxModel,
+) -> Result<(PoseGptInfo, PoseVqDecoderInfo), ModelError> {
+    let wrong_role = |m: &OnnxModel, want: crate::model::Role| ModelError::Contract {
+        path: m.path.clone(),
+        mismatch: format!("role is {}, expected {want}", m.info.role),
+    };
+    let g = gpt
+        .info
+        .pose_gpt()
+        .ok_or_else(|| wrong_role(gpt, crate::model::Role::PoseGpt))?;
+    let d = decoder
+        .info
+        .pose_vq_decoder()
+        .ok_or_else(|| wrong_role(decoder, crate::model::Role::PoseVqDecoder))?;
+    if d.token_frames != g.token_frames || d.codebook != g.codebook {
+        return Err(ModelError::Contract {
+            path: decoder.path.clone(),
+            mismatch: format!(
+                "frames_per_code {} / codebook_size {} differ from the Pose GPT's {} / {}",
+                d.token_frames, d.codebook, g.token_frames, g.codebook
+            ),
+        });
+    }
+    Ok((g.clone(), d))
 }
 
-impl PoseGeometry {
-    pub fn read(gpt: &OnnxModel, decoder: &OnnxModel) -> Result<PoseGeometry, ModelError> {
-        let (g, p) = (&gpt.info, gpt.path.as_path());
-        let geo = PoseGeometry {
-            w: g.meta_num("frames_per_code", p)?,
-            codebook: g.meta_num("codebook_size", p)?,
-            bos: g.meta_num("bos_id", p)?,
-            max_context: g.meta_num("max_context", p)?,
-            layers: g.meta_num("layers", p)?,
-            heads: g.meta_num("heads", p)?,
-            head_dim: g.meta_num("head_dim", p)?,
-            feature_dim: g.meta_num("feature_dim", p)?,
-            mel_bins: g.meta_num("mel_bins", p)?,
-            style_dim: g.meta_num("style_dim", p)?,
-            context_codes: decoder.info.context,
-        };
-        let dp = decoder.path.as_path();
-        let dw: usize = decoder.info.meta_num("frames_per_code", dp)?;
-        let dk: usize = decoder.info.meta_num("codebook_size", dp)?;
-        if dw != geo.w || dk != geo.codebook {
-            return Err(ModelError::Contract {
-                path: dp.to_path_buf(),
-                mismatch: format!(
-                    "frames_per_code {dw} / codebook_size {dk} differ from the Pose GPT's {} / {}",
-                    geo.w, geo.codebook
-                ),
-            });
-        }
-        Ok(geo)
-    }
+/// One decoded head-pose frame: the output frame (25 fps) it belongs to.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct PoseFrame {
+    pub index: u64,
+    pub head: HeadPose,
+}
+
+/// The pose stage's input for one step: 16 kHz audio (for the mel) and the speech encoder's new frames.
+#[derive(Debug, Clone, Copy)]
+pub struct PoseInput<'a> {
+    pub audio_16k: &'a [f32],
+    pub features: &'a [FeatureFrame],
+}
+
+/// The pose of output frame `index` out of `poses` (in frame order), dropping older ones; `None` when it is
+/// not decoded yet.
+pub fn take_pose(poses: &mut Vec<PoseFrame>, index: u64) -> Option<HeadPose> {
+    let older = poses.iter().take_while(|p| p.index < index).count();
+    let found = poses
+        .get(older)
+        .filter(|p| p.index == index)
+        .map(|p| p.head);
+    poses.drain(..older + usize::from(found.is_some()));
+    found
+}
+
+/// Token n's audio window in encoder / mel frames: one token of left context, none ahead, so the window is
+/// [2 w (n - 1), 2 w n) (empty for n = 0, which sees zeros).
+fn token_window(token_frames: usize) -> (Window, usize) {
+    let win = Window {
+        context: 1,
+        step: 1,
+        lookahead: 0,
+    };
+    (win, 2 * token_frames)
 }
 
 pub struct PoseStage {
     gpt: OnnxModel,
     decoder: OnnxModel,
-    geo: PoseGeometry,
+    info: PoseGptInfo,
+    context_codes: usize,
     sampler: Sampler,
     style: Vec<f32>,
     mel: MelStream,
-    /// Encoder feature rows from `buf_start` on, and mel rows from `mel_start` on.
-    feats: Vec<f32>,
-    feats_start: u64,
-    feats_received: u64,
-    mels: Vec<f32>,
-    mels_start: u64,
-    mels_received: u64,
-    next_token: u64,
+    /// Encoder feature rows and mel rows, each token's window of them.
+    feats: StreamWindow,
+    mels: StreamWindow,
     prev_code: i64,
     past_len: i64,
     past_key: Vec<f32>,
@@ -93,14 +110,14 @@ pub struct PoseStage {
     codes: VecDeque<i64>,
     zeros_feat: Vec<f32>,
     zeros_mel: Vec<f32>,
-    /// Decoded frames not yet attached to an expression frame: (output frame index, pose).
-    pub ready: VecDeque<(u64, HeadPose)>,
     non_finite: u64,
     /// Codes to use instead of sampling, one per step (replaying a recorded sequence; agreement tests).
     forced: VecDeque<i64>,
     /// Each step's logits, when recording (tests).
     recorded: Option<Vec<Vec<f32>>>,
 }
+
+const STAGE: &str = "pose";
 
 impl PoseStage {
     pub fn new(
@@ -110,47 +127,49 @@ impl PoseStage {
         style: Vec<f32>,
         sampling: PoseSampling,
     ) -> Result<PoseStage, Error> {
-        let geo = PoseGeometry::read(&gpt, &decoder)?;
-        if style.len() != geo.style_dim || mel.n_mels() != geo.mel_bins {
-            return Err(Error::Pipeline(format!(
-                "pose stage: style width {} / mel bins {} do not fit the Pose GPT's {} / {}",
-                style.len(),
-                mel.n_mels(),
-                geo.style_dim,
-                geo.mel_bins
-            )));
+        let (info, dec) = pose_pair(&gpt, &decoder)?;
+        for (what, width, expected) in [
+            ("style", style.len(), info.style_dim),
+            ("mel", mel.n_mels(), info.mel_bins),
+        ] {
+            if width != expected {
+                return Err(StageError::Width {
+                    stage: STAGE,
+                    what,
+                    width,
+                    expected,
+                }
+                .into());
+            }
         }
-        let cache = geo.layers * geo.heads * geo.max_context * geo.head_dim;
+        let cache = info.cache_len();
+        let (win, hop) = token_window(info.token_frames);
         Ok(PoseStage {
             gpt,
             decoder,
             sampler: Sampler::new(sampling.temperature, sampling.top_k, sampling.seed),
             style,
             mel,
-            feats: Vec::new(),
-            feats_start: 0,
-            feats_received: 0,
-            mels: Vec::new(),
-            mels_start: 0,
-            mels_received: 0,
-            next_token: 0,
-            prev_code: geo.bos,
+            feats: StreamWindow::new(win, hop, 0, info.feature_dim, 0),
+            mels: StreamWindow::new(win, hop, 0, info.mel_bins, 0),
+            prev_code: info.bos,
             past_len: 0,
             past_key: vec![0.0; cache],
             past_value: vec![0.0; cache],
-            codes: VecDeque::with_capacity(geo.context_codes + 2),
-            zeros_feat: vec![0.0; 2 * geo.w * geo.feature_dim],
-            zeros_mel: vec![0.0; 2 * geo.w * geo.mel_bins],
-            ready: VecDeque::with_capacity(4 * geo.w),
+            codes: VecDeque::with_capacity(dec.context_codes + 2),
+            zeros_feat: vec![0.0; hop * info.feature_dim],
+            zeros_mel: vec![0.0; hop * info.mel_bins],
             non_finite: 0,
             forced: VecDeque::new(),
             recorded: None,
-            geo,
+            context_codes: dec.context_codes,
+            info,
         })
     }
 
-    pub fn geometry(&self) -> PoseGeometry {
-        self.geo
+    /// The Pose GPT's sizes.
+    pub fn geometry(&self) -> &PoseGptInfo {
+        &self.info
     }
 
     /// Sampling settings; `None` keeps the current (model default) value. Restarts the seed.
@@ -166,12 +185,14 @@ impl PoseStage {
     }
 
     pub fn set_style(&mut self, style: &[f32]) -> Result<(), Error> {
-        if style.len() != self.geo.style_dim {
-            return Err(Error::Pipeline(format!(
-                "pose style has width {}, the Pose GPT expects {}",
-                style.len(),
-                self.geo.style_dim
-            )));
+        if style.len() != self.info.style_dim {
+            return Err(StageError::Width {
+                stage: STAGE,
+                what: "style",
+                width: style.len(),
+                expected: self.info.style_dim,
+            }
+            .into());
         }
         self.style.copy_from_slice(style);
         Ok(())
@@ -196,133 +217,114 @@ impl PoseStage {
         self.non_finite
     }
 
-    /// Adds 16 kHz audio (for the mel) and encoder feature rows (in order, `feature_dim` wide), then samples
-    /// every token whose audio window is complete.
-    pub fn push(&mut self, audio16k: &[f32], features: &[&[f32]]) -> Result<(), Error> {
-        let before = self.mels.len();
-        self.mel.push(audio16k, &mut self.mels);
-        self.mels_received += ((self.mels.len() - before) / self.geo.mel_bins) as u64;
-        self.push_features(features)
-    }
-
-    /// Adds precomputed mel rows (`mel_bins` values each, continuing the stream's frames) and feature rows:
-    /// for agreement tests with the toolkit's golden vectors, and for callers that compute the mel elsewhere.
-    pub fn push_rows(&mut self, mel_rows: &[f32], features: &[&[f32]]) -> Result<(), Error> {
-        if !mel_rows.len().is_multiple_of(self.geo.mel_bins) {
-            return Err(Error::Pipeline(format!(
-                "pose stage: {} mel values are not whole rows of {}",
-                mel_rows.len(),
-                self.geo.mel_bins
-            )));
+    /// Adds precomputed mel rows (`mel_bins` values each, continuing the stream's frames) and feature rows,
+    /// then samples every token whose audio window is complete: for agreement tests with the toolkit's golden
+    /// vectors, and for callers that compute the mel elsewhere.
+    pub fn push_rows(
+        &mut self,
+        mel_rows: &[f32],
+        features: &[&[f32]],
+        out: &mut Vec<PoseFrame>,
+    ) -> Result<(), Error> {
+        if !mel_rows.len().is_multiple_of(self.info.mel_bins) {
+            return Err(StageError::PartialRows {
+                stage: STAGE,
+                values: mel_rows.len(),
+                width: self.info.mel_bins,
+            }
+            .into());
         }
-        self.mels.extend_from_slice(mel_rows);
-        self.mels_received += (mel_rows.len() / self.geo.mel_bins) as u64;
-        self.push_features(features)
+        self.mels.push(mel_rows);
+        self.push_features(features.iter().copied())?;
+        self.run_ready(out)
     }
 
-    fn push_features(&mut self, features: &[&[f32]]) -> Result<(), Error> {
+    fn push_features<'a>(
+        &mut self,
+        features: impl Iterator<Item = &'a [f32]>,
+    ) -> Result<(), Error> {
         for f in features {
-            if f.len() != self.geo.feature_dim {
-                return Err(Error::Pipeline(format!(
-                    "pose stage: feature row of width {}, expected {}",
-                    f.len(),
-                    self.geo.feature_dim
-                )));
+            if f.len() != self.info.feature_dim {
+                return Err(StageError::Width {
+                    stage: STAGE,
+                    what: "feature row",
+                    width: f.len(),
+                    expected: self.info.feature_dim,
+                }
+                .into());
             }
-            self.feats.extend_from_slice(f);
-            self.feats_received += 1;
-        }
-        self.run_ready()
-    }
-
-    /// End of stream: pads the mel like the encoder pads its input, and covers `total_frames` output frames.
-    pub fn finish(&mut self, total_frames: u64) -> Result<(), Error> {
-        let frames = self.feats_received;
-        if self.mel.frames_done() == self.mels_received {
-            // The stage computes its own mel (push): pad it like the encoder's input.
-            let before = self.mels.len();
-            self.mel.pad_to(frames, &mut self.mels);
-            self.mels_received += ((self.mels.len() - before) / self.geo.mel_bins) as u64;
-        }
-        self.run_ready()?;
-        while self.next_token * (self.geo.w as u64) < total_frames {
-            let n = self.next_token;
-            let end = 2 * n * self.geo.w as u64;
-            if end > self.feats_received || end > self.mels_received {
-                // Fewer feature frames than output frames (cannot happen with the encoder's padding).
-                return Err(Error::Pipeline(format!(
-                    "pose stage: token {n} needs audio frames up to {end}, have {} features / {} mel",
-                    self.feats_received, self.mels_received
-                )));
-            }
-            self.run_token()?;
+            self.feats.push(f);
         }
         Ok(())
     }
 
-    fn run_ready(&mut self) -> Result<(), Error> {
-        loop {
-            let end = 2 * self.next_token * self.geo.w as u64;
-            if end > self.feats_received || end > self.mels_received {
-                return Ok(());
-            }
-            self.run_token()?;
-        }
+    /// Token n's window when both its features and its mel are complete.
+    fn next_ready(&self) -> Option<(Span, Span)> {
+        Some((self.feats.next_full()?, self.mels.next_full()?))
     }
 
-    fn run_token(&mut self) -> Result<(), Error> {
-        let g = self.geo;
-        let n = self.next_token;
-        let aw = 2 * g.w;
-        let (fa, ma) = if n == 0 {
-            (None, None)
+    fn run_ready(&mut self, out: &mut Vec<PoseFrame>) -> Result<(), Error> {
+        while let Some((f, m)) = self.next_ready() {
+            self.run_token(f, m, out)?;
+        }
+        Ok(())
+    }
+
+    fn run_token(&mut self, fs: Span, ms: Span, out: &mut Vec<PoseFrame>) -> Result<(), Error> {
+        let n = fs.first;
+        let (w, d, mb, sd) = (
+            self.info.token_frames,
+            self.info.feature_dim,
+            self.info.mel_bins,
+            self.info.style_dim,
+        );
+        let aw = 2 * w;
+        let (feats, mels) = if n == 0 {
+            (&self.zeros_feat[..], &self.zeros_mel[..])
         } else {
-            let first = 2 * (n - 1) * g.w as u64;
-            let f = (first - self.feats_start) as usize * g.feature_dim;
-            let m = (first - self.mels_start) as usize * g.mel_bins;
-            (Some(f), Some(m))
-        };
-        let feats = match fa {
-            Some(a) => &self.feats[a..a + aw * g.feature_dim],
-            None => &self.zeros_feat[..],
-        };
-        let mels = match ma {
-            Some(a) => &self.mels[a..a + aw * g.mel_bins],
-            None => &self.zeros_mel[..],
+            (self.feats.values(&fs), self.mels.values(&ms))
         };
         let code = [self.prev_code];
         let pos = [n as i64];
         let plen = [self.past_len];
-        let cache = [g.layers, g.heads, g.max_context, g.head_dim];
+        let cache = [
+            self.info.layers,
+            self.info.heads,
+            self.info.max_context,
+            self.info.head_dim,
+        ];
         let mut outs = self.gpt.run_typed(
             &[
-                Input::I64("code", &[1, 1], &code),
-                Input::I64("position", &[1], &pos),
-                Input::F32("features", &[1, aw, g.feature_dim], feats),
-                Input::F32("mel", &[1, aw, g.mel_bins], mels),
-                Input::F32("style", &[1, g.style_dim], &self.style),
-                Input::F32("past_key", &cache, &self.past_key),
-                Input::F32("past_value", &cache, &self.past_value),
-                Input::I64("past_length", &[1], &plen),
+                Input::I64(names::CODE, &[1, 1], &code),
+                Input::I64(names::POSITION, &[1], &pos),
+                Input::F32(names::FEATURES, &[1, aw, d], feats),
+                Input::F32(names::MEL, &[1, aw, mb], mels),
+                Input::F32(names::STYLE, &[1, sd], &self.style),
+                Input::F32(names::PAST_KEY, &cache, &self.past_key),
+                Input::F32(names::PAST_VALUE, &cache, &self.past_value),
+                Input::I64(names::PAST_LENGTH, &[1], &plen),
             ],
-            &["logits", "present_key", "present_value"],
+            &[names::LOGITS, names::PRESENT_KEY, names::PRESENT_VALUE],
         )?;
         let (_, value) = outs.pop().unwrap_or_default();
         let (_, key) = outs.pop().unwrap_or_default();
         let (_, logits) = outs.pop().unwrap_or_default();
         if key.len() != self.past_key.len()
             || value.len() != self.past_value.len()
-            || logits.len() != g.codebook
+            || logits.len() != self.info.codebook
         {
-            return Err(Error::Pipeline(format!(
-                "Pose GPT {} returned {} logits and caches of {}/{} values, expected {} and {}",
-                self.gpt.path.display(),
-                logits.len(),
-                key.len(),
-                value.len(),
-                g.codebook,
-                self.past_key.len()
-            )));
+            return Err(StageError::Output {
+                what: "Pose GPT",
+                model: self.gpt.path.clone(),
+                got: format!(
+                    "{} logits and caches of {}/{} values",
+                    logits.len(),
+                    key.len(),
+                    value.len()
+                ),
+                expected: format!("{} and {}", self.info.codebook, self.past_key.len()),
+            }
+            .into());
         }
         for (dst, src) in [(&mut self.past_key, &key), (&mut self.past_value, &value)] {
             for (d, &s) in dst.iter_mut().zip(src.iter()) {
@@ -339,50 +341,44 @@ impl PoseStage {
         }
         let sampled = self.sampler.sample(&logits) as i64;
         let c = match self.forced.pop_front() {
-            Some(f) if (0..g.codebook as i64).contains(&f) => f,
+            Some(f) if (0..self.info.codebook as i64).contains(&f) => f,
             _ => sampled,
         };
         self.prev_code = c;
-        self.past_len = (self.past_len + 1).min(g.max_context as i64);
-        self.next_token += 1;
+        self.past_len = (self.past_len + 1).min(self.info.max_context as i64);
         self.codes.push_back(c);
-        while self.codes.len() > g.context_codes + 1 {
+        while self.codes.len() > self.context_codes + 1 {
             self.codes.pop_front();
         }
-        self.decode_newest(n)?;
+        self.decode_newest(n, out)?;
         // Drop audio rows no later token needs (token n+1 starts at frame 2 n w).
-        let keep = 2 * n * g.w as u64;
-        if keep > self.feats_start {
-            let k = (keep - self.feats_start) as usize;
-            self.feats
-                .drain(..(k * g.feature_dim).min(self.feats.len()));
-            self.feats_start = keep;
-        }
-        if keep > self.mels_start {
-            let k = (keep - self.mels_start) as usize;
-            self.mels.drain(..(k * g.mel_bins).min(self.mels.len()));
-            self.mels_start = keep;
-        }
+        self.feats.complete(&fs);
+        self.mels.complete(&ms);
         Ok(())
     }
 
-    /// Decodes the newest code with its decoder context; appends its w frames to `ready`.
-    fn decode_newest(&mut self, token: u64) -> Result<(), Error> {
-        let g = self.geo;
-        let codes: Vec<i64> = self.codes.iter().copied().collect();
-        let mut outs = self
-            .decoder
-            .run_typed(&[Input::I64("codes", &[1, codes.len()], &codes)], &["pose"])?;
+    /// Decodes the newest code with its decoder context; appends its w frames to `out`.
+    fn decode_newest(&mut self, token: u64, out: &mut Vec<PoseFrame>) -> Result<(), Error> {
+        let w = self.info.token_frames;
+        let codes = self.codes.make_contiguous();
+        let n_codes = codes.len();
+        let mut outs = self.decoder.run_typed(
+            &[Input::I64(names::CODES, &[1, n_codes], codes)],
+            &[names::POSE],
+        )?;
         let (shape, pose) = outs.pop().unwrap_or_default();
-        if shape.get(1).copied() != Some(codes.len() * g.w) || pose.len() != codes.len() * g.w * 3 {
-            return Err(Error::Pipeline(format!(
-                "VQ decoder {} returned shape {shape:?} for {} codes",
-                self.decoder.path.display(),
-                codes.len()
-            )));
+        if shape.get(1).copied() != Some(n_codes * w) || pose.len() != n_codes * w * 3 {
+            return Err(StageError::OutputShape {
+                what: "VQ decoder",
+                model: self.decoder.path.clone(),
+                shape,
+                input: format!("{n_codes} codes"),
+                expected: format!("[1, {}, 3]", n_codes * w),
+            }
+            .into());
         }
-        let first = (codes.len() - 1) * g.w;
-        for i in 0..g.w {
+        let first = (n_codes - 1) * w;
+        for i in 0..w {
             let r = &pose[(first + i) * 3..(first + i + 1) * 3];
             let mut v = [0.0f32; 3];
             for (o, &x) in v.iter_mut().zip(r) {
@@ -393,48 +389,70 @@ impl PoseStage {
                     0.0
                 };
             }
-            self.ready.push_back((
-                token * g.w as u64 + i as u64,
-                HeadPose {
+            out.push(PoseFrame {
+                index: token * w as u64 + i as u64,
+                head: HeadPose {
                     pitch: v[0],
                     yaw: v[1],
                     roll: v[2],
                 },
-            ));
+            });
+        }
+        Ok(())
+    }
+}
+
+impl StreamingStage for PoseStage {
+    type Input<'a> = PoseInput<'a>;
+    type Output = PoseFrame;
+
+    /// Adds the step's 16 kHz audio (for the mel) and encoder feature frames (in order), then samples every
+    /// token whose audio window is complete.
+    fn step(&mut self, input: &PoseInput<'_>, out: &mut Vec<PoseFrame>) -> Result<(), Error> {
+        let mel = &mut self.mel;
+        self.mels.push_with(|rows| mel.push(input.audio_16k, rows));
+        self.push_features(input.features.iter().map(|f| f.values.as_slice()))?;
+        self.run_ready(out)
+    }
+
+    /// End of stream: pads the mel like the encoder pads its input, and covers every output frame of the
+    /// features received (two feature frames each).
+    fn finish(&mut self, out: &mut Vec<PoseFrame>) -> Result<(), Error> {
+        let frames = self.feats.received();
+        let total_frames = frames / 2;
+        if self.mel.frames_done() == self.mels.received() {
+            // The stage computes its own mel (step): pad it like the encoder's input.
+            let mel = &mut self.mel;
+            self.mels.push_with(|rows| mel.pad_to(frames, rows));
+        }
+        self.run_ready(out)?;
+        while self.feats.next_frame() * (self.info.token_frames as u64) < total_frames {
+            let Some((f, m)) = self.next_ready() else {
+                // Fewer feature frames than output frames (cannot happen with the encoder's padding).
+                let n = self.feats.next_frame();
+                return Err(StageError::MissingAudio {
+                    stage: STAGE,
+                    token: n,
+                    end: 2 * n * self.info.token_frames as u64,
+                    features: self.feats.received(),
+                    mel: self.mels.received(),
+                }
+                .into());
+            };
+            self.run_token(f, m, out)?;
         }
         Ok(())
     }
 
-    /// The pose of output frame `index`, dropping older ones; the last known pose when it is not decoded.
-    pub fn take(&mut self, index: u64) -> Option<HeadPose> {
-        while let Some(&(i, p)) = self.ready.front() {
-            if i < index {
-                self.ready.pop_front();
-            } else if i == index {
-                self.ready.pop_front();
-                return Some(p);
-            } else {
-                return None;
-            }
-        }
-        None
-    }
-
-    pub fn reset(&mut self) {
+    fn reset(&mut self) {
         self.mel.reset();
-        self.feats.clear();
-        self.feats_start = 0;
-        self.feats_received = 0;
-        self.mels.clear();
-        self.mels_start = 0;
-        self.mels_received = 0;
-        self.next_token = 0;
-        self.prev_code = self.geo.bos;
+        self.feats.reset();
+        self.mels.reset();
+        self.prev_code = self.info.bos;
         self.past_len = 0;
         self.past_key.iter_mut().for_each(|v| *v = 0.0);
         self.past_value.iter_mut().for_each(|v| *v = 0.0);
         self.codes.clear();
-        self.ready.clear();
         self.sampler.reset();
     }
 }
