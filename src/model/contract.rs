@@ -1109,4 +1109,150 @@ mod tests {
         let expr = ModelInfo::validate(p, &m, &ins, &outs, None).unwrap();
         assert!(ModelInfo::check_pair(&enc, &expr, p).is_err());
     }
+
+    #[test]
+    fn every_dimension_key_is_a_required_number_of_its_role() {
+        for c in CONTRACTS {
+            for spec in c.inputs.iter().chain(c.outputs).chain(c.optional_inputs) {
+                for d in spec.dims {
+                    if let Meta(k) | TwiceMeta(k) = d {
+                        assert!(
+                            c.metadata
+                                .iter()
+                                .any(|m| m.key == *k && m.required && matches!(m.ty, Uint | Int)),
+                            "{}: `{}` uses `{k}`, not a required number of the role",
+                            c.role,
+                            spec.name
+                        );
+                    }
+                }
+            }
+        }
+        assert!(RoleContract::of(Role::Profile).is_none());
+    }
+
+    fn gpt_meta() -> BTreeMap<String, String> {
+        [
+            ("role", "pose_gpt"),
+            ("version", "1"),
+            ("frames_per_code", "4"),
+            ("frame_rate", "25"),
+            ("codebook_size", "16"),
+            ("bos_id", "16"),
+            ("max_context", "8"),
+            ("layers", "2"),
+            ("heads", "2"),
+            ("head_dim", "16"),
+            ("feature_dim", "256"),
+            ("style_dim", "8"),
+            ("mel_bins", "40"),
+            ("mel_n_fft", "512"),
+            ("mel_win", "400"),
+            ("mel_hop", "320"),
+            ("mel_fmin", "0.0"),
+            ("mel_fmax", "8000.0"),
+            ("mel_window", "hann_periodic"),
+            ("top_k", "not a number"),
+        ]
+        .iter()
+        .map(|(k, v)| (k.to_string(), v.to_string()))
+        .collect()
+    }
+
+    fn gpt_tensors(window: i64) -> (Vec<TensorDecl>, Vec<TensorDecl>) {
+        let i = |name: &str, shape: &[i64]| TensorDecl {
+            dtype: "i64".into(),
+            ..t(name, shape)
+        };
+        let cache = [2, 2, 8, 16];
+        (
+            vec![
+                i(names::CODE, &[1, 1]),
+                i(names::POSITION, &[1]),
+                i(names::PAST_LENGTH, &[1]),
+                t(names::FEATURES, &[1, window, 256]),
+                t(names::MEL, &[1, window, 40]),
+                t(names::STYLE, &[1, 8]),
+                t(names::PAST_KEY, &cache),
+                t(names::PAST_VALUE, &cache),
+            ],
+            vec![
+                t(names::PRESENT_KEY, &cache),
+                t(names::PRESENT_VALUE, &cache),
+                t(names::LOGITS, &[1, 16]),
+            ],
+        )
+    }
+
+    #[test]
+    fn pose_gpt_contract_gives_typed_info() {
+        let p = Path::new("gpt.onnx");
+        let (ins, outs) = gpt_tensors(8);
+        let info = ModelInfo::validate(p, &gpt_meta(), &ins, &outs, Some(Role::PoseGpt)).unwrap();
+        let g = info.pose_gpt().unwrap();
+        assert_eq!((g.token_frames, g.codebook, g.bos), (4, 16, 16));
+        assert_eq!((g.max_context, g.cache_len()), (8, 2 * 2 * 8 * 16));
+        assert_eq!((g.mel.bins, g.mel.fmax), (40, 8000.0));
+        assert_eq!(g.mel.window, "hann_periodic");
+        assert_eq!(g.mel.scale, "");
+        assert_eq!(
+            g.top_k, None,
+            "an optional key that does not parse is absent"
+        );
+        assert_eq!((info.feature_dim, info.context), (256, 8));
+        assert!(info.pose_vq_decoder().is_none());
+
+        // The audio window is 2 w frames.
+        let (ins, outs) = gpt_tensors(6);
+        let e = ModelInfo::validate(p, &gpt_meta(), &ins, &outs, None).unwrap_err();
+        assert!(
+            e.to_string().contains("dimension 1 is 6, expected 8"),
+            "{e}"
+        );
+        let mut m = gpt_meta();
+        m.insert("bos_id".into(), "3".into());
+        let (ins, outs) = gpt_tensors(8);
+        let e = ModelInfo::validate(p, &m, &ins, &outs, None).unwrap_err();
+        assert!(e.to_string().contains("inside the codebook"), "{e}");
+        let mut m = gpt_meta();
+        m.insert("layers".into(), "two".into());
+        let e = ModelInfo::validate(p, &m, &ins, &outs, None).unwrap_err();
+        assert!(e.to_string().contains("`layers` = \"two\""), "{e}");
+    }
+
+    #[test]
+    fn expression_inputs_outside_the_table_are_refused() {
+        let mut m: BTreeMap<String, String> = [
+            ("role", "expression"),
+            ("version", "1"),
+            ("frame_rate", "25"),
+            ("input_rate", "50"),
+            ("feature_dim", "64"),
+            ("context", "8"),
+            ("lookahead", "1"),
+            ("receptive_field_frames", "8"),
+        ]
+        .iter()
+        .map(|(k, v)| (k.to_string(), v.to_string()))
+        .collect();
+        m.insert("output_names".into(), arkit::NAMES.join(","));
+        let p = Path::new("expr.onnx");
+        let outs = [t(names::BLENDSHAPES, &[1, -1, 52])];
+        let ok = [t(names::FEATURES, &[1, -1, 64]), t(names::STYLE, &[1, 4])];
+        let info = ModelInfo::validate(p, &m, &ok, &outs, None).unwrap();
+        assert!(info.window_independent());
+        let extra = [t(names::FEATURES, &[1, -1, 64]), t("speaker", &[1, 4])];
+        let e = ModelInfo::validate(p, &m, &extra, &outs, None).unwrap_err();
+        assert!(
+            e.to_string()
+                .contains("unexpected input `speaker` (allowed: features, identity, style)"),
+            "{e}"
+        );
+        let dynamic = [
+            t(names::FEATURES, &[1, -1, 64]),
+            t(names::IDENTITY, &[1, -1]),
+        ];
+        let e = ModelInfo::validate(p, &m, &dynamic, &outs, None).unwrap_err();
+        assert!(e.to_string().contains("needs a static width"), "{e}");
+    }
 }

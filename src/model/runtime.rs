@@ -8,7 +8,11 @@ use crate::error::ModelError;
 use std::path::{Path, PathBuf};
 use std::sync::OnceLock;
 
-static ENV: OnceLock<Result<(ort::environment::Environment, PathBuf), String>> = OnceLock::new();
+/// The loaded environment and its library, or why loading failed: `None` = no candidate found, else the
+/// library tried and the reason.
+type Loaded = Result<(ort::environment::Environment, PathBuf), Option<(PathBuf, String)>>;
+
+static ENV: OnceLock<Loaded> = OnceLock::new();
 
 fn local_candidates(root: &Path) -> Vec<PathBuf> {
     let capi = root.join(".deps/onnxruntime/onnxruntime/capi");
@@ -72,30 +76,30 @@ pub fn environment() -> Result<&'static ort::environment::Environment, ModelErro
     let r = ENV.get_or_init(|| {
         let cands = candidates();
         let Some(path) = cands.first().cloned() else {
-            return Err(String::new());
+            return Err(None);
         };
         if !path.exists() {
-            return Err(format!(
-                "{} (from the environment) does not exist",
-                path.display()
-            ));
+            return Err(Some((
+                path,
+                "does not exist (named by ADAMESH_ORT_DYLIB or ORT_DYLIB_PATH)".into(),
+            )));
         }
-        let builder = ort::init_from(&path).map_err(|e| format!("{}: {e}", path.display()))?;
+        let builder = ort::init_from(&path).map_err(|e| Some((path.clone(), e.to_string())))?;
         let env = builder
             .with_name("adamesh")
             .build()
-            .map_err(|e| format!("{}: {e}", path.display()))?;
+            .map_err(|e| Some((path.clone(), e.to_string())))?;
         Ok((env, path))
     });
     match r {
         Ok((env, _)) => Ok(env),
-        Err(msg) if msg.is_empty() => Err(ModelError::LibraryNotFound {
+        Err(None) => Err(ModelError::LibraryNotFound {
             tried: "ADAMESH_ORT_DYLIB, ORT_DYLIB_PATH, .deps/onnxruntime, /usr/lib, /usr/local/lib"
                 .into(),
         }),
-        Err(msg) => Err(ModelError::Library {
-            path: PathBuf::from(msg.split(':').next().unwrap_or_default()),
-            reason: msg.clone(),
+        Err(Some((path, reason))) => Err(ModelError::Library {
+            path: path.clone(),
+            reason: reason.clone(),
         }),
     }
 }

@@ -456,3 +456,54 @@ impl StreamingStage for PoseStage {
         self.sampler.reset();
     }
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn token_windows_are_the_previous_tokens_audio() {
+        let w = 4;
+        let (win, hop) = token_window(w);
+        let mut s = StreamWindow::new(win, hop, 0, 1, 0);
+        let span = s.next_full().unwrap();
+        assert_eq!(
+            (span.first, span.from, span.to),
+            (0, 0, 0),
+            "token 0 sees no audio"
+        );
+        s.complete(&span);
+        assert_eq!(s.next_full(), None, "token 1 needs frames [0, 8)");
+        s.push(&(0..8).map(|v| v as f32).collect::<Vec<_>>());
+        let span = s.next_full().unwrap();
+        assert_eq!(s.values(&span), &[0.0, 1.0, 2.0, 3.0, 4.0, 5.0, 6.0, 7.0]);
+        s.complete(&span);
+        s.push(&(8..16).map(|v| v as f32).collect::<Vec<_>>());
+        let span = s.next_full().unwrap();
+        assert_eq!(span.first, 2);
+        assert_eq!(
+            s.values(&span)[0],
+            8.0,
+            "frames [8, 16) for token 2; older ones dropped"
+        );
+    }
+
+    #[test]
+    fn take_pose_drops_older_frames_and_waits_for_newer() {
+        let f = |index, yaw| PoseFrame {
+            index,
+            head: HeadPose {
+                pitch: 0.0,
+                yaw,
+                roll: 0.0,
+            },
+        };
+        let mut poses = vec![f(3, 3.0), f(4, 4.0), f(6, 6.0)];
+        assert_eq!(take_pose(&mut poses, 4).map(|h| h.yaw), Some(4.0));
+        assert_eq!(poses, vec![f(6, 6.0)]);
+        assert_eq!(take_pose(&mut poses, 5), None);
+        assert_eq!(poses.len(), 1, "a newer frame stays");
+        assert_eq!(take_pose(&mut poses, 7), None);
+        assert!(poses.is_empty());
+    }
+}
