@@ -4,7 +4,7 @@
 
 use super::style::{dynamics, latent_labels, Clusters, StyleDb, StyleMatrix};
 use crate::error::{Error, ModelError};
-use crate::model::{Manifest, OnnxModel, Role};
+use crate::model::{names, Manifest, OnnxModel, Role};
 use crate::profile::PoseStyle;
 use crate::track::Track;
 use std::path::Path;
@@ -87,8 +87,8 @@ pub fn retrieve_pose_style(
         ));
     }
     let (shape, feats) = encoder.run(
-        &[("input_values", &[1, audio16k.len()], audio16k)],
-        "last_hidden_state",
+        &[(names::INPUT_VALUES, &[1, audio16k.len()], audio16k)],
+        names::LAST_HIDDEN_STATE,
     )?;
     let (fe, d) = (shape.get(1).copied().unwrap_or(0), encoder.info.feature_dim);
     let n = (fe / 2).min(track.len()) / w;
@@ -106,7 +106,7 @@ pub fn retrieve_pose_style(
         .iter()
         .flat_map(|h| [h.pitch, h.yaw, h.roll])
         .collect();
-    let (lshape, latents) = vq.run(&[("pose", &[1, n * w, 3], &pose)], "latents")?;
+    let (lshape, latents) = vq.run(&[(names::POSE, &[1, n * w, 3], &pose)], names::LATENTS)?;
     if lshape.get(1).copied() != Some(n) || latents.len() != n * dz {
         return Err(Error::Pipeline(format!(
             "VQ encoder returned shape {lshape:?} for {} pose frames",
