@@ -115,7 +115,8 @@ fn mutate(rng: &mut Rng, seed: &[u8], other: &[u8], text: bool) -> Vec<u8> {
     let rounds = 1 + rng.below(4);
     for _ in 0..rounds {
         let len = d.len();
-        match rng.below(if text { 10 } else { 8 }) {
+        let op = rng.below(if text { 11 } else { 8 });
+        match op {
             0 if len > 0 => {
                 let i = rng.below(len);
                 d[i] ^= 1 << rng.below(8);
@@ -168,15 +169,17 @@ fn mutate(rng: &mut Rng, seed: &[u8], other: &[u8], text: bool) -> Vec<u8> {
                 let i = rng.below(len);
                 d[i] = rng.next() as u8;
             }
-            8 => {
-                // A number in the text replaced by a hostile one.
+            8 | 10 => {
+                // A number in the text replaced by a hostile one; op 10 picks among the last 64 numbers (a
+                // track's last timestamp, a trailing count: what sizes the output).
                 let starts: Vec<usize> = (0..len)
                     .filter(|&i| {
                         d[i].is_ascii_digit() && (i == 0 || !d[i - 1].is_ascii_alphanumeric())
                     })
                     .collect();
                 if !starts.is_empty() {
-                    let a = starts[rng.below(starts.len())];
+                    let from = if op == 10 { starts.len().saturating_sub(64) } else { 0 };
+                    let a = starts[from + rng.below(starts.len() - from)];
                     let mut b = a;
                     while b < len && (d[b].is_ascii_digit() || d[b] == b'.' || d[b] == b'e') {
                         b += 1;
