@@ -134,7 +134,7 @@ impl Default for StreamConfig {
 impl Default for SchedulerConfig {
     fn default() -> Self {
         Self {
-            fps: 25.0,
+            fps: crate::frame::FPS,
             playout_delay_ms: None,
             playout_margin_ms: 30.0,
             hold_ms: 200.0,

@@ -5,7 +5,7 @@ use std::path::PathBuf;
 /// Errors reading or capturing audio.
 #[derive(Debug, thiserror::Error)]
 pub enum AudioError {
-    #[error("cannot read audio file {path}: {source}")]
+    #[error("cannot read audio file {path}")]
     Io {
         path: PathBuf,
         #[source]
@@ -63,7 +63,7 @@ pub enum ModelError {
 /// Errors in the configuration file or settings.
 #[derive(Debug, thiserror::Error)]
 pub enum ConfigError {
-    #[error("cannot read config file {path}: {source}")]
+    #[error("cannot read config file {path}")]
     Read {
         path: PathBuf,
         #[source]
@@ -78,7 +78,7 @@ pub enum ConfigError {
 /// Errors writing frames to a sink.
 #[derive(Debug, thiserror::Error)]
 pub enum SinkError {
-    #[error("cannot write {path}: {source}")]
+    #[error("cannot write {path}")]
     Io {
         path: PathBuf,
         #[source]
@@ -86,6 +86,17 @@ pub enum SinkError {
     },
     #[error("output {path}: unknown format (use a .jsonl or .csv file name)")]
     UnknownFormat { path: PathBuf },
+}
+
+/// Why a runtime thread failed (the source of [`Error::Thread`]).
+#[derive(Debug, thiserror::Error)]
+pub enum ThreadFailure {
+    #[error("cannot start it")]
+    Spawn(#[source] std::io::Error),
+    #[error("it panicked: {0}")]
+    Panicked(String),
+    #[error("it ended before it was ready")]
+    EndedEarly,
 }
 
 /// Any error of the runtime.
@@ -99,8 +110,138 @@ pub enum Error {
     Config(#[from] ConfigError),
     #[error(transparent)]
     Sink(#[from] SinkError),
-    #[error("pipeline: {0}")]
-    Pipeline(String),
+    #[error(transparent)]
+    Profile(#[from] crate::profile::ProfileError),
+    #[error(transparent)]
+    Track(#[from] crate::track::TrackError),
+    /// A runtime thread could not start, panicked or ended too early.
+    #[error("thread {name}")]
+    Thread {
+        name: &'static str,
+        #[source]
+        source: ThreadFailure,
+    },
+    /// A model returned outputs of an unexpected shape or size (the message names the model file).
+    #[error("{0}")]
+    ModelOutput(String),
+    /// A streaming stage was driven against its contract (input width or order, step after finish) or built
+    /// from parts that do not fit together.
+    #[error("{0}")]
+    Stream(String),
+    /// A pose style that does not fit the Pose GPT.
+    #[error("pose style has width {width}, the Pose GPT expects {expected}")]
+    PoseStyleWidth { width: usize, expected: usize },
+    /// Reference speech and track that cannot give a pose style (`adamesh profile create`).
+    #[error("{0}")]
+    Reference(String),
+    /// A failure injected on purpose (`ADAMESH_FAILPOINT`), or a malformed failpoint list.
+    #[error("{0}")]
+    Failpoint(String),
+    /// The inference worker gave up after failing too many steps in a row.
+    #[error("inference failed {failures} times in a row; the last: {last}")]
+    InferenceFailed { failures: u32, last: String },
+    /// A file or folder the runtime writes (outside the sinks) could not be written.
+    #[error("cannot write {path}")]
+    Write {
+        path: PathBuf,
+        #[source]
+        source: std::io::Error,
+    },
+}
+
+impl Error {
+    /// A thread that could not be started.
+    pub fn spawn(name: &'static str, source: std::io::Error) -> Error {
+        Error::Thread {
+            name,
+            source: ThreadFailure::Spawn(source),
+        }
+    }
+
+    /// A thread that panicked, with its panic message.
+    pub fn panicked(name: &'static str, payload: &(dyn std::any::Any + Send)) -> Error {
+        Error::Thread {
+            name,
+            source: ThreadFailure::Panicked(panic_message(payload)),
+        }
+    }
+}
+
+/// The message of a caught panic.
+pub fn panic_message(p: &(dyn std::any::Any + Send)) -> String {
+    p.downcast_ref::<&str>()
+        .map(|s| s.to_string())
+        .or_else(|| p.downcast_ref::<String>().cloned())
+        .unwrap_or_else(|| "a panic without a message".into())
+}
+
+/// `e` and its sources, joined by ": ", each message once (a message that repeats its source's is not
+/// repeated). What the binary prints.
+pub fn chain(e: &(dyn std::error::Error + 'static)) -> String {
+    let mut out = e.to_string();
+    let mut last = out.clone();
+    let mut cur = e.source();
+    while let Some(s) = cur {
+        let m = s.to_string();
+        if !m.is_empty() && !last.ends_with(&m) {
+            out.push_str(": ");
+            out.push_str(&m);
+        }
+        last = m;
+        cur = s.source();
+    }
+    out
 }
 
 pub type Result<T, E = Error> = std::result::Result<T, E>;
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn an_io_error_chain_prints_the_os_message_once() {
+        let path = PathBuf::from("/nonexistent/adamesh-test.wav");
+        let source = std::fs::File::open(&path).expect_err("the path does not exist");
+        let os = source.to_string();
+        let e = Error::from(AudioError::Io {
+            path: path.clone(),
+            source,
+        });
+        let text = chain(&e);
+        assert_eq!(text.matches(&os).count(), 1, "{text}");
+        assert!(
+            text.starts_with("cannot read audio file /nonexistent/adamesh-test.wav: "),
+            "{text}"
+        );
+        // Each level's own message leaves its source out.
+        let mut cur: Option<&(dyn std::error::Error + 'static)> = Some(&e);
+        while let Some(level) = cur {
+            if let Some(s) = level.source() {
+                assert!(
+                    !level.to_string().contains(&s.to_string()),
+                    "{level} repeats {s}"
+                );
+            }
+            cur = level.source();
+        }
+    }
+
+    #[test]
+    fn a_thread_error_names_the_thread_and_its_cause() {
+        let e = Error::spawn(
+            "adamesh-sink-writer",
+            std::io::Error::from_raw_os_error(libc::EAGAIN),
+        );
+        let text = chain(&e);
+        assert!(
+            text.starts_with("thread adamesh-sink-writer: cannot start it: "),
+            "{text}"
+        );
+        assert_eq!(
+            text.matches("Resource temporarily unavailable").count(),
+            1,
+            "{text}"
+        );
+    }
+}

@@ -3,6 +3,10 @@
 use crate::arkit;
 use glam::{EulerRot, Quat};
 
+/// The model frame rate: every pipeline frame covers 1 / `FPS` s of audio (the display rate is
+/// `scheduler.fps`, interpolated from these).
+pub const FPS: f64 = 25.0;
+
 /// Head rotation as Euler angles in degrees (pitch about X, yaw about Y, roll about Z).
 #[derive(Debug, Clone, Copy, PartialEq, Default, serde::Serialize, serde::Deserialize)]
 pub struct HeadPose {
@@ -98,7 +102,7 @@ impl FaceState {
 pub struct AnimationFrame {
     /// Frame number since the stream started (frame `n` covers audio time `n / fps`).
     pub index: u64,
-    /// Clock time (seconds) at which the audio at this frame's time stamp (`index / 25` s into the stream) was
+    /// Clock time (seconds) at which the audio at this frame's time stamp (`index / FPS` s into the stream) was
     /// captured. Latency is measured from here (it includes the lookahead); the scheduler shows the frame at
     /// `audio_time + playout_delay`.
     pub audio_time: f64,

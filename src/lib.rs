@@ -1,6 +1,6 @@
 //! AdaMesh Live: a realtime runtime that turns live speech into a 3D talking face.
 //!
-//! Data flow (see ARCHITECTURE.md): audio source -> [`audio::ring`] -> [`pipeline::worker`] running the
+//! Data flow (see ARCHITECTURE.md): audio source -> [`audio::ring`] -> [`live::worker`] running the
 //! [`pipeline::Pipeline`] (resample, speech encoder, expression) -> bounded channel of
 //! [`frame::AnimationFrame`]s -> [`scheduler::FrameScheduler`] -> [`sink`]s.
 

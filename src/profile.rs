@@ -15,6 +15,8 @@
 //! Meta: `name`, `base_model_sha256` (the expression model it was adapted from), `encoder_sha256`, and
 //! `pose_db_sha256` for the pose part.
 
+pub mod create;
+
 use crate::container::{Container, ContainerError, Tensor};
 use crate::error::ModelError;
 use crate::model::{OnnxModel, Role};
@@ -27,11 +29,17 @@ pub enum ProfileError {
     Container(#[from] ContainerError),
     #[error("profile {path}: {reason}")]
     Invalid { path: PathBuf, reason: String },
-    #[error("profile {path}: its merged expression model does not load: {source}")]
+    #[error("profile {path}: its merged expression model does not load")]
     Model {
         path: PathBuf,
         #[source]
         source: ModelError,
+    },
+    #[error("profile {path}: pose style is {width} wide, the Pose GPT expects {expected} (made for other pose models?)")]
+    PoseStyleWidth {
+        path: PathBuf,
+        width: usize,
+        expected: usize,
     },
 }
 
@@ -115,6 +123,18 @@ impl Profile {
         }))
     }
 
+    /// Checks that the expression adaptation was made from the expression model `model` of sha256 `sha256`
+    /// (meta `base_model_sha256`; a profile without it, or an unknown `sha256` (empty), passes).
+    pub fn check_adapted_from(&self, sha256: &str, model: &Path) -> Result<(), ProfileError> {
+        match self.container.meta_str("base_model_sha256") {
+            Some(s) if !sha256.is_empty() && !s.eq_ignore_ascii_case(sha256) => Err(self.invalid(format!(
+                "was adapted from expression model sha256 {s}, but {} is {sha256}; adapt it again for this model",
+                model.display()
+            ))),
+            _ => Ok(()),
+        }
+    }
+
     /// Binds the expression part to the loaded base model: checks the widths of `identity` / `style` against the
     /// model's inputs and the base sha256, and loads the merged model if there is one (slow: do it off the
     /// inference thread).
@@ -123,19 +143,10 @@ impl Profile {
         base: &ExpressionBase,
         threads: usize,
     ) -> Result<Option<ExpressionProfile>, ProfileError> {
-        let base_sha256 = base.sha256.as_str();
         if !self.has_expression() {
             return Ok(None);
         }
-        if let Some(s) = self.container.meta_str("base_model_sha256") {
-            if !base_sha256.is_empty() && s != base_sha256 {
-                return Err(self.invalid(format!(
-                    "was adapted from expression model sha256 {s}, but the loaded model {} is {base_sha256}; \
-                     adapt it again for this model",
-                    base.path.display()
-                )));
-            }
-        }
+        self.check_adapted_from(&base.sha256, &base.path)?;
         let mut conditioning = BTreeMap::new();
         for (name, &width) in &base.info.conditioning {
             let v = self.container.f32_len(name, width)?;
@@ -265,6 +276,51 @@ impl Profile {
             s.push_str(&format!("  tensor {name}: {:?}\n", t.shape));
         }
         s
+    }
+}
+
+/// What binding a profile needs to know of a pipeline (cheap to clone, `Send`: bind on any thread). From
+/// `Pipeline::profile_target`.
+#[derive(Debug, Clone)]
+pub struct ProfileTarget {
+    pub expression: ExpressionBase,
+    /// The Pose GPT's style width; None when the pipeline runs no pose adapter (a pose style is then unused).
+    pub pose_style_width: Option<usize>,
+    /// ONNX Runtime intra-op threads for a merged expression model.
+    pub threads: usize,
+}
+
+/// A profile read and bound to a pipeline's models, ready to apply or to send to a running pipeline.
+pub struct BoundProfile {
+    pub name: String,
+    pub expression: Option<ExpressionProfile>,
+    /// The pose style embedding, of the Pose GPT's width (checked) when the pipeline has one.
+    pub pose_style: Option<Vec<f32>>,
+}
+
+impl ProfileTarget {
+    /// Reads the profile at `path` and binds it to the target: the expression part to the base model (loading a
+    /// merged model: slow, keep it off the inference thread), the pose style checked against the Pose GPT's
+    /// width. The one way the runtime loads a profile (startup, `Pipeline::apply_profile_file`, the live
+    /// profile cycler).
+    pub fn bind(&self, path: &Path) -> Result<BoundProfile, ProfileError> {
+        let p = Profile::read(path)?;
+        let expression = p.expression_for(&self.expression, self.threads)?;
+        let pose_style = p.pose_style()?.map(|s| s.embedding);
+        if let (Some(style), Some(expected)) = (&pose_style, self.pose_style_width) {
+            if style.len() != expected {
+                return Err(ProfileError::PoseStyleWidth {
+                    path: path.to_path_buf(),
+                    width: style.len(),
+                    expected,
+                });
+            }
+        }
+        Ok(BoundProfile {
+            name: p.name(),
+            expression,
+            pose_style,
+        })
     }
 }
 

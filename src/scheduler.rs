@@ -38,7 +38,7 @@ impl SchedulerSettings {
         };
         Self {
             fps: c.fps,
-            model_fps: 25.0,
+            model_fps: crate::frame::FPS,
             playout_delay: delay,
             hold: c.hold_ms / 1000.0,
             decay: c.decay_ms / 1000.0,

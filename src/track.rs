@@ -6,7 +6,8 @@ use crate::arkit;
 use crate::frame::HeadPose;
 use std::path::{Path, PathBuf};
 
-pub const FPS: f64 = 25.0;
+/// Tracks are resampled onto the model frame rate.
+pub use crate::frame::FPS;
 
 #[derive(Debug, thiserror::Error)]
 pub enum TrackError {

@@ -4,7 +4,8 @@
 //! The images are kept in `target/viewer-hud/`.
 
 use adamesh::frame::FaceState;
-use adamesh::viewer::hud::{HudState, LiveStats, LiveStatsCell, MASK_H, MASK_W};
+use adamesh::live::{LiveReport, LiveStatsCell};
+use adamesh::viewer::hud::{HudState, MASK_H, MASK_W};
 use adamesh::viewer::{Avatar, Background, OffscreenRenderer, RenderOptions, RgbaImage};
 use std::path::{Path, PathBuf};
 
@@ -28,15 +29,16 @@ fn out_dir() -> PathBuf {
     d
 }
 
-fn stats() -> LiveStats {
-    LiveStats {
-        emitted: 500,
+fn stats() -> LiveReport {
+    LiveReport {
+        frames_shown: 500,
         late: 7,
         held: 21,
         dropped: 2,
         latency_samples: 472,
-        shown_p50_ms: Some(151.2),
-        shown_p99_ms: Some(188.7),
+        display_p50_ms: Some(151.2),
+        display_p99_ms: Some(188.7),
+        ..Default::default()
     }
 }
 

@@ -1,13 +1,12 @@
 //! The HUD's statistics come from the real live pipeline: `run_live_with_stats` (paced file source, worker,
-//! scheduler, fixture models) publishes `LiveStats` about 4 times a second while another thread reads them, and
+//! scheduler, fixture models) publishes `LiveReport` snapshots about 4 times a second while another thread reads them, and
 //! the last snapshot agrees with the run's report. Needs the ONNX Runtime library (see README). Alone in its test
 //! binary so other tests do not steal its CPU.
 
 mod common;
 
 use adamesh::audio::{DecodeReport, DecodedAudio};
-use adamesh::live::{run_live_with_stats, LiveOptions, LiveSource};
-use adamesh::viewer::hud::{LiveStats, LiveStatsCell};
+use adamesh::live::{run_live_with_stats, LiveOptions, LiveReport, LiveSource, LiveStatsCell};
 use common::*;
 use std::sync::atomic::{AtomicBool, Ordering};
 use std::sync::Arc;
@@ -29,7 +28,7 @@ fn live_loop_publishes_stats_for_the_hud() {
     let reader = {
         let (cell, done) = (cell.clone(), done.clone());
         std::thread::spawn(move || {
-            let mut seen: Vec<LiveStats> = Vec::new();
+            let mut seen: Vec<LiveReport> = Vec::new();
             while !done.load(Ordering::Relaxed) {
                 if let Some(s) = cell.latest() {
                     if seen.last() != Some(&s) {
@@ -73,17 +72,17 @@ fn live_loop_publishes_stats_for_the_hud() {
         seen.len()
     );
     for w in seen.windows(2) {
-        assert!(w[1].emitted >= w[0].emitted && w[1].late >= w[0].late);
+        assert!(w[1].frames_shown >= w[0].frames_shown && w[1].late >= w[0].late);
         assert!(w[1].latency_samples >= w[0].latency_samples);
     }
     let last = cell.latest().expect("a snapshot");
-    assert!(last.emitted > 0 && last.emitted <= report.scheduler.emitted);
-    assert!(last.late <= report.scheduler.late && last.held <= report.scheduler.held);
+    assert!(last.frames_shown > 0 && last.frames_shown <= report.frames_shown);
+    assert!(last.late <= report.late && last.held <= report.held);
     assert!(
-        last.emitted >= report.scheduler.emitted.saturating_sub(15),
+        last.frames_shown >= report.frames_shown.saturating_sub(15),
         "last snapshot within ~0.25 s of the end"
     );
-    match (last.shown_p50_ms, report.display_p50_ms) {
+    match (last.display_p50_ms, report.display_p50_ms) {
         (Some(a), Some(b)) => assert!((a - b).abs() < 50.0, "p50 {a} vs report {b}"),
         (a, b) => panic!("shown latency: snapshot {a:?}, report {b:?}"),
     }

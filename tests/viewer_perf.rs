@@ -6,7 +6,8 @@
 
 use adamesh::arkit::idx;
 use adamesh::frame::FaceState;
-use adamesh::viewer::hud::{HudState, LiveStats, LiveStatsCell};
+use adamesh::live::{LiveReport, LiveStatsCell};
+use adamesh::viewer::hud::HudState;
 use adamesh::viewer::{Avatar, Deformer, OffscreenRenderer, RenderOptions};
 use std::time::Instant;
 
@@ -74,9 +75,9 @@ fn measure(avatar: &Avatar, sample_count: u32) -> Timings {
     }
     let readback = t.elapsed().as_secs_f64() * 1000.0 / n as f64;
     let cell = LiveStatsCell::new();
-    cell.publish(LiveStats {
-        shown_p50_ms: Some(150.0),
-        shown_p99_ms: Some(180.0),
+    cell.publish(LiveReport {
+        display_p50_ms: Some(150.0),
+        display_p99_ms: Some(180.0),
         ..Default::default()
     });
     r.set_hud(Some(HudState::new(true, Some(cell))));

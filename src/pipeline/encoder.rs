@@ -102,7 +102,7 @@ impl EncoderStage {
             .run(&[("input_values", &[1, seg.len()], seg)], "frame_features")?;
         let n = (f1 - f0) as usize;
         if shape.get(1).copied() != Some(n) || data.len() != n * d {
-            return Err(Error::Pipeline(format!(
+            return Err(Error::ModelOutput(format!(
                 "speech encoder front-end {} returned shape {shape:?} for {} samples; expected [1, {n}, {d}]",
                 sp.frontend.path.display(),
                 seg.len()
@@ -122,7 +122,7 @@ impl EncoderStage {
         self.frontend_rows(end_frame)?;
         let d = self.model.info.feature_dim;
         let Some(sp) = self.split.as_mut() else {
-            return Err(Error::Pipeline("speech encoder: no split graphs".into()));
+            return Err(Error::Stream("speech encoder: no split graphs".into()));
         };
         let a = (w_frame - sp.rows_start) as usize * d;
         let b = (end_frame - sp.rows_start) as usize * d;
@@ -182,7 +182,7 @@ impl EncoderStage {
         );
         let offset = (first - w_frame) as usize;
         if d != self.model.info.feature_dim || t < offset + count {
-            return Err(Error::Pipeline(format!(
+            return Err(Error::ModelOutput(format!(
                 "speech encoder {} returned shape {shape:?} for {} samples; expected [1, >={}, {}]",
                 self.model.path.display(),
                 window_len,
@@ -243,7 +243,7 @@ impl StreamingStage for EncoderStage {
 
     fn step(&mut self, input: &[f32], out: &mut Vec<FeatureFrame>) -> Result<(), Error> {
         if self.finished {
-            return Err(Error::Pipeline(
+            return Err(Error::Stream(
                 "speech encoder stage: step after finish (call reset)".into(),
             ));
         }

@@ -61,7 +61,7 @@ fn infer(
     if oshape.get(2).copied() != Some(arkit::COUNT)
         || oshape.get(1).copied().unwrap_or(0) < need_out
     {
-        return Err(Error::Pipeline(format!(
+        return Err(Error::ModelOutput(format!(
             "expression model {} returned shape {oshape:?} for {frames} feature frames",
             model.path.display()
         )));
@@ -248,13 +248,13 @@ impl StreamingStage for ExpressionStage {
         out: &mut Vec<ExpressionFrame>,
     ) -> Result<(), Error> {
         if self.finished {
-            return Err(Error::Pipeline(
+            return Err(Error::Stream(
                 "expression stage: step after finish (call reset)".into(),
             ));
         }
         for f in input {
             if f.index != self.received || f.values.len() != self.dim {
-                return Err(Error::Pipeline(format!(
+                return Err(Error::Stream(format!(
                     "expression stage: got feature frame {} of width {}, expected frame {} of width {}",
                     f.index,
                     f.values.len(),

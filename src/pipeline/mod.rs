@@ -7,11 +7,10 @@ pub mod encoder;
 pub mod expression;
 pub mod offline;
 pub mod stage;
-pub mod worker;
 
 use crate::audio::resample::StreamResampler;
 use crate::audio::MODEL_RATE;
-use crate::config::StreamConfig;
+use crate::config::{Config, StreamConfig};
 use crate::error::{Error, ModelError};
 use crate::frame::FaceState;
 use crate::model::{Manifest, ModelInfo, OnnxModel, Role};
@@ -105,8 +104,13 @@ fn load_split(
 }
 
 impl Models {
-    /// Loads and verifies the models listed in `<dir>/manifest.toml`.
+    /// Loads and verifies the models listed in `<dir>/manifest.toml`, the pose adapter included when listed.
     pub fn load(dir: &Path, threads: usize) -> Result<Models, ModelError> {
+        Self::load_with(dir, threads, true)
+    }
+
+    /// [`Models::load`]; the pose adapter only when `pose` (a config with pose off loads no pose models).
+    pub fn load_with(dir: &Path, threads: usize, pose: bool) -> Result<Models, ModelError> {
         let manifest = Manifest::load(dir)?;
         let enc_path = manifest.verified_path(Role::SpeechEncoder)?;
         let expr_path = manifest.verified_path(Role::Expression)?;
@@ -120,7 +124,11 @@ impl Models {
                 .unwrap_or_default()
         };
         let encoder_split = load_split(&manifest, &encoder, &sha(Role::SpeechEncoder), threads)?;
-        let pose = crate::pose::PoseModels::load(&manifest, threads)?;
+        let pose = if pose {
+            crate::pose::PoseModels::load(&manifest, threads)?
+        } else {
+            None
+        };
         if let Some(p) = &pose {
             let want = p
                 .gpt
@@ -171,6 +179,31 @@ pub struct ProfileSwitch {
     pub pose_style: Option<Vec<f32>>,
 }
 
+impl From<crate::profile::BoundProfile> for ProfileSwitch {
+    fn from(p: crate::profile::BoundProfile) -> Self {
+        ProfileSwitch {
+            expression: p.expression,
+            pose_style: p.pose_style,
+        }
+    }
+}
+
+/// How a pipeline built by [`Pipeline::from_config`] runs its models.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum PipelineMode {
+    /// `stream.hop_frames` output frames per step (live, and `render --stream-windows`).
+    Live,
+    /// [`Pipeline::offline`]'s batches (offline rendering).
+    Offline,
+}
+
+/// The profile a pipeline was started with.
+#[derive(Debug, Clone, PartialEq, Eq)]
+pub struct AppliedProfile {
+    pub name: String,
+    pub path: std::path::PathBuf,
+}
+
 /// Pending profile switches a running pipeline accepts; a sender finding the slot full gets
 /// `TrySendError::Full` (overflow policy: the newest request is refused, the caller retries or reports).
 pub const PROFILE_QUEUE: usize = 2;
@@ -189,7 +222,8 @@ pub struct Pipeline {
     encoder: EncoderStage,
     expression: ExpressionStage,
     source_rate: u32,
-    s16: Vec<f32>,
+    /// This step's input resampled to 16 kHz.
+    samples_16k: Vec<f32>,
     /// The input after `audio::sanitize` (reused; the pipeline accepts any f32 from a library caller).
     clean: Vec<f32>,
     /// Input samples that were not finite (-> 0) or beyond full scale (-> clamped), since creation.
@@ -199,6 +233,32 @@ pub struct Pipeline {
 }
 
 impl Pipeline {
+    /// The one way the runtime assembles a pipeline from its config: loads the models of `cfg.models.dir`
+    /// (the pose adapter only when `cfg.pose.enabled`), builds the pipeline for input at `source_rate` Hz in
+    /// `mode`, applies the pose settings and binds the profile `cfg.models.profile` selects. Returns the
+    /// profile applied, if any. Warm-up is left to the caller (live only).
+    pub fn from_config(
+        cfg: &Config,
+        source_rate: u32,
+        mode: PipelineMode,
+    ) -> Result<(Pipeline, Option<AppliedProfile>), Error> {
+        let threads = cfg.runtime.intra_threads;
+        let models = Models::load_with(&cfg.models.dir, threads, cfg.pose.enabled)?;
+        let mut pipeline = match mode {
+            PipelineMode::Live => Pipeline::new(models, source_rate, &cfg.stream)?,
+            PipelineMode::Offline => Pipeline::offline(models, source_rate, &cfg.stream)?,
+        };
+        pipeline.configure_pose(&cfg.pose);
+        let applied = match resolve_profile(&cfg.models.dir, &cfg.models.profile)? {
+            Some(path) => {
+                let name = pipeline.apply_profile_file(&path, threads)?;
+                Some(AppliedProfile { name, path })
+            }
+            None => None,
+        };
+        Ok((pipeline, applied))
+    }
+
     /// Builds a pipeline for input at `source_rate` Hz, stepping `cfg.hop_frames` output frames at a time
     /// (live streaming).
     pub fn new(models: Models, source_rate: u32, cfg: &StreamConfig) -> Result<Pipeline, Error> {
@@ -282,7 +342,7 @@ impl Pipeline {
             },
             expression: ExpressionStage::new(models.expression, expr_win),
             source_rate,
-            s16: Vec::with_capacity(4096),
+            samples_16k: Vec::with_capacity(4096),
             clean: Vec::with_capacity(4096),
             repaired_input: 0,
             feats: Vec::with_capacity(16),
@@ -330,7 +390,8 @@ impl Pipeline {
         }
     }
 
-    /// Pose settings: off (neutral head), or the sampling temperature / top-k / seed.
+    /// Pose settings: off (neutral head: the pose stage is dropped; [`Pipeline::from_config`] does not load
+    /// the pose models at all then), or the sampling temperature / top-k / seed.
     pub fn configure_pose(&mut self, cfg: &crate::config::PoseConfig) {
         if !cfg.enabled {
             self.pose = None;
@@ -362,33 +423,24 @@ impl Pipeline {
         }
     }
 
-    /// Reads a profile file, binds it to this pipeline's models and applies it now; returns its name.
-    pub fn apply_profile_file(&mut self, path: &Path, threads: usize) -> Result<String, Error> {
-        let p = crate::profile::Profile::read(path).map_err(|e| Error::Pipeline(e.to_string()))?;
-        let expression = p
-            .expression_for(&self.expression_base(), threads)
-            .map_err(|e| Error::Pipeline(e.to_string()))?;
-        let pose_style = p
-            .pose_style()
-            .map_err(|e| Error::Pipeline(e.to_string()))?
-            .map(|s| s.embedding);
-        if let (Some(stage), Some(style)) = (&self.pose, &pose_style) {
-            if style.len() != stage.geometry().style_dim {
-                return Err(Error::Pipeline(format!(
-                    "profile {}: pose style is {} wide, the Pose GPT expects {} (made for other pose models?)",
-                    path.display(),
-                    style.len(),
-                    stage.geometry().style_dim
-                )));
-            }
+    /// What binding a profile for this pipeline needs (send it to another thread and bind there with
+    /// [`crate::profile::ProfileTarget::bind`]).
+    pub fn profile_target(&self, threads: usize) -> crate::profile::ProfileTarget {
+        crate::profile::ProfileTarget {
+            expression: self.expression_base(),
+            pose_style_width: self.pose_style_width(),
+            threads,
         }
-        self.set_profile(ProfileSwitch {
-            expression,
-            pose_style,
-        });
-        // The start of a stream needs no cross-fade.
+    }
+
+    /// Reads a profile file, binds it to this pipeline's models and applies it now, without a cross-fade (the
+    /// start of a stream); returns its name.
+    pub fn apply_profile_file(&mut self, path: &Path, threads: usize) -> Result<String, Error> {
+        let bound = self.profile_target(threads).bind(path)?;
+        let name = bound.name.clone();
+        self.set_profile(bound.into());
         self.expression.end_fade();
-        Ok(p.name())
+        Ok(name)
     }
 
     pub fn source_rate(&self) -> u32 {
@@ -435,7 +487,7 @@ impl Pipeline {
             return Ok(());
         };
         let rows: Vec<&[f32]> = self.feats.iter().map(|f| f.values.as_slice()).collect();
-        pose.push(&self.s16, &rows)?;
+        pose.push(&self.samples_16k, &rows)?;
         if let Some(total) = finish_at {
             pose.finish(total)?;
         }
@@ -472,7 +524,7 @@ impl StreamingStage for Pipeline {
         while let Ok(switch) = self.profiles.1.try_recv() {
             self.set_profile(switch);
         }
-        self.s16.clear();
+        self.samples_16k.clear();
         // Every source already repairs its samples (WAV reader, capture ring), so this is one read-only pass;
         // it keeps a library caller's NaN / inf / huge values from overflowing the resampler's FFT (which panics
         // inside rubato), copying only input that needs repair.
@@ -485,12 +537,12 @@ impl StreamingStage for Pipeline {
             self.repaired_input += non_finite + clipped;
             &self.clean
         };
-        self.resampler.push(input, &mut self.s16)?;
-        if self.s16.is_empty() {
+        self.resampler.push(input, &mut self.samples_16k)?;
+        if self.samples_16k.is_empty() {
             return Ok(());
         }
         self.feats.clear();
-        self.encoder.step(&self.s16, &mut self.feats)?;
+        self.encoder.step(&self.samples_16k, &mut self.feats)?;
         self.run_pose(None)?;
         if !self.feats.is_empty() {
             self.expression.step(&self.feats, &mut self.exprs)?;
@@ -500,10 +552,10 @@ impl StreamingStage for Pipeline {
     }
 
     fn finish(&mut self, out: &mut Vec<PipelineFrame>) -> Result<(), Error> {
-        self.s16.clear();
-        self.resampler.finish(&mut self.s16)?;
+        self.samples_16k.clear();
+        self.resampler.finish(&mut self.samples_16k)?;
         self.feats.clear();
-        self.encoder.step(&self.s16, &mut self.feats)?;
+        self.encoder.step(&self.samples_16k, &mut self.feats)?;
         self.encoder.finish(&mut self.feats)?;
         self.expression.step(&self.feats, &mut self.exprs)?;
         self.expression.finish(&mut self.exprs)?;
@@ -522,7 +574,7 @@ impl StreamingStage for Pipeline {
             p.reset();
         }
         self.last_head = Default::default();
-        self.s16.clear();
+        self.samples_16k.clear();
         self.feats.clear();
         self.exprs.clear();
     }

@@ -37,7 +37,7 @@ pub fn retrieve_pose_style(
 ) -> Result<Retrieval, Error> {
     let secs = audio16k.len() as f64 / 16000.0;
     if secs > MAX_REFERENCE_SECONDS {
-        return Err(Error::Pipeline(format!(
+        return Err(Error::Reference(format!(
             "reference audio is {secs:.0} s; use at most {MAX_REFERENCE_SECONDS:.0} s (about 10 s is enough)"
         )));
     }
@@ -66,7 +66,7 @@ pub fn retrieve_pose_style(
     let w: usize = vq.info.meta_num("frames_per_code", &vq.path)?;
     let dz = vq.info.feature_dim;
     if dz != db.dz {
-        return Err(Error::Pipeline(format!(
+        return Err(Error::Reference(format!(
             "pose style database {} has latents of width {}, the VQ encoder {} gives {dz}",
             db_path.display(),
             db.dz,
@@ -75,7 +75,7 @@ pub fn retrieve_pose_style(
     }
     let rf = encoder.info.receptive_field;
     if audio16k.len() < rf {
-        return Err(Error::Pipeline(
+        return Err(Error::Reference(
             "reference audio is shorter than one encoder frame".into(),
         ));
     }
@@ -86,7 +86,7 @@ pub fn retrieve_pose_style(
     let (fe, d) = (shape.get(1).copied().unwrap_or(0), encoder.info.feature_dim);
     let n = (fe / 2).min(track.len()) / w;
     if n == 0 {
-        return Err(Error::Pipeline(format!(
+        return Err(Error::Reference(format!(
             "reference too short: {fe} encoder frames and {} track frames make no {w}-frame pose code",
             track.len()
         )));
@@ -101,7 +101,7 @@ pub fn retrieve_pose_style(
         .collect();
     let (lshape, latents) = vq.run(&[("pose", &[1, n * w, 3], &pose)], "latents")?;
     if lshape.get(1).copied() != Some(n) || latents.len() != n * dz {
-        return Err(Error::Pipeline(format!(
+        return Err(Error::ModelOutput(format!(
             "VQ encoder returned shape {lshape:?} for {} pose frames",
             n * w
         )));

@@ -112,7 +112,7 @@ impl PoseStage {
     ) -> Result<PoseStage, Error> {
         let geo = PoseGeometry::read(&gpt, &decoder)?;
         if style.len() != geo.style_dim || mel.n_mels() != geo.mel_bins {
-            return Err(Error::Pipeline(format!(
+            return Err(Error::Stream(format!(
                 "pose stage: style width {} / mel bins {} do not fit the Pose GPT's {} / {}",
                 style.len(),
                 mel.n_mels(),
@@ -167,11 +167,10 @@ impl PoseStage {
 
     pub fn set_style(&mut self, style: &[f32]) -> Result<(), Error> {
         if style.len() != self.geo.style_dim {
-            return Err(Error::Pipeline(format!(
-                "pose style has width {}, the Pose GPT expects {}",
-                style.len(),
-                self.geo.style_dim
-            )));
+            return Err(Error::PoseStyleWidth {
+                width: style.len(),
+                expected: self.geo.style_dim,
+            });
         }
         self.style.copy_from_slice(style);
         Ok(())
@@ -209,7 +208,7 @@ impl PoseStage {
     /// for agreement tests with the toolkit's golden vectors, and for callers that compute the mel elsewhere.
     pub fn push_rows(&mut self, mel_rows: &[f32], features: &[&[f32]]) -> Result<(), Error> {
         if !mel_rows.len().is_multiple_of(self.geo.mel_bins) {
-            return Err(Error::Pipeline(format!(
+            return Err(Error::Stream(format!(
                 "pose stage: {} mel values are not whole rows of {}",
                 mel_rows.len(),
                 self.geo.mel_bins
@@ -223,7 +222,7 @@ impl PoseStage {
     fn push_features(&mut self, features: &[&[f32]]) -> Result<(), Error> {
         for f in features {
             if f.len() != self.geo.feature_dim {
-                return Err(Error::Pipeline(format!(
+                return Err(Error::Stream(format!(
                     "pose stage: feature row of width {}, expected {}",
                     f.len(),
                     self.geo.feature_dim
@@ -250,7 +249,7 @@ impl PoseStage {
             let end = 2 * n * self.geo.w as u64;
             if end > self.feats_received || end > self.mels_received {
                 // Fewer feature frames than output frames (cannot happen with the encoder's padding).
-                return Err(Error::Pipeline(format!(
+                return Err(Error::Stream(format!(
                     "pose stage: token {n} needs audio frames up to {end}, have {} features / {} mel",
                     self.feats_received, self.mels_received
                 )));
@@ -314,7 +313,7 @@ impl PoseStage {
             || value.len() != self.past_value.len()
             || logits.len() != g.codebook
         {
-            return Err(Error::Pipeline(format!(
+            return Err(Error::ModelOutput(format!(
                 "Pose GPT {} returned {} logits and caches of {}/{} values, expected {} and {}",
                 self.gpt.path.display(),
                 logits.len(),
@@ -375,7 +374,7 @@ impl PoseStage {
             .run_typed(&[Input::I64("codes", &[1, codes.len()], &codes)], &["pose"])?;
         let (shape, pose) = outs.pop().unwrap_or_default();
         if shape.get(1).copied() != Some(codes.len() * g.w) || pose.len() != codes.len() * g.w * 3 {
-            return Err(Error::Pipeline(format!(
+            return Err(Error::ModelOutput(format!(
                 "VQ decoder {} returned shape {shape:?} for {} codes",
                 self.decoder.path.display(),
                 codes.len()

@@ -1,9 +1,9 @@
 //! The heads-up display: the window's measured render rate, the live pipeline's capture -> shown latency
 //! (p50/p99) and its late, held and dropped frame counts, drawn at the top left over the avatar.
 //!
-//! - [`LiveStats`] / [`LiveStatsCell`] / [`StatsPublisher`]: the live loop (the frame scheduler's thread)
-//!   publishes a small `Copy` snapshot at most [`PUBLISH_PERIOD`] apart into a `parking_lot`-guarded cell; the
-//!   render thread copies it out when it refreshes the text. Neither side waits for the other beyond a copy.
+//! - Its numbers: [`LiveReport`] snapshots (plain `Copy` data) that the live loop publishes into a
+//!   [`LiveStatsCell`] (see [`crate::live::report`]); the render thread copies the newest out when it refreshes
+//!   the text. Neither side waits for the other beyond a copy.
 //! - [`HudState`]: the CPU side, testable without a GPU: an fps meter, the text (formatted into fixed buffers,
 //!   no allocation) and its 8-bit mask (5x7 glyphs from [`super::hud_font`]), refreshed at most every
 //!   [`REFRESH_PERIOD`].
@@ -12,10 +12,8 @@
 //!   alpha, so it shows in every background mode (opaque, chroma key, transparent overlay).
 
 use super::hud_font::{self, GLYPH_H, GLYPH_W};
-use crate::scheduler::FrameScheduler;
-use parking_lot::Mutex;
+use crate::live::report::{LiveReport, LiveStatsCell};
 use std::fmt::Write as _;
-use std::sync::atomic::{AtomicU64, Ordering};
 use std::sync::Arc;
 
 const SHADER: &str = include_str!("../../shaders/hud.wgsl");
@@ -34,100 +32,8 @@ pub const MASK_H: u32 = ROWS as u32 * CELL_H - 2 + 2 * PAD;
 const MARGIN: u32 = 6;
 /// How often the HUD text is refreshed (seconds).
 pub const REFRESH_PERIOD: f64 = 0.25;
-/// How often the live loop publishes its statistics (seconds).
-pub const PUBLISH_PERIOD: f64 = 0.25;
 /// The fps is measured over the last this many refresh periods.
 const FPS_MARKS: usize = 5;
-
-/// A snapshot of the live pipeline's statistics since the run started.
-#[derive(Debug, Clone, Copy, PartialEq, Default)]
-pub struct LiveStats {
-    /// Frames emitted by the scheduler (shown or held).
-    pub emitted: u64,
-    /// Frames that arrived after their slot and were discarded.
-    pub late: u64,
-    /// Slots filled by holding (or decaying) the last frame.
-    pub held: u64,
-    /// Frames dropped by the scheduler's queue and the worker's channel.
-    pub dropped: u64,
-    /// Frames in the capture -> shown histogram.
-    pub latency_samples: u64,
-    /// Capture -> shown latency quantiles (milliseconds); None before the first shown frame.
-    pub shown_p50_ms: Option<f64>,
-    pub shown_p99_ms: Option<f64>,
-}
-
-impl LiveStats {
-    /// From the scheduler's counters and its capture -> shown histogram (`worker_dropped`: frames the
-    /// inference worker could not queue). Walks the histogram twice (about 50k buckets each).
-    pub fn from_scheduler(s: &FrameScheduler, worker_dropped: u64) -> Self {
-        let ms = |q: f64| s.display_latency.quantile(q).map(|v| v * 1e3);
-        LiveStats {
-            emitted: s.stats.emitted,
-            late: s.stats.late,
-            held: s.stats.held,
-            dropped: s.stats.dropped + worker_dropped,
-            latency_samples: s.display_latency.count(),
-            shown_p50_ms: ms(0.5),
-            shown_p99_ms: ms(0.99),
-        }
-    }
-}
-
-/// The newest [`LiveStats`], shared between the live loop (writer) and the render thread (reader).
-#[derive(Debug, Default)]
-pub struct LiveStatsCell {
-    latest: Mutex<Option<LiveStats>>,
-    version: AtomicU64,
-}
-
-impl LiveStatsCell {
-    pub fn new() -> Arc<Self> {
-        Arc::new(Self::default())
-    }
-
-    pub fn publish(&self, stats: LiveStats) {
-        *self.latest.lock() = Some(stats);
-        self.version.fetch_add(1, Ordering::Release);
-    }
-
-    /// The newest snapshot; None before the first.
-    pub fn latest(&self) -> Option<LiveStats> {
-        *self.latest.lock()
-    }
-
-    /// Snapshots published so far.
-    pub fn version(&self) -> u64 {
-        self.version.load(Ordering::Acquire)
-    }
-}
-
-/// Publishes the scheduler's statistics into a [`LiveStatsCell`] at most every [`PUBLISH_PERIOD`].
-#[derive(Debug)]
-pub struct StatsPublisher {
-    cell: Arc<LiveStatsCell>,
-    next: f64,
-}
-
-impl StatsPublisher {
-    pub fn new(cell: Arc<LiveStatsCell>) -> Self {
-        StatsPublisher {
-            cell,
-            next: f64::NEG_INFINITY,
-        }
-    }
-
-    /// Publishes if the period has passed at `now` (seconds, any monotonic origin); true if it did.
-    pub fn maybe_publish(&mut self, now: f64, sched: &FrameScheduler, worker_dropped: u64) -> bool {
-        if now < self.next {
-            return false;
-        }
-        self.next = now + PUBLISH_PERIOD;
-        self.cell
-            .publish(LiveStats::from_scheduler(sched, worker_dropped));
-        true
-    }
-}
 
 /// Presented frames per second over the last second or so (fixed storage).
 #[derive(Debug, Clone)]
@@ -222,7 +128,7 @@ impl HudText {
 
     /// Formats the three lines (no allocation). `stats`: None when the window has no live pipeline,
     /// Some(None) before its first snapshot.
-    pub fn format(&mut self, fps: Option<f64>, stats: Option<Option<LiveStats>>) {
+    pub fn format(&mut self, fps: Option<f64>, stats: Option<Option<LiveReport>>) {
         // Writing into a LineWriter cannot fail (it truncates).
         let mut w = self.writer(0);
         let _ = match fps {
@@ -233,7 +139,7 @@ impl HudText {
         let _ = match stats {
             None => write!(w, "latency: no live pipeline"),
             Some(None) => write!(w, "shown p50 - p99 - ms"),
-            Some(Some(s)) => match (s.shown_p50_ms, s.shown_p99_ms) {
+            Some(Some(s)) => match (s.display_p50_ms, s.display_p99_ms) {
                 (Some(p50), Some(p99)) => write!(w, "shown p50 {p50:.0} p99 {p99:.0} ms"),
                 _ => write!(w, "shown p50 - p99 - ms"),
             },
@@ -569,18 +475,17 @@ impl Hud {
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::frame::AnimationFrame;
-    use crate::scheduler::SchedulerSettings;
 
-    fn stats() -> LiveStats {
-        LiveStats {
-            emitted: 250,
+    fn stats() -> LiveReport {
+        LiveReport {
+            frames_shown: 250,
             late: 3,
             held: 12,
             dropped: 1,
             latency_samples: 238,
-            shown_p50_ms: Some(142.3),
-            shown_p99_ms: Some(168.9),
+            display_p50_ms: Some(142.3),
+            display_p99_ms: Some(168.9),
+            ..Default::default()
         }
     }
 
@@ -701,48 +606,5 @@ mod tests {
             let (s, (x, _)) = h.layout(w, 2000);
             assert!(s == 1 || x + bw * s <= w, "{w}: scale {s}");
         }
-    }
-
-    #[test]
-    fn publisher_reads_the_scheduler_at_most_four_times_a_second() {
-        let mut sched = FrameScheduler::new(SchedulerSettings {
-            fps: 25.0,
-            model_fps: 25.0,
-            playout_delay: 0.1,
-            hold: 0.2,
-            decay: 0.3,
-            queue_frames: 16,
-        });
-        let cell = LiveStatsCell::new();
-        let mut p = StatsPublisher::new(cell.clone());
-        assert_eq!(cell.latest(), None);
-        for i in 0..10u64 {
-            let t = i as f64 * 0.04;
-            sched.push(AnimationFrame {
-                index: i,
-                face: crate::frame::FaceState::NEUTRAL,
-                audio_time: t,
-                capture_time: t + 0.02,
-                ready_time: t + 0.05,
-            });
-        }
-        let mut published = 0;
-        let mut t = 0.0;
-        while t < 1.0 {
-            sched.tick(t);
-            if p.maybe_publish(t, &sched, 2) {
-                published += 1;
-            }
-            t += 0.01;
-        }
-        assert_eq!(published, 4);
-        assert_eq!(cell.version(), 4);
-        assert!(cell.latest().expect("published").emitted <= sched.stats.emitted);
-        assert!(p.maybe_publish(1.5, &sched, 2));
-        let s = cell.latest().expect("published");
-        assert_eq!(s.emitted, sched.stats.emitted);
-        assert_eq!(s.dropped, sched.stats.dropped + 2);
-        assert_eq!(s.latency_samples, sched.display_latency.count());
-        assert!(s.latency_samples > 0 && s.shown_p50_ms.is_some());
     }
 }

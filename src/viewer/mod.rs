@@ -10,7 +10,8 @@
 //! - [`headless`]: PNG sequences.
 //! - [`window`]: a winit window (normal, overlay, chroma key).
 //! - [`surface`]: the window's surface acquire / resize state machine (lost, outdated, zero-size).
-//! - [`hud`]: the HUD (fps, capture -> shown latency, late frames) and the live statistics snapshot it reads;
+//! - [`hud`]: the HUD (fps, capture -> shown latency, late frames), drawn from the live report snapshots
+//!   ([`crate::live::LiveReport`]) it reads;
 //!   [`hud_font`]: its 5x7 ASCII bitmap font.
 //!
 //! ```no_run
@@ -48,7 +49,7 @@ pub mod window;
 pub use avatar::{Avatar, AvatarError, Material};
 pub use blend::Deformer;
 pub use camera::Camera;
-pub use hud::{Hud, HudState, LiveStats, LiveStatsCell, StatsPublisher};
+pub use hud::{Hud, HudState};
 pub use offscreen::{Gpu, OffscreenError, OffscreenRenderer, RgbaImage};
 pub use render::{AvatarRenderer, Background, RenderError, RenderOptions};
 pub use window::{WindowError, WindowHandle, WindowMode, WindowOptions, WindowStats};

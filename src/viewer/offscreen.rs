@@ -257,7 +257,7 @@ impl OffscreenRenderer {
                 self.hud_time,
             );
             hud.state.frame_presented();
-            self.hud_time += 1.0 / 25.0;
+            self.hud_time += 1.0 / crate::frame::FPS;
         }
     }
 

@@ -14,13 +14,14 @@
 //! transparency rests on the compositor reading the ARGB visual's alpha (not verifiable without one).
 
 use super::avatar::Avatar;
-use super::hud::{Hud, HudState, LiveStatsCell};
+use super::hud::{Hud, HudState};
 use super::offscreen::RgbaImage;
 use super::render::{
     supported_sample_count, AvatarRenderer, Background, RenderError, RenderOptions,
 };
 use super::surface::{Acquire, Next, PresentSurface, SurfaceError, SurfaceState};
 use crate::frame::FaceState;
+use crate::live::LiveStatsCell;
 use std::sync::atomic::{AtomicBool, AtomicU64, Ordering};
 use std::sync::Arc;
 use std::time::Instant;

@@ -12,11 +12,11 @@
 //! no longer matches the ring's positions, so the worker resets it the same way (`backlog_resyncs`): frames stay
 //! numbered and timed by the audio they show, and after the overload they are on time again.
 
-use super::{Pipeline, PipelineFrame, StreamingStage};
 use crate::audio::ring::CaptureConsumer;
 use crate::clock::Clock;
-use crate::error::Error;
-use crate::frame::AnimationFrame;
+use crate::error::{panic_message, Error};
+use crate::frame::{AnimationFrame, FPS};
+use crate::pipeline::{Pipeline, PipelineFrame, StreamingStage};
 use crossbeam_channel::{Receiver, TrySendError};
 use std::sync::atomic::{AtomicBool, AtomicU64, Ordering};
 use std::sync::Arc;
@@ -30,6 +30,9 @@ pub const MAX_CONSECUTIVE_FAILURES: u32 = 25;
 /// of `panic@N` / `error@N` (N = the 1-based pipeline step that fails that way), `panic@all`, or `stall@N:MS`
 /// (step N first sleeps MS milliseconds: an overloaded CPU). Unset in normal use; read once when the worker starts.
 pub const FAILPOINT_ENV: &str = "ADAMESH_FAILPOINT";
+
+/// The worker thread's name.
+const THREAD: &str = "adamesh-inference";
 
 /// Counters the worker publishes.
 #[derive(Debug, Default)]
@@ -61,7 +64,7 @@ impl Failpoints {
         let mut f = Failpoints::default();
         for item in spec.split(',').map(str::trim).filter(|s| !s.is_empty()) {
             let bad = || {
-                Error::Pipeline(format!(
+                Error::Failpoint(format!(
                     "{FAILPOINT_ENV}: cannot read {item:?} (panic@N, error@N, panic@all, stall@N:MS)"
                 ))
             };
@@ -101,7 +104,7 @@ impl Failpoints {
             panic!("injected failure at pipeline step {n} ({FAILPOINT_ENV})");
         }
         if self.error_at.contains(&n) {
-            return Err(Error::Pipeline(format!(
+            return Err(Error::Failpoint(format!(
                 "injected error at pipeline step {n} ({FAILPOINT_ENV})"
             )));
         }
@@ -109,9 +112,10 @@ impl Failpoints {
     }
 }
 
-/// Source samples per output frame (25 fps); rates that 25 does not divide round (only [`restart`] uses it).
+/// Source samples per model frame ([`FPS`]); rates that it does not divide round (only [`restart`] uses it).
 fn frame_hop(rate: u32) -> u64 {
-    ((rate as u64 + 12) / 25).max(1)
+    let fps = FPS as u64;
+    ((rate as u64 + fps / 2) / fps).max(1)
 }
 
 /// Resets the pipeline to start again at the first frame boundary at or after ring position `from` (after a
@@ -120,14 +124,6 @@ fn restart(pipeline: &mut Pipeline, frames: &mut Vec<PipelineFrame>, from: u64, 
     frames.clear();
     pipeline.reset();
     from.div_ceil(hop) * hop
-}
-
-/// The message of a caught panic.
-fn panic_message(p: &(dyn std::any::Any + Send)) -> String {
-    p.downcast_ref::<&str>()
-        .map(|s| s.to_string())
-        .or_else(|| p.downcast_ref::<String>().cloned())
-        .unwrap_or_else(|| "a panic without a message".into())
 }
 
 /// A new audio source for the worker (after a device was reopened).
@@ -149,7 +145,7 @@ impl WorkerHandle {
         self.stop.store(true, Ordering::SeqCst);
         match self.thread.take().map(|t| t.join()) {
             Some(Ok(r)) => r,
-            Some(Err(_)) => Err(Error::Pipeline("inference worker panicked".into())),
+            Some(Err(p)) => Err(Error::panicked(THREAD, p.as_ref())),
             None => Ok(()),
         }
     }
@@ -183,7 +179,7 @@ pub fn spawn_worker<C: Clock + Clone + 'static>(
         log::warn!("{FAILPOINT_ENV} is set: the inference worker will fail on purpose");
     }
     let thread = std::thread::Builder::new()
-        .name("adamesh-inference".into())
+        .name(THREAD.into())
         .spawn(move || -> Result<(), Error> {
             let mut rate = pipeline.source_rate();
             let mut buf = vec![0.0f32; (rate as usize / 50).max(64)];
@@ -212,7 +208,7 @@ pub fn spawn_worker<C: Clock + Clone + 'static>(
                 let index = in_source + index_offset;
                 let af = AnimationFrame {
                     index,
-                    audio_time: origin + in_source as f64 / 25.0,
+                    audio_time: origin + in_source as f64 / FPS,
                     capture_time,
                     ready_time: clock.now(),
                     face: f.face.sanitized(),
@@ -291,16 +287,17 @@ pub fn spawn_worker<C: Clock + Clone + 'static>(
                     .fetch_add(t0.elapsed().as_nanos() as u64, Ordering::Relaxed);
                 let failure = match r {
                     Ok(Ok(())) => None,
-                    Ok(Err(e)) => Some(e.to_string()),
+                    Ok(Err(e)) => Some(crate::error::chain(&e)),
                     Err(p) => Some(format!("panic: {}", panic_message(p.as_ref()))),
                 };
                 if let Some(why) = failure {
                     c2.errors.fetch_add(1, Ordering::Relaxed);
                     failures_in_a_row += 1;
                     if failures_in_a_row >= MAX_CONSECUTIVE_FAILURES {
-                        return Err(Error::Pipeline(format!(
-                            "inference failed {failures_in_a_row} times in a row; the last: {why}"
-                        )));
+                        return Err(Error::InferenceFailed {
+                            failures: failures_in_a_row,
+                            last: why,
+                        });
                     }
                     log::warn!(
                         "inference step {steps} failed ({why}); {n} samples lost, pipeline reset, going on"
@@ -320,7 +317,7 @@ pub fn spawn_worker<C: Clock + Clone + 'static>(
                 consumer.forget_before(start);
             }
         })
-        .map_err(|e| Error::Pipeline(format!("cannot start the inference worker: {e}")))?;
+        .map_err(|e| Error::spawn(THREAD, e))?;
     Ok(WorkerHandle {
         counters,
         stop,

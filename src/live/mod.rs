@@ -1,0 +1,424 @@
+//! Live mode: an audio source feeding the capture ring, the inference worker, and the frame scheduler on the
+//! calling thread driving the sinks at the output rate. Owns every live-mode thread:
+//!
+//! - [`sources`]: the file-paced and stdin feeders (the microphone's ring is filled by cpal);
+//! - [`supervisor`]: the microphone supervisor (owns the cpal stream, reopens a vanished device);
+//! - [`worker`]: the inference worker (its failpoints and failure policy);
+//! - [`sink_writer`]: the sinks, off the scheduler's thread;
+//! - [`profile_cycler`]: switches profiles on a timer (`--cycle-profiles`);
+//! - [`report`]: [`LiveReport`], what a run measured, and its snapshots for the HUD.
+//!
+//! The file and stdin sources push into the same ring from a feeder thread, so everything after the ring is the
+//! microphone path.
+
+pub mod profile_cycler;
+pub mod report;
+pub mod sink_writer;
+pub mod sources;
+pub mod supervisor;
+pub mod worker;
+
+pub use report::{LiveReport, LiveStatsCell, ReportInputs, StatsPublisher, PUBLISH_PERIOD};
+
+use crate::audio::capture::CaptureRequest;
+use crate::audio::raw::RawFormat;
+use crate::audio::ring::{capture_ring, CaptureConsumer};
+use crate::audio::DecodedAudio;
+use crate::clock::{Clock, MonotonicClock};
+use crate::config::Config;
+use crate::error::Error;
+use crate::pipeline::{Pipeline, PipelineMode};
+use crate::scheduler::{FrameScheduler, SchedulerSettings};
+use crate::sink::FrameSink;
+use sink_writer::SinkWriter;
+use sources::SourceCounters;
+use std::sync::atomic::{AtomicBool, AtomicU64, Ordering};
+use std::sync::Arc;
+use std::time::{Duration, Instant};
+use supervisor::{MicRequest, Reopened};
+use worker::{spawn_worker, SourceSwap, WorkerHandle, WorkerSettings};
+
+pub enum LiveSource {
+    Microphone {
+        device: Option<String>,
+        request: CaptureRequest,
+    },
+    /// Decoded audio played into the ring at real-time pace.
+    PacedAudio(DecodedAudio),
+    /// Raw PCM on stdin.
+    Stdin {
+        rate: u32,
+        channels: u16,
+        format: RawFormat,
+    },
+}
+
+#[derive(Debug, Clone)]
+pub struct LiveOptions {
+    /// Stop after this long (None: until the source ends or Ctrl-C).
+    pub duration: Option<Duration>,
+    /// Set to stop from outside (Ctrl-C handler).
+    pub stop: Arc<AtomicBool>,
+    /// Print stats once a second to stderr.
+    pub stats: bool,
+    /// Switch to the next of these profiles every `profile_period` while running (cross-faded; loading and
+    /// binding happen on a helper thread, never on the inference thread).
+    pub profile_cycle: Vec<std::path::PathBuf>,
+    pub profile_period: Option<Duration>,
+}
+
+/// Ring capacity in marks (capture time stamps) for the file and stdin sources.
+const FEEDER_MARKS: usize = 1024;
+/// The loop sleeps at most this long between checks (seconds), to collect frames from the worker.
+const MAX_SLEEP: f64 = 0.005;
+/// The last fraction of a wait before a slot is spun, not slept (seconds): wake-up latency would otherwise
+/// show as jitter. Shorter with a realtime priority (prompt wake-ups).
+const SPIN_RT: f64 = 0.0003;
+const SPIN: f64 = 0.0012;
+
+/// Runs live until the source ends, `duration` passes or `stop` is set. Frames played out go to `sinks`.
+pub fn run_live(
+    cfg: &Config,
+    source: LiveSource,
+    sinks: Vec<Box<dyn FrameSink + Send>>,
+    opts: &LiveOptions,
+) -> Result<LiveReport, Error> {
+    run_live_with_stats(cfg, source, sinks, opts, None)
+}
+
+/// [`run_live`], also publishing [`LiveReport`] snapshots into `stats` every [`PUBLISH_PERIOD`] (for the
+/// viewer's HUD).
+pub fn run_live_with_stats(
+    cfg: &Config,
+    source: LiveSource,
+    sinks: Vec<Box<dyn FrameSink + Send>>,
+    opts: &LiveOptions,
+    stats: Option<Arc<LiveStatsCell>>,
+) -> Result<LiveReport, Error> {
+    let started = Instant::now();
+    let writer = SinkWriter::spawn(sinks)?;
+    let clock = MonotonicClock::new();
+    let opened = open_source(cfg, source, clock, &opts.stop)?;
+    let pipeline = start_pipeline(cfg, opened.rate, opts)?;
+    let models_ready_seconds = started.elapsed().as_secs_f64();
+    let algorithmic_latency = pipeline.algorithmic_latency();
+    let worker = spawn_worker(
+        pipeline,
+        opened.consumer,
+        clock,
+        WorkerSettings {
+            max_backlog: (opened.rate as u64 * cfg.audio.max_backlog_ms as u64 / 1000) as usize,
+            queue_frames: cfg.scheduler.queue_frames,
+            source_done: opened.done.clone(),
+        },
+        opened.swap_rx,
+    )?;
+    let mut live = LiveLoop {
+        sched: FrameScheduler::new(scheduler_settings(cfg, algorithmic_latency)),
+        clock,
+        started,
+        source: opened.counters,
+        reopens: opened.reopens,
+        algorithmic_latency,
+        models_ready_seconds,
+        first_frame: None,
+        first_audio: None,
+        publisher: stats.map(StatsPublisher::new),
+    };
+    let result = live.run(cfg, opts, &worker, &writer);
+    let report = live.report(&worker, &writer);
+    opts.stop.store(true, Ordering::SeqCst);
+    let worker_result = worker.join();
+    writer.finish()?;
+    result?;
+    worker_result?;
+    Ok(report)
+}
+
+/// An opened source: the ring the worker reads and what the loop watches.
+struct OpenedSource {
+    consumer: CaptureConsumer,
+    rate: u32,
+    counters: SourceCounters,
+    /// Set when a file or stdin source ended.
+    done: Arc<AtomicBool>,
+    /// Reopened devices for the worker (microphone only).
+    swap_rx: crossbeam_channel::Receiver<SourceSwap>,
+    reopens: Arc<AtomicU64>,
+}
+
+/// Opens `source`: starts the microphone supervisor or a feeder thread.
+fn open_source(
+    cfg: &Config,
+    source: LiveSource,
+    clock: MonotonicClock,
+    stop: &Arc<AtomicBool>,
+) -> Result<OpenedSource, Error> {
+    let done = Arc::new(AtomicBool::new(false));
+    let (swap_tx, swap_rx) = crossbeam_channel::bounded::<SourceSwap>(1);
+    let reopened_counters = Arc::new(parking_lot::Mutex::new(None));
+    let reopens = Arc::new(AtomicU64::new(0));
+    let ring_seconds = cfg.audio.ring_seconds;
+    let feeder_ring = |rate: u32| capture_ring((rate as f32 * ring_seconds) as usize, FEEDER_MARKS);
+    let (consumer, rate) = match source {
+        LiveSource::Microphone { device, request } => supervisor::spawn_mic_supervisor(
+            MicRequest {
+                device: device.or_else(|| cfg.audio.device.clone()),
+                request,
+                ring_seconds,
+            },
+            clock,
+            Reopened {
+                swap: swap_tx,
+                counters: reopened_counters.clone(),
+                reopens: reopens.clone(),
+            },
+            stop.clone(),
+        )?,
+        LiveSource::PacedAudio(audio) => {
+            let rate = audio.sample_rate;
+            let (p, c) = feeder_ring(rate);
+            sources::spawn_paced_file(audio, p, clock, done.clone(), stop.clone())?;
+            (c, rate)
+        }
+        LiveSource::Stdin {
+            rate,
+            channels,
+            format,
+        } => {
+            crate::audio::check_rate(rate)?;
+            let (p, c) = feeder_ring(rate);
+            sources::spawn_stdin(rate, channels, format, p, clock, done.clone())?;
+            (c, rate)
+        }
+    };
+    Ok(OpenedSource {
+        counters: SourceCounters::new(consumer.counters().clone(), reopened_counters),
+        consumer,
+        rate,
+        done,
+        swap_rx,
+        reopens,
+    })
+}
+
+/// Assembles the pipeline for `rate` Hz input (models, pose settings, profile), warms it up and starts the
+/// profile cycler if asked.
+fn start_pipeline(cfg: &Config, rate: u32, opts: &LiveOptions) -> Result<Pipeline, Error> {
+    let (mut pipeline, profile) = Pipeline::from_config(cfg, rate, PipelineMode::Live)?;
+    if let Some(p) = profile {
+        log::info!("profile {} ({})", p.name, p.path.display());
+    }
+    pipeline.warm_up()?;
+    if let (false, Some(period)) = (opts.profile_cycle.is_empty(), opts.profile_period) {
+        profile_cycler::spawn_profile_cycler(
+            &pipeline,
+            opts.profile_cycle.clone(),
+            period,
+            cfg.runtime.intra_threads,
+            opts.stop.clone(),
+        )?;
+    }
+    Ok(pipeline)
+}
+
+fn scheduler_settings(cfg: &Config, algorithmic_latency: f64) -> SchedulerSettings {
+    let s = SchedulerSettings::from_config(&cfg.scheduler, algorithmic_latency);
+    log::info!(
+        "algorithmic latency {:.0} ms, playout delay {:.0} ms",
+        algorithmic_latency * 1e3,
+        s.playout_delay * 1e3
+    );
+    s
+}
+
+/// The frame scheduler's loop on the calling thread, and what it measures.
+struct LiveLoop {
+    sched: FrameScheduler,
+    clock: MonotonicClock,
+    started: Instant,
+    source: SourceCounters,
+    reopens: Arc<AtomicU64>,
+    algorithmic_latency: f64,
+    models_ready_seconds: f64,
+    first_frame: Option<f64>,
+    first_audio: Option<f64>,
+    publisher: Option<StatsPublisher>,
+}
+
+impl LiveLoop {
+    /// Plays frames out until the run ends (stop, duration, or the worker finished and every frame is out).
+    fn run(
+        &mut self,
+        cfg: &Config,
+        opts: &LiveOptions,
+        worker: &WorkerHandle,
+        writer: &SinkWriter,
+    ) -> Result<(), Error> {
+        let priority = cfg.runtime.scheduler_rt_priority;
+        let rt = priority > 0 && crate::rt::try_realtime(priority);
+        if priority > 0 && !rt {
+            log::warn!(
+                "realtime priority for the frame scheduler was refused; running at normal priority"
+            );
+        }
+        let mut printer = opts.stats.then(StatsPrinter::new);
+        loop {
+            if opts.stop.load(Ordering::Relaxed)
+                || opts.duration.is_some_and(|d| self.started.elapsed() >= d)
+            {
+                break;
+            }
+            if self.tick(worker, writer) {
+                break;
+            }
+            if let Some(p) = printer.as_mut() {
+                p.maybe_print(&self.sched, worker, &self.source);
+            }
+            self.wait_for_next_slot(if rt { SPIN_RT } else { SPIN });
+        }
+        if rt {
+            crate::rt::normal();
+        }
+        Ok(())
+    }
+
+    /// One pass: collects the worker's frames, emits the due slot, publishes a snapshot if due. True when the
+    /// worker finished and every frame has been played out.
+    fn tick(&mut self, worker: &WorkerHandle, writer: &SinkWriter) -> bool {
+        while let Ok(f) = worker.frames.try_recv() {
+            self.sched.push(f);
+        }
+        if self.first_audio.is_none() && self.source.started() {
+            self.first_audio = Some(self.started.elapsed().as_secs_f64());
+        }
+        let now = self.clock.now();
+        if let Some(out) = self.sched.tick(now) {
+            if out.latency.is_some() && self.first_frame.is_none() {
+                self.first_frame = Some(self.started.elapsed().as_secs_f64());
+            }
+            writer.send(out);
+        }
+        if let Some(mut p) = self.publisher.take() {
+            p.maybe_publish(now, || self.report(worker, writer));
+            self.publisher = Some(p);
+        }
+        if worker.is_finished() {
+            while let Ok(f) = worker.frames.try_recv() {
+                self.sched.push(f);
+            }
+            return self.sched.queued() == 0;
+        }
+        false
+    }
+
+    /// Sleeps until shortly before the next slot (at most [`MAX_SLEEP`], to collect frames), then spins the last
+    /// `spin` seconds.
+    fn wait_for_next_slot(&self, spin: f64) {
+        let wait = self
+            .sched
+            .next_due()
+            .map(|d| d - self.clock.now())
+            .unwrap_or(MAX_SLEEP)
+            .clamp(0.0, MAX_SLEEP);
+        if wait > spin {
+            std::thread::sleep(Duration::from_secs_f64(wait - spin));
+        } else {
+            std::hint::spin_loop();
+        }
+    }
+
+    /// The report so far.
+    fn report(&self, worker: &WorkerHandle, writer: &SinkWriter) -> LiveReport {
+        LiveReport::assemble(&ReportInputs {
+            scheduler: &self.sched,
+            worker: &worker.counters,
+            source: &self.source,
+            device_reopens: self.reopens.load(Ordering::Relaxed),
+            sink_dropped: writer.dropped(),
+            algorithmic_latency: self.algorithmic_latency,
+            models_ready_seconds: self.models_ready_seconds,
+            wall_seconds: self.started.elapsed().as_secs_f64(),
+            first_frame_seconds: self.first_frame,
+            first_audio_seconds: self.first_audio,
+        })
+    }
+}
+
+/// `--stats`: one line a second on stderr.
+struct StatsPrinter {
+    last: Instant,
+    busy_at_last: u64,
+}
+
+impl StatsPrinter {
+    const PERIOD: Duration = Duration::from_secs(1);
+
+    fn new() -> Self {
+        StatsPrinter {
+            last: Instant::now(),
+            busy_at_last: 0,
+        }
+    }
+
+    fn maybe_print(
+        &mut self,
+        sched: &FrameScheduler,
+        worker: &WorkerHandle,
+        source: &SourceCounters,
+    ) {
+        if self.last.elapsed() < Self::PERIOD {
+            return;
+        }
+        let busy = worker.counters.busy_ns.load(Ordering::Relaxed);
+        let share = (busy - self.busy_at_last) as f64 / self.last.elapsed().as_nanos() as f64;
+        self.busy_at_last = busy;
+        self.last = Instant::now();
+        let (full, backlog) = source.dropped();
+        eprintln!(
+            "stats: capture->ready {} | compute {} | shown {} | late {} held {} dropped {} | audio dropped {} | worker cpu {:.1}%",
+            sched.ready_latency.summary_ms(),
+            sched.compute_latency.summary_ms(),
+            sched.display_latency.summary_ms(),
+            sched.stats.late,
+            sched.stats.held,
+            sched.stats.dropped + worker.counters.frames_dropped.load(Ordering::Relaxed),
+            full + backlog,
+            share * 100.0
+        );
+    }
+}
+
+const LIVE_THREAD: &str = "adamesh-live";
+
+/// Runs live on an `adamesh-live` thread while `front` runs on the calling thread (a window must own the main
+/// thread), publishing [`LiveReport`] snapshots for `front`'s HUD. `front` gets the snapshot cell and a
+/// receiver that gets a message when the run ends (the source ended, `duration` passed); when `front` returns
+/// (the window was closed), the run is stopped. Returns the run's report and what `front` returned.
+pub fn run_live_beside<T>(
+    cfg: &Config,
+    source: LiveSource,
+    sinks: Vec<Box<dyn FrameSink + Send>>,
+    opts: &LiveOptions,
+    front: impl FnOnce(Arc<LiveStatsCell>, crossbeam_channel::Receiver<()>) -> T,
+) -> Result<(LiveReport, T), Error> {
+    let (done_tx, done_rx) = crossbeam_channel::bounded::<()>(1);
+    let cell = LiveStatsCell::new();
+    let live = {
+        let (cfg, opts, cell) = (cfg.clone(), opts.clone(), cell.clone());
+        std::thread::Builder::new()
+            .name(LIVE_THREAD.into())
+            .spawn(move || {
+                let r = run_live_with_stats(&cfg, source, sinks, &opts, Some(cell));
+                let _ = done_tx.send(());
+                r
+            })
+            .map_err(|e| Error::spawn(LIVE_THREAD, e))?
+    };
+    let shown = front(cell, done_rx);
+    opts.stop.store(true, Ordering::SeqCst);
+    let report = live
+        .join()
+        .map_err(|p| Error::panicked(LIVE_THREAD, p.as_ref()))??;
+    Ok((report, shown))
+}
