@@ -14,7 +14,7 @@ use adamesh::sink::{open_file_sink, FrameSink};
 use adamesh::viewer::{window, Avatar, WindowMode, WindowOptions};
 use anyhow::{bail, Context, Result};
 use clap::{Args, Parser, Subcommand};
-use std::path::PathBuf;
+use std::path::{Path, PathBuf};
 use std::sync::atomic::{AtomicBool, Ordering};
 use std::sync::Arc;
 use std::time::{Duration, Instant};
@@ -196,6 +196,8 @@ fn load_config(cli: &Cli) -> Result<Config> {
 }
 
 fn main() {
+    // First, while this is the only thread (it sets an environment variable).
+    skip_hopeless_wayland_probe();
     let cli = Cli::parse();
     let level = match cli.verbose {
         0 => "warn",
@@ -206,6 +208,22 @@ fn main() {
     if let Err(e) = run(cli) {
         eprintln!("error: {}", adamesh::error::chain(e.as_ref()));
         std::process::exit(1);
+    }
+}
+
+/// Mesa's Vulkan device-select layer looks for the GPU driving the display by connecting to Wayland first, even
+/// on X11; where Wayland cannot be reached for lack of a usable XDG_RUNTIME_DIR, libwayland prints "error:
+/// XDG_RUNTIME_DIR is invalid or not set in the environment." on every device enumeration (twice per window:
+/// `live`, `doctor`). Then the probe can only fail, so the layer is switched off with its documented
+/// `NODEVICE_SELECT=1` (unless the user set that or chose a device with `MESA_VK_DEVICE_SELECT`). Sessions with
+/// XDG_RUNTIME_DIR (every desktop login), `WAYLAND_SOCKET` or an absolute `WAYLAND_DISPLAY` keep the layer.
+fn skip_hopeless_wayland_probe() {
+    let set = |k: &str| std::env::var_os(k).is_some_and(|v| !v.is_empty());
+    let absolute = |k: &str| std::env::var_os(k).is_some_and(|v| Path::new(&v).is_absolute());
+    let wayland_reachable =
+        absolute("XDG_RUNTIME_DIR") || set("WAYLAND_SOCKET") || absolute("WAYLAND_DISPLAY");
+    if !wayland_reachable && !set("NODEVICE_SELECT") && !set("MESA_VK_DEVICE_SELECT") {
+        std::env::set_var("NODEVICE_SELECT", "1");
     }
 }
 

@@ -83,15 +83,15 @@ impl Default for WindowOptions {
 /// Why the window could not run.
 #[derive(Debug, thiserror::Error)]
 pub enum WindowError {
-    #[error("event loop: {0} (is DISPLAY or WAYLAND_DISPLAY set?)")]
+    #[error("event loop (is DISPLAY or WAYLAND_DISPLAY set?)")]
     EventLoop(#[from] winit::error::EventLoopError),
-    #[error("cannot create the window: {0}")]
+    #[error("cannot create the window")]
     CreateWindow(#[from] winit::error::OsError),
-    #[error("cannot create the wgpu surface: {0}")]
+    #[error("cannot create the wgpu surface")]
     CreateSurface(#[from] wgpu::CreateSurfaceError),
     #[error("no wgpu adapter can present to this window: {0}")]
     NoAdapter(String),
-    #[error("cannot create the wgpu device: {0}")]
+    #[error("cannot create the wgpu device")]
     Device(#[from] wgpu::RequestDeviceError),
     #[error("the surface cannot be configured for this adapter")]
     SurfaceUnsupported,
@@ -342,7 +342,11 @@ impl App {
             match surface_and_adapter(el, &window, Some(wgpu::Backends::GL)) {
                 Ok(gl) => gl,
                 Err(e) => {
-                    log::warn!("overlay: GL fallback failed ({e}); using {}", info.name);
+                    log::warn!(
+                        "overlay: GL fallback failed ({}); using {}",
+                        crate::error::chain(&e),
+                        info.name
+                    );
                     surface_and_adapter(el, &window, None)?
                 }
             }
@@ -496,7 +500,7 @@ impl App {
     }
 
     fn fail(&mut self, el: &ActiveEventLoop, e: WindowError) {
-        log::error!("window: {e}");
+        log::error!("window: {}", crate::error::chain(&e));
         self.error = Some(e);
         el.exit();
     }
