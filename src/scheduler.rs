@@ -6,7 +6,7 @@
 //! mapped to model frames (25 fps) and interpolated: weights linearly, head rotation by slerp. When the display
 //! rate equals the model rate the slots land exactly on model frames and frames pass through unchanged.
 //!
-//! Policies (counted in [`SchedulerStats`]):
+//! Policies (counted in [`SchedulerCounters`]):
 //! - a slot whose frame has not arrived holds the last face (`held`); after `hold_ms` without new frames the face
 //!   decays toward neutral with time constant `decay_ms` (`decayed`);
 //! - a frame that arrives after its slot passed is discarded (`late`);
@@ -47,8 +47,10 @@ impl SchedulerSettings {
     }
 }
 
+/// The scheduler's running policy counts (see the module doc). Not a report: a live run reports them through
+/// [`crate::live::LiveReport`].
 #[derive(Debug, Clone, Copy, Default, PartialEq, Eq)]
-pub struct SchedulerStats {
+pub struct SchedulerCounters {
     pub received: u64,
     pub emitted: u64,
     pub held: u64,
@@ -71,7 +73,7 @@ pub struct FrameScheduler {
     last_real_time: f64,
     /// Highest model frame index already passed (frames at or below it are late).
     passed: Option<u64>,
-    pub stats: SchedulerStats,
+    pub counters: SchedulerCounters,
     /// Emission time minus capture time of the audio the shown frame represents (what a viewer perceives).
     pub display_latency: LatencyHistogram,
     /// Capture -> frame-ready latency per received frame: worker ready time minus capture time of the audio the
@@ -93,7 +95,7 @@ impl FrameScheduler {
             last_face: FaceState::NEUTRAL,
             last_real_time: 0.0,
             passed: None,
-            stats: SchedulerStats::default(),
+            counters: SchedulerCounters::default(),
             display_latency: LatencyHistogram::new(),
             ready_latency: LatencyHistogram::new(),
             compute_latency: LatencyHistogram::new(),
@@ -107,7 +109,7 @@ impl FrameScheduler {
 
     /// Accepts a frame from the worker. Never blocks.
     pub fn push(&mut self, f: AnimationFrame) {
-        self.stats.received += 1;
+        self.counters.received += 1;
         self.ready_latency.record(f.ready_time - f.audio_time);
         self.compute_latency.record(f.ready_time - f.capture_time);
         if self.t0.is_none() {
@@ -123,11 +125,11 @@ impl FrameScheduler {
                 self.t0 = Some(implied);
                 self.next_tick = (f.index as f64 * self.s.fps / self.s.model_fps).ceil() as u64;
                 self.passed = f.index.checked_sub(1);
-                self.stats.resyncs += 1;
+                self.counters.resyncs += 1;
             }
         }
         if self.passed.is_some_and(|p| f.index <= p) {
-            self.stats.late += 1;
+            self.counters.late += 1;
             return;
         }
         // Keep the queue ordered by index; ignore duplicates.
@@ -139,7 +141,7 @@ impl FrameScheduler {
         }
         if self.queue.len() > self.s.queue_frames {
             self.queue.pop_front();
-            self.stats.dropped += 1;
+            self.counters.dropped += 1;
         }
     }
 
@@ -160,7 +162,7 @@ impl FrameScheduler {
         if now - due >= period {
             let behind = ((now - due) / period).floor() as u64;
             self.next_tick += behind;
-            self.stats.skipped += behind;
+            self.counters.skipped += behind;
             due = t0 + self.next_tick as f64 * period;
         }
         let k = self.next_tick;
@@ -196,10 +198,10 @@ impl FrameScheduler {
                 (face, Some(now - a.audio_time))
             }
             _ => {
-                self.stats.held += 1;
+                self.counters.held += 1;
                 let since = now - self.last_real_time;
                 let face = if since > self.s.hold {
-                    self.stats.decayed += 1;
+                    self.counters.decayed += 1;
                     let g = (-(period) / self.s.decay).exp() as f32;
                     decay_toward_neutral(&self.last_face, g)
                 } else {
@@ -216,7 +218,7 @@ impl FrameScheduler {
             self.display_latency.record(l);
         }
         self.jitter.record(now - due);
-        self.stats.emitted += 1;
+        self.counters.emitted += 1;
         Some(OutputFrame {
             index: k,
             time: k as f64 / self.s.fps,
@@ -291,8 +293,8 @@ mod tests {
             assert!((lat - 0.1005).abs() < 1e-9, "{lat}");
             assert!(s.tick(now).is_none(), "one frame per slot");
         }
-        assert_eq!(s.stats.held, 0);
-        assert_eq!(s.stats.emitted, 10);
+        assert_eq!(s.counters.held, 0);
+        assert_eq!(s.counters.emitted, 10);
         assert!(s.jitter.max() < 0.001);
     }
 
@@ -326,11 +328,11 @@ mod tests {
             last = o.face.weights[JAW_OPEN];
         }
         assert!(last < 0.6, "decayed toward neutral: {last}");
-        assert_eq!(s.stats.held, 12);
-        assert!(s.stats.decayed > 0);
+        assert_eq!(s.counters.held, 12);
+        assert!(s.counters.decayed > 0);
         // Frame 3 arrives after its slot: late, discarded.
         s.push(frame(3, 0.5));
-        assert_eq!(s.stats.late, 1);
+        assert_eq!(s.counters.late, 1);
         assert_eq!(s.queued(), 0);
     }
 
@@ -340,11 +342,11 @@ mod tests {
         for i in 0..40 {
             s.push(frame(i, 0.1));
         }
-        assert_eq!(s.stats.dropped, 40 - 16);
+        assert_eq!(s.counters.dropped, 40 - 16);
         // The caller was stalled for 1 s: one frame comes out, for the current slot.
         let o = s.tick(1.1 + 1.0 + 0.001).unwrap();
         assert_eq!(o.index, 25);
-        assert_eq!(s.stats.skipped, 25);
+        assert_eq!(s.counters.skipped, 25);
         assert!(s.tick(1.1 + 1.0 + 0.002).is_none());
     }
 

@@ -1,4 +1,4 @@
-//! The inference worker's failure policy (src/pipeline/worker.rs), through the CLI with injected failures
+//! The inference worker's failure policy (src/live/worker.rs), through the CLI with injected failures
 //! (`ADAMESH_FAILPOINT`): a failed or panicking pipeline step loses its chunk, the pipeline is reset and the live
 //! run goes on to the end with frames on both sides of the gap; a pipeline that always fails ends the run with a
 //! clear error instead of hanging.

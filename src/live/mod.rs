@@ -380,9 +380,9 @@ impl StatsPrinter {
             sched.ready_latency.summary_ms(),
             sched.compute_latency.summary_ms(),
             sched.display_latency.summary_ms(),
-            sched.stats.late,
-            sched.stats.held,
-            sched.stats.dropped + worker.counters.frames_dropped.load(Ordering::Relaxed),
+            sched.counters.late,
+            sched.counters.held,
+            sched.counters.dropped + worker.counters.frames_dropped.load(Ordering::Relaxed),
             full + backlog,
             share * 100.0
         );

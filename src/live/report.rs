@@ -98,14 +98,14 @@ impl LiveReport {
         let busy = w.busy_ns.load(Ordering::Relaxed) as f64 * 1e-9;
         let (audio_dropped_full, audio_dropped_backlog) = i.source.dropped();
         LiveReport {
-            frames_shown: s.stats.emitted,
-            held: s.stats.held,
-            decayed: s.stats.decayed,
-            late: s.stats.late,
-            dropped: s.stats.dropped + worker_dropped,
-            skipped: s.stats.skipped,
-            timeline_resyncs: s.stats.resyncs,
-            frames_received: s.stats.received,
+            frames_shown: s.counters.emitted,
+            held: s.counters.held,
+            decayed: s.counters.decayed,
+            late: s.counters.late,
+            dropped: s.counters.dropped + worker_dropped,
+            skipped: s.counters.skipped,
+            timeline_resyncs: s.counters.resyncs,
+            frames_received: s.counters.received,
             frames_from_worker: w.frames.load(Ordering::Relaxed),
             frames_dropped_by_worker: worker_dropped,
             latency_samples: s.display_latency.count(),
@@ -277,11 +277,11 @@ mod tests {
         }
         assert_eq!(published, 4);
         assert_eq!(cell.version(), 4);
-        assert!(cell.latest().expect("published").frames_shown <= sched.stats.emitted);
+        assert!(cell.latest().expect("published").frames_shown <= sched.counters.emitted);
         assert!(p.maybe_publish(1.5, || report(&sched)));
         let s = cell.latest().expect("published");
-        assert_eq!(s.frames_shown, sched.stats.emitted);
-        assert_eq!(s.dropped, sched.stats.dropped + 2);
+        assert_eq!(s.frames_shown, sched.counters.emitted);
+        assert_eq!(s.dropped, sched.counters.dropped + 2);
         assert_eq!(s.latency_samples, sched.display_latency.count());
         assert!(s.latency_samples > 0 && s.display_p50_ms.is_some());
         assert_eq!(s.algorithmic_latency_ms, 80.0);
