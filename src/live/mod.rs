@@ -6,11 +6,13 @@
 //! - [`worker`]: the inference worker (its failpoints and failure policy);
 //! - [`sink_writer`]: the sinks, off the scheduler's thread;
 //! - [`profile_cycler`]: switches profiles on a timer (`--cycle-profiles`);
-//! - [`report`]: [`LiveReport`], what a run measured, and its snapshots for the HUD.
+//! - [`report`]: [`LiveReport`], what a run measured, and its snapshots for the HUD;
+//! - `playout`: the live loop itself, the frame scheduler on the calling thread driving the sinks.
 //!
 //! The file and stdin sources push into the same ring from a feeder thread, so everything after the ring is the
 //! microphone path.
 
+mod playout;
 pub mod profile_cycler;
 pub mod report;
 pub mod sink_writer;
@@ -24,19 +26,20 @@ use crate::audio::capture::CaptureRequest;
 use crate::audio::raw::RawFormat;
 use crate::audio::ring::{capture_ring, CaptureConsumer};
 use crate::audio::DecodedAudio;
-use crate::clock::{Clock, MonotonicClock};
+use crate::clock::MonotonicClock;
 use crate::config::Config;
 use crate::error::Error;
 use crate::pipeline::{Pipeline, PipelineMode};
 use crate::scheduler::{FrameScheduler, SchedulerSettings};
 use crate::sink::FrameSink;
+use playout::LiveLoop;
 use sink_writer::SinkWriter;
 use sources::SourceCounters;
 use std::sync::atomic::{AtomicBool, AtomicU64, Ordering};
 use std::sync::Arc;
 use std::time::{Duration, Instant};
 use supervisor::{MicRequest, Reopened};
-use worker::{spawn_worker, SourceSwap, WorkerHandle, WorkerSettings};
+use worker::{spawn_worker, SourceSwap, WorkerSettings};
 
 pub enum LiveSource {
     Microphone {
@@ -69,12 +72,6 @@ pub struct LiveOptions {
 
 /// Ring capacity in marks (capture time stamps) for the file and stdin sources.
 const FEEDER_MARKS: usize = 1024;
-/// The loop sleeps at most this long between checks (seconds), to collect frames from the worker.
-const MAX_SLEEP: f64 = 0.005;
-/// The last fraction of a wait before a slot is spun, not slept (seconds): wake-up latency would otherwise
-/// show as jitter. Shorter with a realtime priority (prompt wake-ups).
-const SPIN_RT: f64 = 0.0003;
-const SPIN: f64 = 0.0012;
 
 /// Runs live until the source ends, `duration` passes or `stop` is set. Frames played out go to `sinks`.
 pub fn run_live(
@@ -230,163 +227,6 @@ fn scheduler_settings(cfg: &Config, algorithmic_latency: f64) -> SchedulerSettin
         s.playout_delay * 1e3
     );
     s
-}
-
-/// The frame scheduler's loop on the calling thread, and what it measures.
-struct LiveLoop {
-    sched: FrameScheduler,
-    clock: MonotonicClock,
-    started: Instant,
-    source: SourceCounters,
-    reopens: Arc<AtomicU64>,
-    algorithmic_latency: f64,
-    models_ready_seconds: f64,
-    first_frame: Option<f64>,
-    first_audio: Option<f64>,
-    publisher: Option<StatsPublisher>,
-}
-
-impl LiveLoop {
-    /// Plays frames out until the run ends (stop, duration, or the worker finished and every frame is out).
-    fn run(
-        &mut self,
-        cfg: &Config,
-        opts: &LiveOptions,
-        worker: &WorkerHandle,
-        writer: &SinkWriter,
-    ) -> Result<(), Error> {
-        let priority = cfg.runtime.scheduler_rt_priority;
-        let rt = priority > 0 && crate::rt::try_realtime(priority);
-        if priority > 0 && !rt {
-            log::warn!(
-                "realtime priority for the frame scheduler was refused; running at normal priority"
-            );
-        }
-        let mut printer = opts.stats.then(StatsPrinter::new);
-        loop {
-            if opts.stop.load(Ordering::Relaxed)
-                || opts.duration.is_some_and(|d| self.started.elapsed() >= d)
-            {
-                break;
-            }
-            if self.tick(worker, writer) {
-                break;
-            }
-            if let Some(p) = printer.as_mut() {
-                p.maybe_print(&self.sched, worker, &self.source);
-            }
-            self.wait_for_next_slot(if rt { SPIN_RT } else { SPIN });
-        }
-        if rt {
-            crate::rt::normal();
-        }
-        Ok(())
-    }
-
-    /// One pass: collects the worker's frames, emits the due slot, publishes a snapshot if due. True when the
-    /// worker finished and every frame has been played out.
-    fn tick(&mut self, worker: &WorkerHandle, writer: &SinkWriter) -> bool {
-        while let Ok(f) = worker.frames.try_recv() {
-            self.sched.push(f);
-        }
-        if self.first_audio.is_none() && self.source.started() {
-            self.first_audio = Some(self.started.elapsed().as_secs_f64());
-        }
-        let now = self.clock.now();
-        if let Some(out) = self.sched.tick(now) {
-            if out.latency.is_some() && self.first_frame.is_none() {
-                self.first_frame = Some(self.started.elapsed().as_secs_f64());
-            }
-            writer.send(out);
-        }
-        if let Some(mut p) = self.publisher.take() {
-            p.maybe_publish(now, || self.report(worker, writer));
-            self.publisher = Some(p);
-        }
-        if worker.is_finished() {
-            while let Ok(f) = worker.frames.try_recv() {
-                self.sched.push(f);
-            }
-            return self.sched.queued() == 0;
-        }
-        false
-    }
-
-    /// Sleeps until shortly before the next slot (at most [`MAX_SLEEP`], to collect frames), then spins the last
-    /// `spin` seconds.
-    fn wait_for_next_slot(&self, spin: f64) {
-        let wait = self
-            .sched
-            .next_due()
-            .map(|d| d - self.clock.now())
-            .unwrap_or(MAX_SLEEP)
-            .clamp(0.0, MAX_SLEEP);
-        if wait > spin {
-            std::thread::sleep(Duration::from_secs_f64(wait - spin));
-        } else {
-            std::hint::spin_loop();
-        }
-    }
-
-    /// The report so far.
-    fn report(&self, worker: &WorkerHandle, writer: &SinkWriter) -> LiveReport {
-        LiveReport::assemble(&ReportInputs {
-            scheduler: &self.sched,
-            worker: &worker.counters,
-            source: &self.source,
-            device_reopens: self.reopens.load(Ordering::Relaxed),
-            sink_dropped: writer.dropped(),
-            algorithmic_latency: self.algorithmic_latency,
-            models_ready_seconds: self.models_ready_seconds,
-            wall_seconds: self.started.elapsed().as_secs_f64(),
-            first_frame_seconds: self.first_frame,
-            first_audio_seconds: self.first_audio,
-        })
-    }
-}
-
-/// `--stats`: one line a second on stderr.
-struct StatsPrinter {
-    last: Instant,
-    busy_at_last: u64,
-}
-
-impl StatsPrinter {
-    const PERIOD: Duration = Duration::from_secs(1);
-
-    fn new() -> Self {
-        StatsPrinter {
-            last: Instant::now(),
-            busy_at_last: 0,
-        }
-    }
-
-    fn maybe_print(
-        &mut self,
-        sched: &FrameScheduler,
-        worker: &WorkerHandle,
-        source: &SourceCounters,
-    ) {
-        if self.last.elapsed() < Self::PERIOD {
-            return;
-        }
-        let busy = worker.counters.busy_ns.load(Ordering::Relaxed);
-        let share = (busy - self.busy_at_last) as f64 / self.last.elapsed().as_nanos() as f64;
-        self.busy_at_last = busy;
-        self.last = Instant::now();
-        let (full, backlog) = source.dropped();
-        eprintln!(
-            "stats: capture->ready {} | compute {} | shown {} | late {} held {} dropped {} | audio dropped {} | worker cpu {:.1}%",
-            sched.ready_latency.summary_ms(),
-            sched.compute_latency.summary_ms(),
-            sched.display_latency.summary_ms(),
-            sched.counters.late,
-            sched.counters.held,
-            sched.counters.dropped + worker.counters.frames_dropped.load(Ordering::Relaxed),
-            full + backlog,
-            share * 100.0
-        );
-    }
 }
 
 const LIVE_THREAD: &str = "adamesh-live";
