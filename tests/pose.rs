@@ -427,3 +427,50 @@ fn profile_create_retrieves_a_style_and_the_runtime_uses_it() {
         assert_ne!(with, without);
     }
 }
+
+#[test]
+fn a_profile_is_bound_once_with_its_pose_style_width_checked_and_pose_off_loads_no_pose_models() {
+    use adamesh::container::Tensor;
+    use adamesh::pipeline::{Pipeline, PipelineMode};
+    let dir = models_with_fixture_pose();
+    let work = tempfile::tempdir().unwrap();
+    let mut cfg = adamesh::config::Config::default();
+    cfg.models.dir = dir.path().to_path_buf();
+    cfg.models.profile = "none".into();
+    let (pipeline, applied) = Pipeline::from_config(&cfg, 16000, PipelineMode::Live).unwrap();
+    assert!(applied.is_none());
+    let width = pipeline
+        .pose_style_width()
+        .expect("the fixture pose models run");
+    // A pose style one wider than the Pose GPT's is refused when binding, naming both widths.
+    let wide = work.path().join("wide-pose.profile");
+    let mut c = Container::new(serde_json::Map::new());
+    c.insert(
+        "pose_style",
+        Tensor::f32(vec![width + 1], vec![0.1; width + 1]),
+    );
+    c.insert("pose_style_index", Tensor::i64(vec![1], vec![0]));
+    c.write(&wide).unwrap();
+    let e = pipeline
+        .profile_target(1)
+        .bind(&wide)
+        .err()
+        .expect("a pose style of the wrong width is refused")
+        .to_string();
+    assert!(
+        e.contains(&format!("{} wide", width + 1)) && e.contains(&format!("expects {width}")),
+        "{e}"
+    );
+    // The startup path (config -> from_config) refuses it the same way.
+    cfg.models.profile = wide.to_str().unwrap().into();
+    let e = Pipeline::from_config(&cfg, 16000, PipelineMode::Live)
+        .err()
+        .expect("refused at startup too")
+        .to_string();
+    assert!(e.contains("expects"), "{e}");
+    // With pose off the pose models are not loaded and the pose style is not used, so the profile applies.
+    cfg.pose.enabled = false;
+    let (pipeline, applied) = Pipeline::from_config(&cfg, 16000, PipelineMode::Live).unwrap();
+    assert!(!pipeline.has_pose());
+    assert_eq!(applied.expect("applied").path, wide);
+}
