@@ -70,6 +70,9 @@ pub struct LiveReport {
     pub worker_recoveries: u64,
     /// Pipeline resets after the backlog policy dropped audio (the worker had fallen behind).
     pub backlog_resyncs: u64,
+    /// Gaps in the source's time after which frames were renumbered to follow the audio clock (a paused
+    /// writer, a stalled device; see `crate::timeline`).
+    pub gap_resyncs: u64,
 }
 
 /// Everything a [`LiveReport`] is made of, borrowed from the live loop.
@@ -132,6 +135,7 @@ impl LiveReport {
             sink_dropped: i.sink_dropped,
             worker_recoveries: w.recoveries.load(Ordering::Relaxed),
             backlog_resyncs: w.backlog_resyncs.load(Ordering::Relaxed),
+            gap_resyncs: w.gap_resyncs.load(Ordering::Relaxed),
         }
     }
 
@@ -316,6 +320,7 @@ mod tests {
             "sink_dropped",
             "worker_recoveries",
             "backlog_resyncs",
+            "gap_resyncs",
         ] {
             assert!(j.get(field).is_some(), "{field} missing from {j}");
         }

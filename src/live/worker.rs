@@ -4,6 +4,11 @@
 //! Overflow policy: audio waiting beyond `max_backlog` is dropped oldest-first before processing (see
 //! [`crate::audio::ring`]); a full frame channel drops the new frame and counts it (the scheduler side stalled).
 //!
+//! Timing: frames are numbered and timed by the audio clock (`crate::timeline`): a gap in the source's time
+//! (a paused writer, a stalled device: samples arriving late for longer than 0.1 s) renumbers the frames after
+//! it so they are due when their audio was captured (`gap_resyncs`), instead of counting time from samples since
+//! the start, which made every later frame late for the rest of the run.
+//!
 //! Failure policy: a pipeline step that returns an error or panics loses its chunk of audio; the worker counts it,
 //! resets the pipeline (its streaming state may be half-updated) and goes on with the next chunk, continuing the
 //! frame count (the scheduler holds the last face over the gap). Only [`MAX_CONSECUTIVE_FAILURES`] failures in a
@@ -15,6 +20,7 @@
 use crate::audio::ring::CaptureConsumer;
 use crate::clock::Clock;
 use crate::error::{panic_message, Error};
+use crate::timeline::{Observed, Timeline};
 use crate::frame::{AnimationFrame, FPS};
 use crate::pipeline::{Pipeline, PipelineFrame, StreamingStage};
 use crossbeam_channel::{Receiver, TrySendError};
@@ -47,6 +53,9 @@ pub struct WorkerCounters {
     pub recoveries: AtomicU64,
     /// Pipeline resets after the backlog policy dropped audio.
     pub backlog_resyncs: AtomicU64,
+    /// Gaps in the source's time (audio late by more than a frame for 0.1 s: a paused writer, a stalled device)
+    /// after which frames were renumbered to follow the audio clock (see [`crate::timeline`]).
+    pub gap_resyncs: AtomicU64,
 }
 
 /// Injected failures ([`FAILPOINT_ENV`]).
@@ -184,7 +193,8 @@ pub fn spawn_worker<C: Clock + Clone + 'static>(
             let mut rate = pipeline.source_rate();
             let mut buf = vec![0.0f32; (rate as usize / 50).max(64)];
             let mut frames: Vec<PipelineFrame> = Vec::with_capacity(16);
-            let mut origin: Option<f64> = None;
+            // Capture time of ring position 0 and the frames added by gaps in the audio (see crate::timeline).
+            let mut timeline = Timeline::new(rate);
             let mut index_offset = 0u64;
             let mut next_index = 0u64;
             // Ring position of the pipeline's sample 0: 0, or after a reset (a failed step, dropped audio) the
@@ -196,19 +206,19 @@ pub fn spawn_worker<C: Clock + Clone + 'static>(
             let mut failures_in_a_row = 0u32;
             let send = |f: &PipelineFrame,
                         consumer: &mut CaptureConsumer,
-                        origin: f64,
+                        timeline: &Timeline,
                         index_offset: u64,
                         position_offset: u64,
                         hop: u64,
                         rate: u32| {
+                let audio_time = timeline.frame_time(f.index + position_offset / hop);
                 let capture_time = consumer
                     .capture_time(f.newest_source_sample + position_offset, rate)
-                    .unwrap_or(origin);
-                let in_source = f.index + position_offset / hop;
-                let index = in_source + index_offset;
+                    .unwrap_or(audio_time);
+                let index = f.index + position_offset / hop + index_offset + timeline.frame_shift();
                 let af = AnimationFrame {
                     index,
-                    audio_time: origin + in_source as f64 / FPS,
+                    audio_time,
                     capture_time,
                     ready_time: clock.now(),
                     face: f.face.sanitized(),
@@ -237,7 +247,7 @@ pub fn spawn_worker<C: Clock + Clone + 'static>(
                         buf = vec![0.0f32; (rate as usize / 50).max(64)];
                     }
                     consumer = new.consumer;
-                    origin = None;
+                    timeline = Timeline::new(rate);
                     index_offset = next_index;
                     position_offset = 0;
                     hop = frame_hop(rate);
@@ -253,21 +263,27 @@ pub fn spawn_worker<C: Clock + Clone + 'static>(
                 if n == 0 {
                     if settings.source_done.load(Ordering::SeqCst) && consumer.backlog() == 0 {
                         pipeline.finish(&mut frames)?;
-                        let o = origin.unwrap_or_default();
                         for f in frames.drain(..) {
-                            send(&f, &mut consumer, o, index_offset, position_offset, hop, rate);
+                            send(&f, &mut consumer, &timeline, index_offset, position_offset, hop, rate);
                         }
                         return Ok(());
                     }
                     std::thread::sleep(Duration::from_millis(2));
                     continue;
                 }
-                // Stream origin: the earliest-looking estimate of when position 0 was captured (callbacks can be
-                // late, never early).
+                // The stream's time follows the audio clock: earlier-looking blocks refine the zero (callbacks
+                // can be late, never early); blocks late for longer than timeline::GAP_CONFIRM mean time passed
+                // without samples (a paused writer, a stalled device): frames after it are renumbered to be due
+                // when their audio was captured, and the scheduler holds over the frames that never come.
                 let end = start + n as u64 - 1;
                 if let Some(t) = consumer.capture_time(end, rate) {
-                    let o = t - end as f64 / rate as f64;
-                    origin = Some(origin.map_or(o, |p: f64| p.min(o)));
+                    if let Observed::Gap { seconds, frames } = timeline.observe(end, t) {
+                        c2.gap_resyncs.fetch_add(1, Ordering::Relaxed);
+                        log::info!(
+                            "audio arrived {:.0} ms late (a gap in the source); frames continue {frames} later",
+                            seconds * 1e3
+                        );
+                    }
                 }
                 // After a reset, the samples before the next frame boundary are not fed.
                 let skip = position_offset.saturating_sub(start).min(n as u64) as usize;
@@ -310,9 +326,9 @@ pub fn spawn_worker<C: Clock + Clone + 'static>(
                     continue;
                 }
                 failures_in_a_row = 0;
-                let o = origin.unwrap_or_default();
                 for f in frames.drain(..) {
-                    next_index = send(&f, &mut consumer, o, index_offset, position_offset, hop, rate);
+                    next_index =
+                        send(&f, &mut consumer, &timeline, index_offset, position_offset, hop, rate);
                 }
                 consumer.forget_before(start);
             }
