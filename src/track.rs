@@ -40,13 +40,15 @@ impl Track {
             path: path.to_path_buf(),
             source,
         })?;
+        // Spreadsheet exports often start with a UTF-8 byte order mark: it is not part of the first column.
+        let text = text.strip_prefix('\u{feff}').unwrap_or(&text);
         let ext = path
             .extension()
             .map(|e| e.to_string_lossy().to_ascii_lowercase())
             .unwrap_or_default();
         let (times, rows) = match ext.as_str() {
-            "jsonl" | "json" => parse_jsonl(path, &text)?,
-            "csv" => parse_csv(path, &text)?,
+            "jsonl" | "json" => parse_jsonl(path, text)?,
+            "csv" => parse_csv(path, text)?,
             _ => {
                 return Err(invalid(
                     path,
@@ -72,25 +74,57 @@ impl Track {
 /// One sample: 52 weights then pitch, yaw, roll in degrees.
 type Row = [f64; arkit::COUNT + 3];
 
+/// The value at `key` as a number: absent (or JSON null) is `None`, any other type is an error naming the line.
+fn number(
+    path: &Path,
+    line: usize,
+    what: &str,
+    v: Option<&serde_json::Value>,
+) -> Result<Option<f64>, TrackError> {
+    match v {
+        None | Some(serde_json::Value::Null) => Ok(None),
+        Some(x) => x
+            .as_f64()
+            .map(Some)
+            .ok_or_else(|| invalid(path, format!("line {line}: `{what}` is not a number ({x})"))),
+    }
+}
+
 fn parse_jsonl(path: &Path, text: &str) -> Result<(Vec<f64>, Vec<Row>), TrackError> {
-    let mut lines = text.lines().filter(|l| !l.trim().is_empty());
-    let header: serde_json::Value = lines
+    // Line numbers are 1-based file lines; blank lines are skipped.
+    let mut lines = text
+        .lines()
+        .enumerate()
+        .map(|(i, l)| (i + 1, l))
+        .filter(|(_, l)| !l.trim().is_empty());
+    let (header_line, header): (usize, serde_json::Value) = lines
         .next()
-        .and_then(|l| serde_json::from_str(l).ok())
+        .and_then(|(n, l)| serde_json::from_str(l).ok().map(|v| (n, v)))
         .ok_or_else(|| invalid(path, "no JSON header line"))?;
     if header.get("format").and_then(|v| v.as_str()) != Some("adamesh-animation") {
         return Err(invalid(path, "not an adamesh-animation JSONL (bad header)"));
     }
-    let fps = header.get("fps").and_then(|v| v.as_f64()).unwrap_or(FPS);
-    let names: Vec<String> = header
-        .get("blendshape_names")
-        .and_then(|v| v.as_array())
-        .map(|a| {
-            a.iter()
-                .filter_map(|x| x.as_str().map(str::to_string))
-                .collect()
-        })
-        .unwrap_or_default();
+    let fps = number(path, header_line, "fps", header.get("fps"))?.unwrap_or(FPS);
+    let names: Vec<String> = match header.get("blendshape_names") {
+        None => Vec::new(),
+        Some(serde_json::Value::Array(a)) => a
+            .iter()
+            .map(|x| {
+                x.as_str().map(str::to_string).ok_or_else(|| {
+                    invalid(
+                        path,
+                        format!("line {header_line}: `blendshape_names` holds a non-string ({x})"),
+                    )
+                })
+            })
+            .collect::<Result<_, _>>()?,
+        Some(x) => {
+            return Err(invalid(
+                path,
+                format!("line {header_line}: `blendshape_names` is not an array ({x})"),
+            ))
+        }
+    };
     let cols: Vec<usize> = arkit::NAMES
         .iter()
         .map(|n| names.iter().position(|m| m == n))
@@ -98,30 +132,32 @@ fn parse_jsonl(path: &Path, text: &str) -> Result<(Vec<f64>, Vec<Row>), TrackErr
         .ok_or_else(|| invalid(path, "header lacks some of the 52 ARKit names"))?;
     let radians = header.get("head_units").and_then(|v| v.as_str()) == Some("radians");
     let (mut times, mut rows) = (Vec::new(), Vec::new());
-    for (i, line) in lines.enumerate() {
-        let v: serde_json::Value = serde_json::from_str(line)
-            .map_err(|e| invalid(path, format!("frame line {}: {e}", i + 2)))?;
+    for (i, (line, text)) in lines.enumerate() {
+        let v: serde_json::Value = serde_json::from_str(text)
+            .map_err(|e| invalid(path, format!("frame line {line}: {e}")))?;
         let bs = v
             .get("blendshapes")
             .and_then(|b| b.as_array())
-            .ok_or_else(|| invalid(path, format!("frame line {}: no blendshapes", i + 2)))?;
+            .ok_or_else(|| invalid(path, format!("frame line {line}: no blendshapes")))?;
         let mut row: Row = [0.0; arkit::COUNT + 3];
         for (k, &c) in cols.iter().enumerate() {
-            row[k] = bs.get(c).and_then(|x| x.as_f64()).unwrap_or(0.0);
+            row[k] = number(path, line, arkit::NAMES[k], bs.get(c))?.unwrap_or(0.0);
         }
-        let head = v.get("head");
+        let head = match v.get("head") {
+            None | Some(serde_json::Value::Null) => None,
+            Some(h @ serde_json::Value::Object(_)) => Some(h),
+            Some(x) => {
+                return Err(invalid(
+                    path,
+                    format!("line {line}: `head` is not an object ({x})"),
+                ))
+            }
+        };
         for (j, key) in ["pitch", "yaw", "roll"].iter().enumerate() {
-            let a = head
-                .and_then(|h| h.get(*key))
-                .and_then(|x| x.as_f64())
-                .unwrap_or(0.0);
+            let a = number(path, line, key, head.and_then(|h| h.get(*key)))?.unwrap_or(0.0);
             row[arkit::COUNT + j] = if radians { a.to_degrees() } else { a };
         }
-        times.push(
-            v.get("time")
-                .and_then(|t| t.as_f64())
-                .unwrap_or(i as f64 / fps),
-        );
+        times.push(number(path, line, "time", v.get("time"))?.unwrap_or(i as f64 / fps));
         rows.push(row);
     }
     Ok((times, rows))
@@ -139,14 +175,29 @@ fn timecode_seconds(tc: &str, fps: f64) -> Option<f64> {
     Some(h * 3600.0 + m * 60.0 + s + f / fps)
 }
 
+fn csv_error(path: &Path, e: &csv::Error) -> TrackError {
+    match e.position() {
+        Some(p) => invalid(path, format!("line {}: {e}", p.line())),
+        None => invalid(path, e.to_string()),
+    }
+}
+
+/// A LiveLink Face CSV (RFC 4180 quoting; fields are trimmed; blank lines are skipped).
 fn parse_csv(path: &Path, text: &str) -> Result<(Vec<f64>, Vec<Row>), TrackError> {
-    let mut lines = text.lines().filter(|l| !l.trim().is_empty());
-    let header: Vec<String> = lines
-        .next()
-        .ok_or_else(|| invalid(path, "empty file"))?
-        .split(',')
-        .map(|h| h.trim().to_string())
+    let mut reader = csv::ReaderBuilder::new()
+        .has_headers(true)
+        .flexible(true)
+        .trim(csv::Trim::All)
+        .from_reader(text.as_bytes());
+    let header: Vec<String> = reader
+        .headers()
+        .map_err(|e| csv_error(path, &e))?
+        .iter()
+        .map(str::to_string)
         .collect();
+    if header.iter().all(String::is_empty) {
+        return Err(invalid(path, "empty file"));
+    }
     let col = |name: &str| header.iter().position(|h| h == name);
     let mut cols = Vec::with_capacity(arkit::COUNT);
     for i in 0..arkit::COUNT {
@@ -155,37 +206,46 @@ fn parse_csv(path: &Path, text: &str) -> Result<(Vec<f64>, Vec<Row>), TrackError
     }
     let head_cols = [col("HeadPitch"), col("HeadYaw"), col("HeadRoll")];
     let tc = col("Timecode");
-    let data: Vec<Vec<&str>> = lines.map(|l| l.split(',').collect()).collect();
-    let num = |r: &[&str], c: usize, line: usize| -> Result<f64, TrackError> {
+    let mut data: Vec<(u64, csv::StringRecord)> = Vec::new();
+    for record in reader.records() {
+        let r = record.map_err(|e| csv_error(path, &e))?;
+        if r.iter().all(str::is_empty) {
+            continue;
+        }
+        let line = r.position().map_or(0, csv::Position::line);
+        data.push((line, r));
+    }
+    let num = |r: &csv::StringRecord, c: usize, line: u64| -> Result<f64, TrackError> {
         r.get(c)
-            .and_then(|v| v.trim().parse::<f64>().ok())
+            .and_then(|v| v.parse::<f64>().ok())
             .filter(|v| v.is_finite())
             .ok_or_else(|| {
                 invalid(
                     path,
-                    format!("line {line}: column {} is not a number", header[c]),
+                    format!(
+                        "line {line}: column {} ({}) is not a number",
+                        header[c],
+                        c + 1
+                    ),
                 )
             })
     };
     let mut rows = Vec::with_capacity(data.len());
-    for (i, r) in data.iter().enumerate() {
+    for (line, r) in &data {
         let mut row: Row = [0.0; arkit::COUNT + 3];
         for (k, &c) in cols.iter().enumerate() {
-            row[k] = num(r, c, i + 2)?;
+            row[k] = num(r, c, *line)?;
         }
         for (j, c) in head_cols.iter().enumerate() {
             if let Some(c) = *c {
-                row[arkit::COUNT + j] = num(r, c, i + 2)?.to_degrees();
+                row[arkit::COUNT + j] = num(r, c, *line)?.to_degrees();
             }
         }
         rows.push(row);
     }
     // Frame rate: from the largest timecode frame field (+1), snapped to 24/25/30/50/60 like the toolkit.
-    let tcs: Option<Vec<&str>> = tc.map(|c| {
-        data.iter()
-            .map(|r| r.get(c).copied().unwrap_or(""))
-            .collect()
-    });
+    let tcs: Option<Vec<&str>> =
+        tc.map(|c| data.iter().map(|(_, r)| r.get(c).unwrap_or("")).collect());
     let fps = tcs
         .as_ref()
         .and_then(|t| {
@@ -262,10 +322,8 @@ fn resample(times: &[f64], rows: &[Row]) -> Track {
 mod tests {
     use super::*;
 
-    #[test]
-    fn csv_at_60_fps_resamples_to_25() {
-        let dir = tempfile::tempdir().unwrap();
-        let p = dir.path().join("t.csv");
+    /// A LiveLink Face CSV: 120 frames at 60 fps, weights 0.5, yaw ramping 0.01 rad per frame.
+    fn livelink_csv() -> String {
         let mut s = String::from("Timecode,BlendShapeCount");
         for i in 0..arkit::COUNT {
             s.push(',');
@@ -279,11 +337,21 @@ mod tests {
             for _ in 0..arkit::COUNT {
                 s.push_str(",0.5");
             }
-            // Yaw ramps 0.01 rad per 60 fps frame.
             s.push_str(&format!(",{},0,0\n", f as f64 * 0.01));
         }
-        std::fs::write(&p, s).unwrap();
-        let t = Track::read(&p).unwrap();
+        s
+    }
+
+    fn read_text(name: &str, text: &str) -> Result<Track, TrackError> {
+        let dir = tempfile::tempdir().unwrap();
+        let p = dir.path().join(name);
+        std::fs::write(&p, text).unwrap();
+        Track::read(&p)
+    }
+
+    #[test]
+    fn csv_at_60_fps_resamples_to_25() {
+        let t = read_text("t.csv", &livelink_csv()).unwrap();
         assert_eq!(t.len(), 50); // 119/60 s -> floor(1.983 * 25) + 1
         let yaw_at_1s = t.head[25].yaw as f64;
         assert!(
@@ -291,6 +359,115 @@ mod tests {
             "{yaw_at_1s}"
         );
         assert!(t.weights.iter().all(|w| (w[0] - 0.5).abs() < 1e-6));
+    }
+
+    #[test]
+    fn csv_with_a_byte_order_mark_reads_the_same() {
+        // Without the BOM stripped, the first column would be "\u{feff}Timecode": no timecodes, 60 fps assumed.
+        let plain = read_text("t.csv", &livelink_csv()).unwrap();
+        let bom = read_text("t.csv", &format!("\u{feff}{}", livelink_csv())).unwrap();
+        assert_eq!(plain, bom);
+        // A 30 fps recording (frame field 0..29): a wrong 60 fps guess would halve its duration.
+        let thirty: String = livelink_csv()
+            .lines()
+            .enumerate()
+            .filter(|(i, _)| *i == 0 || *i <= 60)
+            .map(|(i, l)| {
+                if i == 0 {
+                    format!("{l}\n")
+                } else {
+                    let f = i - 1;
+                    let rest = l.split_once(',').unwrap().1;
+                    format!("00:00:{:02}:{:02}.000,{rest}\n", f / 30, f % 30)
+                }
+            })
+            .collect();
+        let a = read_text("t.csv", &thirty).unwrap();
+        let b = read_text("t.csv", &format!("\u{feff}{thirty}")).unwrap();
+        assert_eq!(a, b);
+        assert_eq!(a.len(), 50); // 59 / 30 s -> floor(1.967 * 25) + 1
+    }
+
+    #[test]
+    fn csv_quoted_fields_are_unquoted() {
+        let quoted: String = livelink_csv()
+            .lines()
+            .map(|l| {
+                let fields: Vec<String> = l.split(',').map(|f| format!("\"{f}\"")).collect();
+                fields.join(",") + "\n"
+            })
+            .collect();
+        let a = read_text("t.csv", &livelink_csv()).unwrap();
+        assert_eq!(read_text("t.csv", &quoted).unwrap(), a);
+        // A quoted field may hold the separator (here an extra column the reader ignores).
+        let extra: String = livelink_csv()
+            .lines()
+            .enumerate()
+            .map(|(i, l)| {
+                let x = if i == 0 {
+                    "\"Note, free text\""
+                } else {
+                    "\"a, b\""
+                };
+                format!("{l},{x}\n")
+            })
+            .collect();
+        assert_eq!(read_text("t.csv", &extra).unwrap(), a);
+    }
+
+    #[test]
+    fn csv_errors_name_the_file_line_and_column() {
+        let mut lines: Vec<String> = livelink_csv().lines().map(str::to_string).collect();
+        lines[3] = lines[3].replacen(",0.5", ",oops", 1);
+        let e = read_text("bad.csv", &(lines.join("\n") + "\n"))
+            .unwrap_err()
+            .to_string();
+        let col = arkit::livelink_name(0).unwrap();
+        assert!(e.contains("bad.csv"), "{e}");
+        assert!(e.contains("line 4"), "{e}");
+        assert!(e.contains(&format!("column {col} (3)")), "{e}");
+        let e = read_text("q.csv", &(livelink_csv() + "\"unterminated\n"))
+            .map(|_| ())
+            .unwrap_err()
+            .to_string();
+        assert!(e.contains("q.csv") && e.contains("line 122"), "{e}");
+    }
+
+    #[test]
+    fn jsonl_fields_of_the_wrong_type_are_errors_naming_the_line() {
+        let names: Vec<String> = arkit::NAMES.iter().map(|n| format!("\"{n}\"")).collect();
+        let header = format!(
+            "{{\"format\":\"adamesh-animation\",\"fps\":25,\"blendshape_names\":[{}]}}",
+            names.join(",")
+        );
+        let zeros = vec!["0"; arkit::COUNT].join(",");
+        let frame = |t: &str, yaw: &str| {
+            format!("{{\"time\":{t},\"blendshapes\":[{zeros}],\"head\":{{\"yaw\":{yaw}}}}}")
+        };
+        let good = format!("{header}\n{}\n\n{}\n", frame("0", "1"), frame("0.04", "2"));
+        let t = read_text("a.jsonl", &good).unwrap();
+        assert_eq!(t.len(), 2);
+        assert_eq!(t.head[1].yaw, 2.0);
+        let bad = format!(
+            "{header}\n{}\n\n{}\n",
+            frame("0", "1"),
+            frame("0.04", "\"2\"")
+        );
+        let e = read_text("a.jsonl", &bad).unwrap_err().to_string();
+        assert!(e.contains("line 4") && e.contains("yaw"), "{e}");
+        let bad = format!(
+            "{header}\n{}\n{}\n",
+            frame("\"0\"", "1"),
+            frame("0.04", "2")
+        );
+        let e = read_text("a.jsonl", &bad).unwrap_err().to_string();
+        assert!(e.contains("line 2") && e.contains("time"), "{e}");
+        let bad = good.replacen("[0,", "[true,", 1);
+        let e = read_text("a.jsonl", &bad).unwrap_err().to_string();
+        assert!(e.contains("line 2") && e.contains(arkit::NAMES[0]), "{e}");
+        let bad = good.replacen("\"fps\":25", "\"fps\":\"25\"", 1);
+        let e = read_text("a.jsonl", &bad).unwrap_err().to_string();
+        assert!(e.contains("line 1") && e.contains("fps"), "{e}");
     }
 
     #[test]
