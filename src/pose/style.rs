@@ -31,56 +31,42 @@ fn invalid(path: &Path, reason: impl Into<String>) -> StyleError {
     }
 }
 
-/// A float32 little-endian C-order `.npy` file of rank 2 (the k-means centroids).
+/// A float32 `.npy` file of rank 2 (the k-means centroids), read with `ndarray-npy`: either byte order and
+/// either memory order; values in row-major order. The header's shape is checked against the file's size
+/// before anything is allocated.
 pub fn read_npy_f32_2d(path: &Path) -> Result<(usize, usize, Vec<f32>), StyleError> {
+    use ndarray_npy::ReadNpyExt;
     let raw = std::fs::read(path).map_err(|e| invalid(path, format!("cannot read: {e}")))?;
-    if raw.len() < 10 || &raw[..6] != b"\x93NUMPY" {
-        return Err(invalid(path, "not a .npy file"));
-    }
-    let (hl, start) = match raw[6] {
-        1 => (u16::from_le_bytes([raw[8], raw[9]]) as usize, 10),
-        2 | 3 if raw.len() >= 12 => (
-            u32::from_le_bytes([raw[8], raw[9], raw[10], raw[11]]) as usize,
-            12,
-        ),
-        v => return Err(invalid(path, format!("unsupported .npy version {v}"))),
-    };
-    let header = raw
-        .get(start..start + hl)
-        .map(String::from_utf8_lossy)
-        .ok_or_else(|| invalid(path, "truncated .npy header"))?;
-    if !header.contains("'descr': '<f4'") || !header.contains("'fortran_order': False") {
+    let mut rest = raw.as_slice();
+    let header = ndarray_npy::npy::header::Header::from_reader(&mut rest)
+        .map_err(|e| invalid(path, format!("not a readable .npy file: {e}")))?;
+    let descr = header.type_descriptor.to_string();
+    if !matches!(descr.trim_matches(['\'', '"']), "<f4" | ">f4") {
         return Err(invalid(
             path,
-            format!("expected little-endian float32 in C order, header {header}"),
+            format!("expected float32 values, the .npy dtype is {descr}"),
         ));
     }
-    let shape_txt = header
-        .split("'shape': (")
-        .nth(1)
-        .and_then(|r| r.split(')').next())
-        .ok_or_else(|| invalid(path, "no shape in the .npy header"))?;
-    let dims: Vec<usize> = shape_txt
-        .split(',')
-        .filter(|d| !d.trim().is_empty())
-        .map(|d| d.trim().parse::<usize>())
-        .collect::<Result<_, _>>()
-        .map_err(|_| invalid(path, format!("bad shape ({shape_txt})")))?;
+    let dims = header.shape.clone();
     if dims.len() != 2 {
         return Err(invalid(
             path,
-            format!("expected rank 2, shape ({shape_txt})"),
+            format!("expected a rank-2 array, the .npy shape is {dims:?}"),
         ));
     }
-    let body = &raw[start + hl..];
-    if body.len() != dims[0] * dims[1] * 4 {
-        return Err(invalid(path, "data size does not match the shape"));
+    let expected = dims[0].checked_mul(dims[1]).and_then(|n| n.checked_mul(4));
+    if expected != Some(rest.len()) {
+        return Err(invalid(
+            path,
+            format!(
+                "data size does not match the shape {dims:?} ({} data bytes)",
+                rest.len()
+            ),
+        ));
     }
-    let v = body
-        .chunks_exact(4)
-        .map(|b| f32::from_le_bytes([b[0], b[1], b[2], b[3]]))
-        .collect();
-    Ok((dims[0], dims[1], v))
+    let a = ndarray::Array2::<f32>::read_npy(raw.as_slice())
+        .map_err(|e| invalid(path, format!("unreadable .npy data: {e}")))?;
+    Ok((dims[0], dims[1], a.iter().copied().collect()))
 }
 
 /// The speech encoder's k-means centroids.
@@ -537,6 +523,68 @@ mod tests {
         // no finite matrix distance: dynamics alone.
         let s = combined_scores(&[1.0, 3.0], &[None, None]);
         assert_eq!(s, vec![0.5, 1.5]);
+    }
+
+    /// A .npy file (format 1.0) with the given header dict and data bytes.
+    fn npy(dict: &str, data: &[u8]) -> Vec<u8> {
+        let mut h = dict.to_string();
+        while !(10 + h.len() + 1).is_multiple_of(64) {
+            h.push(' ');
+        }
+        h.push('\n');
+        let mut out = b"\x93NUMPY\x01\x00".to_vec();
+        out.extend_from_slice(&(h.len() as u16).to_le_bytes());
+        out.extend_from_slice(h.as_bytes());
+        out.extend_from_slice(data);
+        out
+    }
+
+    #[test]
+    fn npy_reader_checks_dtype_shape_and_size() {
+        let dir = tempfile::tempdir().unwrap();
+        let p = dir.path().join("c.npy");
+        let read = |bytes: &[u8]| {
+            std::fs::write(&p, bytes).unwrap();
+            read_npy_f32_2d(&p).map_err(|e| e.to_string())
+        };
+        let v: Vec<u8> = [1.0f32, 2.0, 3.0, 4.0, 5.0, 6.0]
+            .iter()
+            .flat_map(|x| x.to_le_bytes())
+            .collect();
+        let c = "{'descr': '<f4', 'fortran_order': False, 'shape': (2, 3), }";
+        assert_eq!(
+            read(&npy(c, &v)).unwrap(),
+            (2, 3, vec![1.0, 2.0, 3.0, 4.0, 5.0, 6.0])
+        );
+        // Fortran order: the same values, read back in row-major order.
+        let f = "{'descr': '<f4', 'fortran_order': True, 'shape': (3, 2), }";
+        assert_eq!(
+            read(&npy(f, &v)).unwrap(),
+            (3, 2, vec![1.0, 4.0, 2.0, 5.0, 3.0, 6.0])
+        );
+        let e = read(&npy(
+            "{'descr': '<f8', 'fortran_order': False, 'shape': (3, 1), }",
+            &v,
+        ))
+        .unwrap_err();
+        assert!(e.contains("float32") && e.contains("<f8"), "{e}");
+        let e = read(&npy(
+            "{'descr': '<f4', 'fortran_order': False, 'shape': (6,), }",
+            &v,
+        ))
+        .unwrap_err();
+        assert!(e.contains("rank-2"), "{e}");
+        let e = read(&npy(c, &v[..20])).unwrap_err();
+        assert!(e.contains("does not match the shape"), "{e}");
+        // A hostile shape is refused before anything is allocated.
+        let e = read(&npy(
+            "{'descr': '<f4', 'fortran_order': False, 'shape': (4611686018427387904, 4), }",
+            &v,
+        ))
+        .unwrap_err();
+        assert!(e.contains("does not match the shape"), "{e}");
+        let e = read(b"RIFF0000WAVEfmt ").unwrap_err();
+        assert!(e.contains("not a readable .npy"), "{e}");
     }
 
     #[test]
