@@ -1,35 +1,85 @@
-//! Thread priority for the frame scheduler: a realtime (SCHED_FIFO) priority where the OS grants it, so frames
-//! leave on time even when the other core is busy. Refusal is not an error: the scheduler then runs at normal
-//! priority and says so once.
+//! Thread priority for the frame scheduler: a realtime priority where the OS grants it, so frames leave on time
+//! even when the other core is busy. Refusal is not an error: the scheduler then runs at normal priority and
+//! says so once.
+//!
+//! How it is asked for:
+//! - Linux: SCHED_FIFO at the configured priority directly (root, `CAP_SYS_NICE` or an `RLIMIT_RTPRIO`
+//!   limit); if that is refused, RtKit over D-Bus (the desktop's realtime broker, which picks its own
+//!   priority, 10 capped by RtKit's maximum, and needs an `RLIMIT_RTTIME` budget: 200 ms here, capped by
+//!   the system's hard limit).
+//! - macOS: a Mach time-constraint policy; Windows: MMCSS ("Pro Audio"). Both via `audio_thread_priority`,
+//!   where the priority number has no meaning (the OS decides).
 
-/// Tries to give the calling thread SCHED_FIFO at `priority` (1..=99). Returns whether it was granted.
+use std::cell::RefCell;
+
+/// How the calling thread was promoted, to undo exactly that in [`normal`].
+enum Promotion {
+    #[cfg(target_os = "linux")]
+    Fifo,
+    Broker(audio_thread_priority::RtPriorityHandle),
+}
+
+thread_local! {
+    static PROMOTED: RefCell<Option<Promotion>> = const { RefCell::new(None) };
+}
+
+/// The scheduler's budget as `audio_thread_priority` counts it: 200 "frames" at 1 kHz, i.e. up to 200 ms of
+/// CPU without blocking (the scheduler sleeps every few milliseconds; RtKit's default cap is 200 ms).
+const BROKER_FRAMES: u32 = 200;
+const BROKER_RATE_HZ: u32 = 1000;
+
+#[cfg(target_os = "linux")]
+fn fifo(priority: i32) -> bool {
+    let param = libc::sched_param {
+        sched_priority: priority.clamp(1, 99),
+    };
+    // SAFETY: pthread_self() is the calling thread; `param` is a valid sched_param for the call's duration.
+    let rc = unsafe { libc::pthread_setschedparam(libc::pthread_self(), libc::SCHED_FIFO, &param) };
+    rc == 0
+}
+
+/// Tries to give the calling thread a realtime priority (`priority` 1..=99 where the OS takes a number, see
+/// the module docs). Returns whether it was granted.
 pub fn try_realtime(priority: i32) -> bool {
     #[cfg(target_os = "linux")]
-    {
-        let param = libc::sched_param {
-            sched_priority: priority.clamp(1, 99),
-        };
-        // SAFETY: pthread_self() is the calling thread; `param` is a valid sched_param for the call's duration.
-        let rc =
-            unsafe { libc::pthread_setschedparam(libc::pthread_self(), libc::SCHED_FIFO, &param) };
-        rc == 0
+    if fifo(priority) {
+        PROMOTED.with(|p| *p.borrow_mut() = Some(Promotion::Fifo));
+        return true;
     }
     #[cfg(not(target_os = "linux"))]
+    let _ = priority;
+    match audio_thread_priority::promote_current_thread_to_real_time(BROKER_FRAMES, BROKER_RATE_HZ)
     {
-        let _ = priority;
-        false
+        Ok(handle) => {
+            PROMOTED.with(|p| *p.borrow_mut() = Some(Promotion::Broker(handle)));
+            true
+        }
+        Err(e) => {
+            log::debug!("realtime priority refused: {e}");
+            false
+        }
     }
 }
 
-/// Returns the calling thread to normal (SCHED_OTHER) scheduling.
+/// Returns the calling thread to normal scheduling (what it had before [`try_realtime`]; on Linux
+/// SCHED_OTHER when it was not promoted here).
 pub fn normal() {
-    #[cfg(target_os = "linux")]
-    {
-        let param = libc::sched_param { sched_priority: 0 };
-        // SAFETY: as above.
-        unsafe {
-            libc::pthread_setschedparam(libc::pthread_self(), libc::SCHED_OTHER, &param);
+    match PROMOTED.with(|p| p.borrow_mut().take()) {
+        Some(Promotion::Broker(handle)) => {
+            if let Err(e) = audio_thread_priority::demote_current_thread_from_real_time(handle) {
+                log::debug!("could not restore normal priority: {e}");
+            }
         }
+        #[cfg(target_os = "linux")]
+        Some(Promotion::Fifo) | None => {
+            let param = libc::sched_param { sched_priority: 0 };
+            // SAFETY: as in `fifo`.
+            unsafe {
+                libc::pthread_setschedparam(libc::pthread_self(), libc::SCHED_OTHER, &param);
+            }
+        }
+        #[cfg(not(target_os = "linux"))]
+        None => {}
     }
 }
 
@@ -38,8 +88,20 @@ mod tests {
     #[test]
     fn request_and_restore_do_not_fail_the_thread() {
         std::thread::spawn(|| {
-            let _granted = super::try_realtime(10);
+            let granted = super::try_realtime(10);
+            assert_eq!(
+                granted,
+                super::PROMOTED.with(|p| p.borrow().is_some()),
+                "a grant is remembered, a refusal is not"
+            );
             super::normal();
+            assert!(super::PROMOTED.with(|p| p.borrow().is_none()));
+            #[cfg(target_os = "linux")]
+            {
+                // SAFETY: plain query of the calling thread's policy.
+                let policy = unsafe { libc::sched_getscheduler(0) };
+                assert_eq!(policy, libc::SCHED_OTHER);
+            }
         })
         .join()
         .unwrap();
