@@ -1,25 +1,34 @@
-//! The project's tensor container (`AMPROF`): profiles, the pose style database and the toolkit's golden
-//! vectors. Same layout as `training/adamesh_train/expression/profile.py` (all little-endian):
+//! The project's tensor container: profiles, the pose style database, the expression base weights and the
+//! toolkit's golden vectors. A safetensors file read and written with the `safetensors` crate, the same layout
+//! as `training/adamesh_train/container.py`; checksums and meta live in its `__metadata__`. safetensors
+//! metadata maps strings to strings, so everything is one key holding a JSON object (keys sorted, which keeps
+//! files byte-for-byte reproducible):
 //!
 //! ```text
-//! 8 bytes  magic b"AMPROF\x00\x01"
-//! 8 bytes  u64 header length H
-//! H bytes  UTF-8 JSON: {"format": "adamesh-profile", "version": 1, "meta": {...},
-//!          "tensors": {name: {"dtype": "f32"|"i64"|"u8", "shape": [...], "offset": o, "nbytes": n,
-//!                             "sha256": hex}}, "data_sha256": hex}
-//! data     the raw tensors, each at its offset in the data section, 8-byte aligned
+//! __metadata__ = {"adamesh": JSON {"format": "adamesh-profile", "version": 2, "meta": {...},
+//!                                  "data_sha256": hex of the data section (the bytes after the header),
+//!                                  "tensor_sha256": {name: hex of that tensor's bytes}}}
+//! tensors      F32 | I64 | U8, little-endian; safetensors checks that every tensor lies inside the file,
+//!              matches its shape and that none overlaps another
 //! ```
 //!
-//! Reading never executes anything: a fixed header, JSON, and checksummed raw arrays.
+//! Files in the old `AMPROF` layout (version 1: magic, u64 header length, JSON header, raw data) are still read,
+//! with a warning, for one release; `python -m adamesh_train.container convert OLD NEW` rewrites them.
+//! Reading never executes anything: a JSON header and checksummed raw arrays.
 
+use safetensors::tensor::{Dtype, TensorView};
 use serde_json::{json, Map, Value};
 use sha2::{Digest, Sha256};
-use std::collections::BTreeMap;
+use std::collections::{BTreeMap, HashMap};
 use std::path::{Path, PathBuf};
 
-pub const MAGIC: &[u8; 8] = b"AMPROF\x00\x01";
+/// The `__metadata__` key that holds the container's JSON.
+pub const METADATA_KEY: &str = "adamesh";
 pub const FORMAT: &str = "adamesh-profile";
-pub const VERSION: u64 = 1;
+pub const VERSION: u64 = 2;
+/// The old layout's magic (read only).
+pub const LEGACY_MAGIC: &[u8; 8] = b"AMPROF\x00\x01";
+pub const LEGACY_VERSION: u64 = 1;
 /// Largest header accepted (a hostile length must not allocate gigabytes).
 const MAX_HEADER: u64 = 64 << 20;
 
@@ -63,6 +72,14 @@ impl Data {
             Data::F32(v) => v.len(),
             Data::I64(v) => v.len(),
             Data::U8(v) => v.len(),
+        }
+    }
+
+    fn dtype(&self) -> Dtype {
+        match self {
+            Data::F32(_) => Dtype::F32,
+            Data::I64(_) => Dtype::I64,
+            Data::U8(_) => Dtype::U8,
         }
     }
 
@@ -117,6 +134,28 @@ fn hex(b: &[u8]) -> String {
         .collect()
 }
 
+/// Little-endian bytes of a supported dtype as values (`None` for another dtype).
+fn decode(dtype: Dtype, b: &[u8]) -> Option<Data> {
+    Some(match dtype {
+        Dtype::F32 => Data::F32(
+            b.chunks_exact(4)
+                .map(|x| f32::from_le_bytes([x[0], x[1], x[2], x[3]]))
+                .collect(),
+        ),
+        Dtype::I64 => Data::I64(
+            b.chunks_exact(8)
+                .map(|x| {
+                    let mut a = [0u8; 8];
+                    a.copy_from_slice(x);
+                    i64::from_le_bytes(a)
+                })
+                .collect(),
+        ),
+        Dtype::U8 => Data::U8(b.to_vec()),
+        _ => return None,
+    })
+}
+
 impl Container {
     pub fn new(meta: Map<String, Value>) -> Container {
         Container {
@@ -149,13 +188,99 @@ impl Container {
         Self::parse(path, &raw)
     }
 
-    /// Parses and verifies every checksum; `path` only labels errors.
+    /// Parses and verifies every checksum; `path` only labels errors. An old `AMPROF` file is read too, with a
+    /// warning saying how to convert it.
     pub fn parse(path: &Path, raw: &[u8]) -> Result<Container, ContainerError> {
-        if raw.len() < 16 || &raw[..8] != MAGIC {
+        if raw.starts_with(LEGACY_MAGIC) {
+            log::warn!(
+                "{} is in the old AMPROF container format, read for this release only; convert it with \
+                 `python -m adamesh_train.container convert {} NEW` (or in place: OLD OLD)",
+                path.display(),
+                path.display()
+            );
+            return Self::parse_legacy(path, raw);
+        }
+        let not_ours = "not an AdaMesh container, or truncated (expected a .profile / .amdb file in the safetensors layout)";
+        if raw.len() < 8 {
+            return Err(Self::format_err(path, not_ours));
+        }
+        let mut len8 = [0u8; 8];
+        len8.copy_from_slice(&raw[..8]);
+        if u64::from_le_bytes(len8) > MAX_HEADER {
             return Err(Self::format_err(
                 path,
-                "not an AdaMesh container (bad magic; expected a .profile / .amdb / .golden file)",
+                format!("{not_ours}: oversized header"),
             ));
+        }
+        let (header_len, md) = safetensors::SafeTensors::read_metadata(raw)
+            .map_err(|e| Self::format_err(path, format!("{not_ours}: {e}")))?;
+        let info: Value = md
+            .metadata()
+            .as_ref()
+            .and_then(|m| m.get(METADATA_KEY))
+            .map(|s| serde_json::from_str(s))
+            .transpose()
+            .map_err(|e| {
+                Self::format_err(path, format!("unreadable `{METADATA_KEY}` metadata: {e}"))
+            })?
+            .unwrap_or(Value::Null);
+        let fmt = info.get("format").and_then(Value::as_str);
+        let ver = info.get("version").and_then(Value::as_u64);
+        if fmt != Some(FORMAT) || ver != Some(VERSION) {
+            return Err(Self::format_err(
+                path,
+                format!("format {fmt:?} version {ver:?}, expected {FORMAT} {VERSION} (not an AdaMesh container?)"),
+            ));
+        }
+        let data = &raw[8 + header_len..];
+        if info.get("data_sha256").and_then(Value::as_str) != Some(hex(data).as_str()) {
+            return Err(Self::format_err(
+                path,
+                "data checksum mismatch (corrupt or truncated file)",
+            ));
+        }
+        let (Some(meta), Some(sums)) = (
+            info.get("meta").and_then(Value::as_object),
+            info.get("tensor_sha256").and_then(Value::as_object),
+        ) else {
+            return Err(Self::format_err(
+                path,
+                "`meta` and `tensor_sha256` must be JSON objects",
+            ));
+        };
+        let st = safetensors::SafeTensors::deserialize(raw)
+            .map_err(|e| Self::format_err(path, format!("invalid safetensors layout: {e}")))?;
+        let mut c = Container {
+            path: path.to_path_buf(),
+            meta: meta.clone(),
+            tensors: BTreeMap::new(),
+        };
+        for (name, view) in st.iter() {
+            let b = view.data();
+            if sums.get(name).and_then(Value::as_str) != Some(hex(b).as_str()) {
+                return Err(c.tensor_err(name, "checksum mismatch"));
+            }
+            let data = decode(view.dtype(), b).ok_or_else(|| {
+                c.tensor_err(
+                    name,
+                    format!("unsupported dtype {:?} (F32, I64 or U8)", view.dtype()),
+                )
+            })?;
+            c.tensors.insert(
+                name.to_string(),
+                Tensor {
+                    shape: view.shape().to_vec(),
+                    data,
+                },
+            );
+        }
+        Ok(c)
+    }
+
+    /// The version-1 `AMPROF` layout (read only).
+    fn parse_legacy(path: &Path, raw: &[u8]) -> Result<Container, ContainerError> {
+        if raw.len() < 16 {
+            return Err(Self::format_err(path, "truncated or oversized header"));
         }
         let mut len8 = [0u8; 8];
         len8.copy_from_slice(&raw[8..16]);
@@ -168,10 +293,10 @@ impl Container {
             .map_err(|e| Self::format_err(path, format!("unreadable header: {e}")))?;
         let fmt = header.get("format").and_then(Value::as_str);
         let ver = header.get("version").and_then(Value::as_u64);
-        if fmt != Some(FORMAT) || ver != Some(VERSION) {
+        if fmt != Some(FORMAT) || ver != Some(LEGACY_VERSION) {
             return Err(Self::format_err(
                 path,
-                format!("format {fmt:?} version {ver:?}, expected {FORMAT} {VERSION}"),
+                format!("format {fmt:?} version {ver:?}, expected {FORMAT} {LEGACY_VERSION}"),
             ));
         }
         let data = &raw[16 + hl..];
@@ -213,62 +338,55 @@ impl Container {
             if field("sha256")?.as_str() != Some(hex(b).as_str()) {
                 return Err(c.tensor_err(name, "checksum mismatch"));
             }
-            let count: usize = shape.iter().product();
-            let item = match dtype.as_str() {
-                "f32" => 4,
-                "i64" => 8,
-                "u8" => 1,
+            let (dt, item) = match dtype.as_str() {
+                "f32" => (Dtype::F32, 4),
+                "i64" => (Dtype::I64, 8),
+                "u8" => (Dtype::U8, 1),
                 other => return Err(c.tensor_err(name, format!("unknown dtype {other:?}"))),
             };
-            if count.checked_mul(item) != Some(b.len()) {
+            let count = shape.iter().try_fold(1usize, |a, &d| a.checked_mul(d));
+            if count.and_then(|n| n.checked_mul(item)) != Some(b.len()) {
                 return Err(c.tensor_err(name, "size does not match its shape"));
             }
-            let data = match item {
-                4 => Data::F32(
-                    b.chunks_exact(4)
-                        .map(|x| f32::from_le_bytes([x[0], x[1], x[2], x[3]]))
-                        .collect(),
-                ),
-                8 => Data::I64(
-                    b.chunks_exact(8)
-                        .map(|x| {
-                            let mut a = [0u8; 8];
-                            a.copy_from_slice(x);
-                            i64::from_le_bytes(a)
-                        })
-                        .collect(),
-                ),
-                _ => Data::U8(b.to_vec()),
-            };
+            let data = decode(dt, b).ok_or_else(|| c.tensor_err(name, "unknown dtype"))?;
             c.tensors.insert(name.clone(), Tensor { shape, data });
         }
         Ok(c)
     }
 
-    /// Serialises (tensors sorted by name, 8-byte aligned, checksums).
-    pub fn to_bytes(&self) -> Vec<u8> {
-        let mut entries = Map::new();
-        let mut data: Vec<u8> = Vec::new();
-        for (name, t) in &self.tensors {
-            let pad = (8 - data.len() % 8) % 8;
-            data.extend(std::iter::repeat_n(0u8, pad));
-            let b = t.data.bytes();
-            entries.insert(
-                name.clone(),
-                json!({"dtype": t.data.code(), "shape": t.shape, "offset": data.len(),
-                       "nbytes": b.len(), "sha256": hex(&b)}),
-            );
-            data.extend_from_slice(&b);
+    /// Serialises in the safetensors layout (tensors ordered by the `safetensors` crate, as the toolkit's),
+    /// with the checksums and meta in `__metadata__`.
+    pub fn to_bytes(&self) -> Result<Vec<u8>, ContainerError> {
+        let bytes: Vec<(&String, Vec<u8>)> = self
+            .tensors
+            .iter()
+            .map(|(name, t)| (name, t.data.bytes()))
+            .collect();
+        let mut views = Vec::with_capacity(bytes.len());
+        for ((name, b), t) in bytes.iter().zip(self.tensors.values()) {
+            let v = TensorView::new(t.data.dtype(), t.shape.clone(), b)
+                .map_err(|e| self.tensor_err(name, format!("cannot be stored: {e}")))?;
+            views.push((name.as_str(), v));
         }
-        let header = json!({"format": FORMAT, "version": VERSION, "meta": self.meta,
-                            "tensors": entries, "data_sha256": hex(&data)});
-        let h = header.to_string().into_bytes();
-        let mut out = Vec::with_capacity(16 + h.len() + data.len());
-        out.extend_from_slice(MAGIC);
-        out.extend_from_slice(&(h.len() as u64).to_le_bytes());
-        out.extend_from_slice(&h);
-        out.extend_from_slice(&data);
-        out
+        let sums: Map<String, Value> = bytes
+            .iter()
+            .map(|(name, b)| ((*name).clone(), Value::from(hex(b))))
+            .collect();
+        let serialize = |info: String| {
+            safetensors::tensor::serialize(
+                views.iter().map(|(n, v)| (*n, v)),
+                Some(HashMap::from([(METADATA_KEY.to_string(), info)])),
+            )
+            .map_err(|e| Self::format_err(&self.path, format!("cannot serialise: {e}")))
+        };
+        // The data section does not depend on the header: its checksum comes from a first serialisation.
+        let first = serialize("{}".into())?;
+        let mut len8 = [0u8; 8];
+        len8.copy_from_slice(&first[..8]);
+        let data_sha = hex(&first[8 + u64::from_le_bytes(len8) as usize..]);
+        let info = json!({"format": FORMAT, "version": VERSION, "meta": self.meta,
+                          "data_sha256": data_sha, "tensor_sha256": sums});
+        serialize(info.to_string())
     }
 
     /// Writes atomically (temporary file + rename).
@@ -278,7 +396,7 @@ impl Container {
             source,
         };
         let tmp = path.with_extension("tmp-write");
-        std::fs::write(&tmp, self.to_bytes()).map_err(io)?;
+        std::fs::write(&tmp, self.to_bytes()?).map_err(io)?;
         std::fs::rename(&tmp, path).map_err(io)
     }
 
@@ -364,35 +482,133 @@ mod tests {
         c
     }
 
+    /// The old AMPROF layout, written independently of the reader.
+    fn legacy_bytes(c: &Container) -> Vec<u8> {
+        let mut entries = Map::new();
+        let mut data: Vec<u8> = Vec::new();
+        for (name, t) in &c.tensors {
+            data.extend(std::iter::repeat_n(0u8, (8 - data.len() % 8) % 8));
+            let b = t.data.bytes();
+            let code = match t.data {
+                Data::F32(_) => "f32",
+                Data::I64(_) => "i64",
+                Data::U8(_) => "u8",
+            };
+            entries.insert(
+                name.clone(),
+                json!({"dtype": code, "shape": t.shape, "offset": data.len(),
+                       "nbytes": b.len(), "sha256": hex(&b)}),
+            );
+            data.extend_from_slice(&b);
+        }
+        let h = json!({"format": FORMAT, "version": 1, "meta": c.meta, "tensors": entries,
+                       "data_sha256": hex(&data)})
+        .to_string()
+        .into_bytes();
+        let mut out = LEGACY_MAGIC.to_vec();
+        out.extend_from_slice(&(h.len() as u64).to_le_bytes());
+        out.extend_from_slice(&h);
+        out.extend_from_slice(&data);
+        out
+    }
+
+    /// A file's header JSON and data section.
+    fn split(bytes: &[u8]) -> (Value, Vec<u8>) {
+        let n = u64::from_le_bytes(bytes[..8].try_into().unwrap()) as usize;
+        (
+            serde_json::from_slice(&bytes[8..8 + n]).unwrap(),
+            bytes[8 + n..].to_vec(),
+        )
+    }
+
+    fn join(header: &Value, data: &[u8]) -> Vec<u8> {
+        let mut h = header.to_string().into_bytes();
+        h.resize(h.len().div_ceil(8) * 8, b' ');
+        let mut out = (h.len() as u64).to_le_bytes().to_vec();
+        out.extend_from_slice(&h);
+        out.extend_from_slice(data);
+        out
+    }
+
     #[test]
     fn round_trip() {
         let c = sample();
-        let back = Container::parse(Path::new("x"), &c.to_bytes()).unwrap();
+        let bytes = c.to_bytes().unwrap();
+        let back = Container::parse(Path::new("x"), &bytes).unwrap();
         assert_eq!(back.tensors, c.tensors);
         assert_eq!(back.meta_str("who"), Some("test"));
+        // A plain safetensors reader sees the same tensors; the meta is one JSON string in `__metadata__`.
+        let st = safetensors::SafeTensors::deserialize(&bytes).unwrap();
+        assert_eq!(st.tensor("b").unwrap().dtype(), Dtype::I64);
+        assert_eq!(st.tensor("a").unwrap().shape(), &[2, 3]);
+        let (header, data) = split(&bytes);
+        let info: Value =
+            serde_json::from_str(header["__metadata__"][METADATA_KEY].as_str().unwrap()).unwrap();
+        assert_eq!(info["version"], json!(VERSION));
+        assert_eq!(info["meta"]["who"], json!("test"));
+        assert_eq!(info["data_sha256"], json!(hex(&data)));
+        assert_eq!(info["tensor_sha256"]["c"], json!(hex(&[1, 2, 3])));
+        assert_eq!(bytes, back.to_bytes().unwrap(), "not reproducible");
+    }
+
+    #[test]
+    fn legacy_amprof_files_are_still_read() {
+        let c = sample();
+        let back = Container::parse(Path::new("old.profile"), &legacy_bytes(&c)).unwrap();
+        assert_eq!(back.tensors, c.tensors);
+        assert_eq!(back.meta, c.meta);
+        let mut bad = legacy_bytes(&c);
+        let last = bad.len() - 1;
+        bad[last] ^= 1;
+        let e = Container::parse(Path::new("old.profile"), &bad)
+            .unwrap_err()
+            .to_string();
+        assert!(e.contains("checksum"), "{e}");
     }
 
     #[test]
     fn corruption_is_a_clear_error() {
-        let bytes = sample().to_bytes();
+        let bytes = sample().to_bytes().unwrap();
         let p = Path::new("x");
+        let err = |b: &[u8]| Container::parse(p, b).unwrap_err().to_string();
         let mut flipped = bytes.clone();
         let last = flipped.len() - 1;
         flipped[last] ^= 1;
-        let e = Container::parse(p, &flipped).unwrap_err().to_string();
-        assert!(e.contains("checksum"), "{e}");
-        let e = Container::parse(p, &bytes[..bytes.len() - 5])
-            .unwrap_err()
-            .to_string();
-        assert!(e.contains("checksum"), "{e}");
-        let e = Container::parse(p, b"RIFF....WAVEfmt ")
-            .unwrap_err()
-            .to_string();
-        assert!(e.contains("bad magic"), "{e}");
+        assert!(err(&flipped).contains("data checksum"), "{}", err(&flipped));
+        // With the data checksum recomputed, the tensor's own checksum still catches it.
+        let (header, data) = split(&flipped);
+        let mut info: Value =
+            serde_json::from_str(header["__metadata__"][METADATA_KEY].as_str().unwrap()).unwrap();
+        info["data_sha256"] = json!(hex(&data));
+        let mut h2 = header.clone();
+        h2["__metadata__"][METADATA_KEY] = json!(info.to_string());
+        let e = err(&join(&h2, &data));
+        assert!(e.contains("checksum mismatch") && e.contains('`'), "{e}");
+        let e = err(&bytes[..bytes.len() - 5]);
+        assert!(e.contains("not an AdaMesh container"), "{e}");
+        let e = err(b"RIFF....WAVEfmt ");
+        assert!(e.contains("not an AdaMesh container"), "{e}");
         let mut huge = bytes.clone();
-        huge[8..16].copy_from_slice(&u64::MAX.to_le_bytes());
-        assert!(Container::parse(p, &huge).is_err());
-        assert!(Container::parse(p, &bytes[..10]).is_err());
+        huge[..8].copy_from_slice(&u64::MAX.to_le_bytes());
+        assert!(err(&huge).contains("oversized"));
+        assert!(Container::parse(p, &bytes[..6]).is_err());
+        // A tensor whose extent leaves the file, or overlaps another: refused by the safetensors checks.
+        let (header, data) = split(&bytes);
+        let mut h3 = header.clone();
+        h3["c"]["data_offsets"] = json!([data.len() - 3, data.len() + 5]);
+        assert!(err(&join(&h3, &data)).contains("not an AdaMesh container"));
+        let mut h4 = header.clone();
+        h4["c"]["data_offsets"] = h4["a"]["data_offsets"].clone();
+        h4["c"]["shape"] = json!([24]);
+        assert!(Container::parse(p, &join(&h4, &data)).is_err());
+        // A plain safetensors file (no AdaMesh metadata) and another version.
+        let mut h5 = header.clone();
+        h5.as_object_mut().unwrap().remove("__metadata__");
+        assert!(err(&join(&h5, &data)).contains("format None"));
+        let mut h6 = header.clone();
+        h6["__metadata__"][METADATA_KEY] =
+            json!(json!({"format": FORMAT, "version": 1}).to_string());
+        assert!(err(&join(&h6, &data)).contains("version Some(1)"));
     }
 
     #[test]

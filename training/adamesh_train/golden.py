@@ -17,9 +17,9 @@ from pathlib import Path
 
 import numpy as np
 
+from .container import write_container
 from .corpus.audio import read_wav
 from .encoder.onnx_io import read_metadata, session, windowed
-from .expression.profile import write_profile
 
 ROOT = Path(__file__).resolve().parents[2]
 
@@ -44,7 +44,7 @@ def make(models: Path, out: Path, seconds: float = 4.0, lookahead: int = 4) -> d
     sha = lambda p: hashlib.sha256(p.read_bytes()).hexdigest()
     out.mkdir(parents=True, exist_ok=True)
     path = out / "encoder_expression.amdb"
-    write_profile(path, {"audio": audio, "features": feats.astype(np.float32), "blendshapes": bs.astype(np.float32)},
+    write_container(path, {"audio": audio, "features": feats.astype(np.float32), "blendshapes": bs.astype(np.float32)},
                   {"source": "assets/demo/demo.wav", "seconds": seconds, "context": ctx, "step": 2,
                    "lookahead": lookahead, "speech_encoder_sha256": sha(enc_p), "expression_sha256": sha(expr_p)})
     return {"file": str(path), "bytes": path.stat().st_size, "features": list(feats.shape), "blendshapes": list(bs.shape)}

@@ -135,7 +135,7 @@ def test_profile_roundtrip_and_corruption(tmp_path):
     with pytest.raises(ProfileError, match="checksum"):
         read_profile(tmp_path / "b.profile")
     (tmp_path / "c.profile").write_bytes(b"PK\x03\x04" + bytes(raw[4:]))
-    with pytest.raises(ProfileError, match="magic"):
+    with pytest.raises(ProfileError, match="not an AdaMesh container"):
         read_profile(tmp_path / "c.profile")
 
 

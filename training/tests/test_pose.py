@@ -8,7 +8,7 @@ import numpy as np
 import pytest
 import torch
 
-from adamesh_train.expression.profile import read_profile
+from adamesh_train.container import read_container
 from adamesh_train.pose import mel as M
 from adamesh_train.pose.export import export_gpt, export_vq, ort_rollout, ort_session
 from adamesh_train.pose.gpt import GPTConfig, PoseGPT, generate
@@ -184,7 +184,7 @@ def test_fixtures(tmp_path):
     assert [o.name for o in s.get_outputs()] == ["logits", "present_key", "present_value"]
     meta = s.get_modelmeta().custom_metadata_map
     assert meta["role"] == "pose_gpt" and meta["fixture"] == "true"
-    t, m = read_profile(tmp_path / "fixture_pose_styles.amdb")
+    t, m = read_container(tmp_path / "fixture_pose_styles.amdb")
     assert t["embeddings"].shape == (4, int(meta["style_dim"])) and t["offsets"][-1] == t["clusters"].shape[0]
     committed = ROOT / "tests" / "fixtures" / "models" / "fixture_pose_gpt_step.onnx"
     if committed.exists():  # the committed fixtures are what make_pose_fixtures writes
@@ -193,15 +193,15 @@ def test_fixtures(tmp_path):
 
 @pytest.mark.skipif(not (GOLDEN / "pose_mel.amdb").exists(), reason="golden files not generated")
 def test_golden_files_consistent():
-    t, meta = read_profile(GOLDEN / "pose_mel.amdb")
+    t, meta = read_container(GOLDEN / "pose_mel.amdb")
     np.testing.assert_allclose(M.log_mel(t["audio"], int(meta["mel_bins"])), t["mel"], atol=1e-5)
-    g, gm = read_profile(GOLDEN / "pose_gpt.amdb")
+    g, gm = read_container(GOLDEN / "pose_gpt.amdb")
     assert g["codes"].shape[0] > int(gm["max_context"])
     assert np.array_equal(g["logits"].argmax(1), g["codes"])
-    v, vm = read_profile(GOLDEN / "pose_vq.amdb")
+    v, vm = read_container(GOLDEN / "pose_vq.amdb")
     ctx, w = int(vm["context_codes"]), int(vm["frames_per_code"])
     np.testing.assert_allclose(v["dec_window_pose"].reshape(-1, 3), v["dec_pose"][0, ctx * w:], atol=1e-4)
-    r, _ = read_profile(GOLDEN / "pose_retrieval.amdb")
+    r, _ = read_container(GOLDEN / "pose_retrieval.amdb")
     by = r["scores"] if "scores" in r else np.where(np.isfinite(r["distances"]), r["distances"], np.inf)
     assert int(r["retrieved"][0]) == int(np.argmin(by))
     assert sum(p.stat().st_size for p in GOLDEN.glob("pose_*.amdb")) < 2_000_000

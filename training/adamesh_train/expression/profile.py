@@ -1,18 +1,7 @@
 """Personal profile files: versioned, checksummed, no pickle, no code.
 
-Layout (all little-endian):
-    8 bytes  magic b"AMPROF\\x00\\x01"
-    8 bytes  u64 header length H
-    H bytes  UTF-8 JSON header (keys sorted): {"format": "adamesh-profile", "version": 1, "meta": {...},
-             "tensors": {name: {"dtype": "f32"|"i64"|"u8", "shape": [...], "offset": o, "nbytes": n,
-             "sha256": hex}}, "data_sha256": hex of the whole data section}
-    data     the raw tensors, each at its offset (relative to the data section start), 8-byte aligned (zero
-             padding), in name order
-
-dtypes: "f32" little-endian IEEE float32, "i64" little-endian int64, "u8" raw bytes (shape [nbytes]).
-Readers must check: the magic, format and version, data_sha256 over the whole data section, and for every tensor
-its sha256, offset + nbytes inside the data section and nbytes == prod(shape) * itemsize. Any mismatch is an
-error (ProfileError here); unknown tensor names are to be ignored, unknown dtypes are an error.
+The file is the project's container (adamesh_train/container.py: safetensors with checksums and the meta in
+its `__metadata__`); this module keeps the profile names for the expression code.
 
 Tensors of a profile made by `python -m adamesh_train.expression adapt`:
 - `identity` f32 [I] (I = 128) and `style` f32 [S] (S = 128): the values to feed, as they are, to the
@@ -37,84 +26,8 @@ encoder_sha256 (the speech encoder ONNX whose features were used), expression_mo
 """
 from __future__ import annotations
 
-import hashlib
-import json
-import struct
-from pathlib import Path
+from ..container import ContainerError as ProfileError
+from ..container import read_container as read_profile
+from ..container import write_container as write_profile
 
-import numpy as np
-
-MAGIC = b"AMPROF\x00\x01"
-FORMAT_VERSION = 1
-_DT = {"f32": np.dtype("<f4"), "i64": np.dtype("<i8"), "u8": np.dtype("u1")}
-
-
-class ProfileError(ValueError):
-    pass
-
-
-def write_profile(path: Path | str, tensors: dict[str, np.ndarray], meta: dict) -> None:
-    entries, blobs, off = {}, [], 0
-    for name in sorted(tensors):
-        t = tensors[name]
-        if isinstance(t, (bytes, bytearray, memoryview)):
-            t = np.frombuffer(bytes(t), dtype=np.uint8)
-        a = np.asarray(t)
-        if a.dtype == np.uint8:
-            code = "u8"
-        elif np.issubdtype(a.dtype, np.integer) or a.dtype == np.bool_:
-            code = "i64"
-        else:
-            code = "f32"
-        b = np.ascontiguousarray(a, dtype=_DT[code]).tobytes()
-        pad = (-off) % 8
-        if pad:
-            blobs.append(b"\x00" * pad)
-            off += pad
-        entries[name] = {"dtype": code, "shape": list(a.shape), "offset": off, "nbytes": len(b),
-                         "sha256": hashlib.sha256(b).hexdigest()}
-        blobs.append(b)
-        off += len(b)
-    data = b"".join(blobs)
-    header = {"format": "adamesh-profile", "version": FORMAT_VERSION, "meta": meta, "tensors": entries,
-              "data_sha256": hashlib.sha256(data).hexdigest()}
-    h = json.dumps(header, sort_keys=True).encode("utf-8")
-    tmp = Path(str(path) + ".tmp")
-    with open(tmp, "wb") as f:
-        f.write(MAGIC + struct.pack("<Q", len(h)) + h + data)
-    tmp.replace(path)
-
-
-def read_profile(path: Path | str) -> tuple[dict[str, np.ndarray], dict]:
-    raw = Path(path).read_bytes()
-    if len(raw) < 16 or raw[:8] != MAGIC:
-        raise ProfileError(f"{path}: not an AdaMesh profile (bad magic)")
-    (hl,) = struct.unpack("<Q", raw[8:16])
-    if 16 + hl > len(raw):
-        raise ProfileError(f"{path}: truncated header")
-    try:
-        header = json.loads(raw[16:16 + hl].decode("utf-8"))
-    except (UnicodeDecodeError, json.JSONDecodeError) as e:
-        raise ProfileError(f"{path}: unreadable header: {e}") from None
-    if header.get("format") != "adamesh-profile" or header.get("version") != FORMAT_VERSION:
-        raise ProfileError(f"{path}: format {header.get('format')!r} version {header.get('version')!r}, "
-                           f"expected adamesh-profile {FORMAT_VERSION}")
-    data = raw[16 + hl:]
-    if hashlib.sha256(data).hexdigest() != header.get("data_sha256"):
-        raise ProfileError(f"{path}: data checksum mismatch (corrupt or truncated)")
-    out = {}
-    for name, e in header["tensors"].items():
-        dt = _DT.get(e["dtype"])
-        if dt is None:
-            raise ProfileError(f"{path}: tensor {name} has unknown dtype {e['dtype']!r}")
-        o, n = int(e["offset"]), int(e["nbytes"])
-        if o < 0 or n < 0 or o + n > len(data):
-            raise ProfileError(f"{path}: tensor {name} lies outside the data section")
-        b = data[o:o + n]
-        if hashlib.sha256(b).hexdigest() != e["sha256"]:
-            raise ProfileError(f"{path}: tensor {name} checksum mismatch")
-        if int(np.prod(e["shape"], dtype=np.int64)) * dt.itemsize != n:
-            raise ProfileError(f"{path}: tensor {name} size does not match its shape")
-        a = np.frombuffer(b, dtype=dt).reshape(e["shape"]).copy()
-        out[name] = a
-    return out, header["meta"]
+__all__ = ["ProfileError", "read_profile", "write_profile"]

@@ -1,5 +1,5 @@
 """Golden vectors for the Rust runtime's agreement tests (tests/fixtures/golden/, container format of
-expression/profile.py; every expected output computed with onnxruntime on 1 thread from the files in models/):
+container.py; every expected output computed with onnxruntime on 1 thread from the files in models/):
 
 pose_mel.amdb        audio f32 [S] (1.0 s of a corpus clip, 16 kHz, int16/32768), mel f32 [T, mel_bins]
 pose_vq.amdb         enc_pose f32 [1, T, 3] -> enc_latents f32 [1, T/w, dz] (pose_vq_encoder.onnx);

@@ -36,7 +36,7 @@ encode the head's resting orientation, and a 10 s reference fills only ~1 latent
    Retrieved = argmin score (lowest index on ties). The stored `dynamics` of an entry are computed from its pooled
    training clips by step 7.
 
-Database file (models/pose_styles.amdb, the project's container format, expression/profile.py):
+Database file (models/pose_styles.amdb, the project's container format, container.py):
     offsets i64 [N + 1], clusters i64 [M], vectors f32 [M, dz], counts i64 [M], embeddings f32 [N, E],
     family i64 [N] (pose archetype index into meta.families), persona i64 [N] (GPT style index);
     entry i = rows offsets[i] .. offsets[i + 1] (clusters ascending); 1.1.0: dynamics f32 [N, 2 dz] and
@@ -49,7 +49,7 @@ from pathlib import Path
 import numpy as np
 import torch
 
-from ..expression.profile import read_profile, write_profile
+from ..container import read_container, write_container
 from .common import log
 
 N_CLUSTERS = 512
@@ -196,11 +196,11 @@ def db_meta(vq, gpt, entries, encoder_sha, vq_sha, gpt_sha=None, extra=None, ver
 
 
 def write_db(path, db, meta):
-    write_profile(path, db, meta)
+    write_container(path, db, meta)
 
 
 def read_db(path):
-    return read_profile(path)
+    return read_container(path)
 
 
 def retrieve_any(db: dict, qc, qv, qn, qdyn):
