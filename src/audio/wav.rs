@@ -53,21 +53,10 @@ impl WavStream {
         let (file, len) =
             crate::safe_io::open_regular(path, u64::MAX).map_err(|e| AudioError::InvalidWav {
                 path: path.to_path_buf(),
-                reason: chain(&e),
+                reason: crate::error::chain(&e),
             })?;
         WavStream::from_reader(std::io::BufReader::new(file), path, Some(len))
     }
-}
-
-fn chain(e: &dyn std::error::Error) -> String {
-    let mut out = e.to_string();
-    let mut c = e.source();
-    while let Some(x) = c {
-        out.push_str(": ");
-        out.push_str(&x.to_string());
-        c = x.source();
-    }
-    out
 }
 
 impl<R: Read> WavStream<R> {

@@ -20,9 +20,9 @@
 use crate::audio::ring::CaptureConsumer;
 use crate::clock::Clock;
 use crate::error::{panic_message, Error};
-use crate::timeline::{Observed, Timeline};
 use crate::frame::{AnimationFrame, FPS};
 use crate::pipeline::{Pipeline, PipelineFrame, StreamingStage};
+use crate::timeline::{Observed, Timeline};
 use crossbeam_channel::{Receiver, TrySendError};
 use std::sync::atomic::{AtomicBool, AtomicU64, Ordering};
 use std::sync::Arc;

@@ -40,18 +40,6 @@ pub const MANIFEST_FILE: &str = "manifest.toml";
 /// Largest manifest read (a real one is a few kilobytes).
 const MAX_MANIFEST_BYTES: u64 = 1 << 20;
 
-/// An error and its causes on one line, each once.
-fn error_chain(e: &dyn std::error::Error) -> String {
-    let mut out = e.to_string();
-    let mut cause = e.source();
-    while let Some(c) = cause {
-        out.push_str(": ");
-        out.push_str(&c.to_string());
-        cause = c.source();
-    }
-    out
-}
-
 impl Manifest {
     /// Reads `<dir>/manifest.toml`.
     pub fn load(dir: &Path) -> Result<Manifest, ModelError> {
@@ -61,7 +49,7 @@ impl Manifest {
             reason,
         };
         let text = crate::safe_io::read_regular_text(&path, MAX_MANIFEST_BYTES)
-            .map_err(|e| err(error_chain(&e)))?;
+            .map_err(|e| err(crate::error::chain(&e)))?;
         let mut m: Manifest = toml::from_str(&text).map_err(|e| err(e.to_string()))?;
         if m.format != 1 {
             return Err(err(format!(
@@ -120,7 +108,7 @@ pub fn verify_file(path: &Path, bytes: u64, sha256: &str) -> Result<(), ModelErr
                 "size is {len} bytes, the manifest says {bytes}"
             )))
         }
-        Err(e) => return Err(load(error_chain(&e))),
+        Err(e) => return Err(load(crate::error::chain(&e))),
     };
     if len != bytes {
         return Err(load(format!(
@@ -150,7 +138,7 @@ pub fn sha256_hex(bytes: &[u8]) -> String {
 pub fn sha256_file(path: &Path) -> Result<String, ModelError> {
     let (file, _) = crate::safe_io::open_regular(path, u64::MAX).map_err(|e| ModelError::Load {
         path: path.to_path_buf(),
-        reason: error_chain(&e),
+        reason: crate::error::chain(&e),
     })?;
     sha256_reader(file, path)
 }
