@@ -14,12 +14,18 @@
 //!
 //! Files in the old `AMPROF` layout (version 1: magic, u64 header length, JSON header, raw data) are still read,
 //! with a warning, for one release; `python -m adamesh_train.container convert OLD NEW` rewrites them.
-//! Reading never executes anything: a JSON header and checksummed raw arrays.
+//! Reading never executes anything: a JSON header and checksummed raw arrays. Files are read through
+//! [`safe_io::read_regular`] (regular files of at most [`MAX_CONTAINER_BYTES`]: a FIFO or `/dev/zero` is refused
+//! at once) and written through [`safe_io::AtomicFile`] (an exclusive random temporary file renamed over the
+//! target; a device, a symlink or a directory as the target is refused, and an error or an interruption leaves
+//! the target as it was).
 
+use crate::safe_io::{self, AtomicFile, SafeIoError};
 use safetensors::tensor::{Dtype, TensorView};
 use serde_json::{json, Map, Value};
 use sha2::{Digest, Sha256};
 use std::collections::{BTreeMap, HashMap};
+use std::io::Write;
 use std::path::{Path, PathBuf};
 
 /// The `__metadata__` key that holds the container's JSON.
@@ -31,15 +37,14 @@ pub const LEGACY_MAGIC: &[u8; 8] = b"AMPROF\x00\x01";
 pub const LEGACY_VERSION: u64 = 1;
 /// Largest header accepted (a hostile length must not allocate gigabytes).
 const MAX_HEADER: u64 = 64 << 20;
+/// Largest container file read: 256 MiB (the shipped profiles are 8 MB, the pose database 5 MB; a profile
+/// with a merged expression model is about the model's size).
+pub const MAX_CONTAINER_BYTES: u64 = 256 << 20;
 
 #[derive(Debug, thiserror::Error)]
 pub enum ContainerError {
-    #[error("cannot read {path}: {source}")]
-    Io {
-        path: PathBuf,
-        #[source]
-        source: std::io::Error,
-    },
+    #[error(transparent)]
+    File(#[from] SafeIoError),
     #[error("{path}: {reason}")]
     Format { path: PathBuf, reason: String },
     #[error("{path}: tensor `{name}`: {reason}")]
@@ -180,11 +185,9 @@ impl Container {
         }
     }
 
+    /// Reads and parses the container at `path`: a regular file of at most [`MAX_CONTAINER_BYTES`].
     pub fn read(path: &Path) -> Result<Container, ContainerError> {
-        let raw = std::fs::read(path).map_err(|source| ContainerError::Io {
-            path: path.to_path_buf(),
-            source,
-        })?;
+        let raw = safe_io::read_regular(path, MAX_CONTAINER_BYTES)?;
         Self::parse(path, &raw)
     }
 
@@ -319,6 +322,27 @@ impl Container {
             .get("tensors")
             .and_then(Value::as_object)
             .ok_or_else(|| Self::format_err(path, "header has no `tensors` object"))?;
+        // Every tensor's extent lies inside the data section and none overlaps another, so the tensors decoded
+        // together never exceed the file (aliased entries once made an 8 MB file decode to 882 MB). Checked
+        // before any tensor is decoded.
+        let mut extents: Vec<(u64, u64, &str)> = Vec::with_capacity(entries.len());
+        for (name, e) in entries {
+            let off = e.get("offset").and_then(Value::as_u64).unwrap_or(u64::MAX);
+            let n = e.get("nbytes").and_then(Value::as_u64).unwrap_or(u64::MAX);
+            let Some(end) = off.checked_add(n).filter(|&end| end <= data.len() as u64) else {
+                return Err(c.tensor_err(name, "lies outside the data section"));
+            };
+            extents.push((off, end, name.as_str()));
+        }
+        extents.sort_unstable();
+        for w in extents.windows(2) {
+            if w[1].0 < w[0].1 {
+                return Err(c.tensor_err(
+                    w[1].2,
+                    format!("overlaps tensor `{}` in the data section", w[0].2),
+                ));
+            }
+        }
         for (name, e) in entries {
             let field = |k: &str| {
                 e.get(k)
@@ -329,12 +353,17 @@ impl Container {
             let n = field("nbytes")?.as_u64().unwrap_or(u64::MAX);
             let shape: Vec<usize> = field("shape")?
                 .as_array()
-                .map(|a| a.iter().map(|d| d.as_u64().unwrap_or(0) as usize).collect())
-                .unwrap_or_default();
-            if off.checked_add(n).is_none_or(|end| end > data.len() as u64) {
+                .ok_or_else(|| c.tensor_err(name, "`shape` is not an array"))?
+                .iter()
+                .map(|d| d.as_u64().and_then(|d| usize::try_from(d).ok()))
+                .collect::<Option<_>>()
+                .ok_or_else(|| {
+                    c.tensor_err(name, "`shape` holds a non-integer or negative extent")
+                })?;
+            let Some(end) = off.checked_add(n).filter(|&end| end <= data.len() as u64) else {
                 return Err(c.tensor_err(name, "lies outside the data section"));
-            }
-            let b = &data[off as usize..(off + n) as usize];
+            };
+            let b = &data[off as usize..end as usize];
             if field("sha256")?.as_str() != Some(hex(b).as_str()) {
                 return Err(c.tensor_err(name, "checksum mismatch"));
             }
@@ -389,15 +418,22 @@ impl Container {
         serialize(info.to_string())
     }
 
-    /// Writes atomically (temporary file + rename).
+    /// Writes atomically through [`AtomicFile`]: refuses a target that exists and is not a regular file
+    /// (`/dev/full`, a symlink, a directory); on an error the target is left as it was.
     pub fn write(&self, path: &Path) -> Result<(), ContainerError> {
-        let io = |source| ContainerError::Io {
-            path: path.to_path_buf(),
+        self.write_to(AtomicFile::create(path)?, path)
+    }
+
+    /// Serialises into `out`, the [`AtomicFile`] of `target` (opened early, e.g. to refuse a bad output path
+    /// before long work), and commits it. Dropped on an error, `out` removes its temporary file.
+    pub fn write_to(&self, mut out: AtomicFile, target: &Path) -> Result<(), ContainerError> {
+        let bytes = self.to_bytes()?;
+        out.write_all(&bytes).map_err(|source| SafeIoError::Write {
+            path: target.to_path_buf(),
             source,
-        };
-        let tmp = path.with_extension("tmp-write");
-        std::fs::write(&tmp, self.to_bytes()?).map_err(io)?;
-        std::fs::rename(&tmp, path).map_err(io)
+        })?;
+        out.commit()?;
+        Ok(())
     }
 
     pub fn insert(&mut self, name: &str, t: Tensor) {
@@ -564,6 +600,132 @@ mod tests {
             .unwrap_err()
             .to_string();
         assert!(e.contains("checksum"), "{e}");
+    }
+
+    /// A legacy file's header and data, and the reverse.
+    fn legacy_split(bytes: &[u8]) -> (Value, Vec<u8>) {
+        let n = u64::from_le_bytes(bytes[8..16].try_into().unwrap()) as usize;
+        (
+            serde_json::from_slice(&bytes[16..16 + n]).unwrap(),
+            bytes[16 + n..].to_vec(),
+        )
+    }
+
+    fn legacy_join(header: &Value, data: &[u8]) -> Vec<u8> {
+        let h = header.to_string().into_bytes();
+        let mut out = LEGACY_MAGIC.to_vec();
+        out.extend_from_slice(&(h.len() as u64).to_le_bytes());
+        out.extend_from_slice(&h);
+        out.extend_from_slice(data);
+        out
+    }
+
+    #[test]
+    fn legacy_tensors_must_not_overlap_and_shapes_must_be_extents() {
+        let (header, data) = legacy_split(&legacy_bytes(&sample()));
+        let p = Path::new("old.profile");
+        // 200 entries aliasing the bytes of `a` (each with a valid checksum): decoded 200 times before.
+        let mut h = header.clone();
+        for i in 0..200 {
+            h["tensors"][format!("alias{i}")] = header["tensors"]["a"].clone();
+        }
+        let e = Container::parse(p, &legacy_join(&h, &data))
+            .unwrap_err()
+            .to_string();
+        assert!(e.contains("overlaps tensor"), "{e}");
+        // A partial overlap: `c` starting inside `b`.
+        let mut h = header.clone();
+        let b_off = header["tensors"]["b"]["offset"].as_u64().unwrap();
+        h["tensors"]["c"]["offset"] = json!(b_off + 1);
+        let e = Container::parse(p, &legacy_join(&h, &data))
+            .unwrap_err()
+            .to_string();
+        assert!(e.contains("overlaps tensor"), "{e}");
+        // Extents that are not whole numbers, and products that overflow.
+        for shape in [json!([-1, 6]), json!([2.5, 3]), json!("6")] {
+            let mut h = header.clone();
+            h["tensors"]["a"]["shape"] = shape.clone();
+            let e = Container::parse(p, &legacy_join(&h, &data))
+                .unwrap_err()
+                .to_string();
+            assert!(e.contains("`a`") && e.contains("shape"), "{shape}: {e}");
+        }
+        let mut h = header.clone();
+        h["tensors"]["a"]["shape"] = json!([u64::MAX, 2, 3]);
+        assert!(Container::parse(p, &legacy_join(&h, &data)).is_err());
+        // Unchanged, it still reads.
+        assert!(Container::parse(p, &legacy_join(&header, &data)).is_ok());
+    }
+
+    #[cfg(unix)]
+    #[test]
+    fn reads_only_regular_files() {
+        let e = Container::read(Path::new("/dev/zero"))
+            .unwrap_err()
+            .to_string();
+        assert!(e.contains("character device"), "{e}");
+        let dir = tempfile::tempdir().unwrap();
+        let fifo = dir.path().join("p.profile");
+        let c = std::ffi::CString::new(fifo.to_str().unwrap()).unwrap();
+        assert_eq!(unsafe { libc::mkfifo(c.as_ptr(), 0o600) }, 0);
+        let e = Container::read(&fifo).unwrap_err().to_string();
+        assert!(e.contains("FIFO"), "{e}");
+        let big = dir.path().join("big.profile");
+        std::fs::File::create(&big)
+            .unwrap()
+            .set_len(MAX_CONTAINER_BYTES + 1)
+            .unwrap();
+        let e = Container::read(&big).unwrap_err().to_string();
+        assert!(e.contains("more than"), "{e}");
+    }
+
+    #[cfg(unix)]
+    #[test]
+    fn writing_refuses_devices_and_symlinks_and_leaves_no_temporary_file() {
+        use std::os::unix::fs::FileTypeExt;
+        let c = sample();
+        for dev in ["/dev/null", "/dev/full"] {
+            if !Path::new(dev).exists() {
+                continue;
+            }
+            let e = c.write(Path::new(dev)).unwrap_err().to_string();
+            assert!(e.contains("refusing to replace") && e.contains(dev), "{e}");
+            let m = std::fs::symlink_metadata(dev).unwrap();
+            assert!(m.file_type().is_char_device(), "{dev} was replaced");
+        }
+        let dir = tempfile::tempdir().unwrap();
+        let victim = dir.path().join("victim");
+        std::fs::write(&victim, b"keep").unwrap();
+        let link = dir.path().join("out.profile");
+        std::os::unix::fs::symlink(&victim, &link).unwrap();
+        let e = c.write(&link).unwrap_err().to_string();
+        assert!(e.contains("symlink"), "{e}");
+        assert_eq!(std::fs::read(&victim).unwrap(), b"keep");
+        assert!(std::fs::symlink_metadata(&link)
+            .unwrap()
+            .file_type()
+            .is_symlink());
+        // The old predictable temporary name is not used: a symlink planted there is left alone.
+        let planted = dir.path().join("new.tmp-write");
+        std::os::unix::fs::symlink(&victim, &planted).unwrap();
+        let out = dir.path().join("new.profile");
+        c.write(&out).unwrap();
+        assert_eq!(std::fs::read(&victim).unwrap(), b"keep");
+        assert_eq!(Container::read(&out).unwrap().tensors, c.tensors);
+        // A container that cannot be serialised leaves neither the target nor a temporary file.
+        let mut bad = sample();
+        bad.insert("x", Tensor::f32(vec![5], vec![1.0]));
+        let failed = dir.path().join("failed.profile");
+        assert!(bad.write(&failed).is_err());
+        let mut names: Vec<String> = std::fs::read_dir(dir.path())
+            .unwrap()
+            .map(|e| e.unwrap().file_name().to_string_lossy().into_owned())
+            .collect();
+        names.sort();
+        assert_eq!(
+            names,
+            ["new.profile", "new.tmp-write", "out.profile", "victim"]
+        );
     }
 
     #[test]

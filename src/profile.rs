@@ -14,12 +14,17 @@
 //!
 //! Meta: `name`, `base_model_sha256` (the expression model it was adapted from), `encoder_sha256`, and
 //! `pose_db_sha256` for the pose part.
+//!
+//! Values: every f32 tensor must be finite and within ±[`MAX_PROFILE_VALUE`], checked when a profile is read
+//! and before one is written (a profile that breaks the rule is refused with the tensor's name, never used or
+//! stored).
 
 pub mod create;
 
-use crate::container::{Container, ContainerError, Tensor};
+use crate::container::{Container, ContainerError, Data, Tensor};
 use crate::error::ModelError;
 use crate::model::{OnnxModel, Role};
+use crate::safe_io::AtomicFile;
 use std::collections::BTreeMap;
 use std::path::{Path, PathBuf};
 
@@ -43,6 +48,28 @@ pub enum ProfileError {
     },
 }
 
+/// The largest magnitude accepted for a profile's f32 values. The shipped profiles stay within 12 (identity and
+/// style within 2.2, the pose style embedding within 0.2, its latent vectors within 12, the MoLoRA factors
+/// within 1.1); 100 leaves room for other people and models while refusing absurd values (1e38 was used as is).
+pub const MAX_PROFILE_VALUE: f32 = 100.0;
+
+/// The first f32 tensor of `c` with a non-finite value or one beyond ±[`MAX_PROFILE_VALUE`], as a reason.
+fn check_values(c: &Container) -> Result<(), String> {
+    for (name, t) in &c.tensors {
+        let Data::F32(v) = &t.data else { continue };
+        if let Some((i, x)) = v
+            .iter()
+            .enumerate()
+            .find(|(_, x)| !(x.is_finite() && x.abs() <= MAX_PROFILE_VALUE))
+        {
+            return Err(format!(
+                "tensor `{name}` holds {x:?} at index {i}; values must be finite and within ±{MAX_PROFILE_VALUE}"
+            ));
+        }
+    }
+    Ok(())
+}
+
 /// The pose part of a profile.
 #[derive(Debug, Clone, PartialEq)]
 pub struct PoseStyle {
@@ -62,6 +89,7 @@ impl Profile {
     pub fn read(path: &Path) -> Result<Profile, ProfileError> {
         let container = Container::read(path)?;
         let p = Profile { container };
+        check_values(&p.container).map_err(|r| p.invalid(r))?;
         if p.container.has("expression_model") && !p.has_expression() {
             return Err(p.invalid("has `expression_model` without `identity`/`style`"));
         }
@@ -185,8 +213,10 @@ impl Profile {
     }
 
     /// Writes a profile that holds `pose` and, when given, the tensors of an expression profile from the
-    /// toolkit (kept byte for byte).
+    /// toolkit (kept byte for byte), through `out` (the [`AtomicFile`] of `path`). Refuses, writing nothing,
+    /// when a value is non-finite or beyond ±[`MAX_PROFILE_VALUE`] (a NaN pose style is never stored).
     pub fn write_combined(
+        out: AtomicFile,
         path: &Path,
         name: &str,
         expression: Option<&Profile>,
@@ -226,7 +256,11 @@ impl Profile {
             "pose_style_vectors",
             Tensor::f32(vec![pose.clusters.len(), dz], pose.vectors.clone()),
         );
-        c.write(path)?;
+        check_values(&c).map_err(|reason| ProfileError::Invalid {
+            path: path.to_path_buf(),
+            reason: format!("not written: {reason}"),
+        })?;
+        c.write_to(out, path)?;
         Ok(())
     }
 
@@ -241,10 +275,10 @@ impl Profile {
         for (k, v) in &c.meta {
             if k != "name" {
                 let v = v.to_string();
-                let v = if v.len() > 100 {
-                    format!("{}…", &v[..100])
-                } else {
-                    v
+                // At most 100 characters (not bytes: a multi-byte character may straddle byte 100).
+                let v = match v.char_indices().nth(100) {
+                    Some((cut, _)) => format!("{}…", &v[..cut]),
+                    None => v,
                 };
                 s.push_str(&format!("  meta {k}: {v}\n"));
             }

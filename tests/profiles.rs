@@ -253,3 +253,119 @@ fn live_profile_cycling_switches_without_losing_frames() {
         .filter(|f| f.index > 40)
         .any(|f| f.face != offline[f.index as usize].face));
 }
+
+#[test]
+fn absurd_or_non_finite_profile_values_are_refused_with_the_tensor_name() {
+    let dir = tempfile::tempdir().unwrap();
+    for (bad, shown) in [(1e38f32, "1e38"), (f32::NAN, "NaN"), (-101.0, "-101")] {
+        let path = dir.path().join("bad.profile");
+        let mut v = vec![0.5; 16];
+        v[3] = bad;
+        write_profile(&path, v, None, None);
+        let e = Profile::read(&path).unwrap_err().to_string();
+        assert!(
+            e.contains("`identity`") && e.contains(shown) && e.contains("index 3"),
+            "{e}"
+        );
+        assert!(e.contains("±100"), "{e}");
+    }
+    // At the bound it is accepted.
+    let ok = dir.path().join("ok.profile");
+    write_profile(&ok, vec![-100.0; 16], None, None);
+    assert!(Profile::read(&ok).is_ok());
+}
+
+#[test]
+fn a_pose_style_with_nan_is_never_written() {
+    use adamesh::profile::PoseStyle;
+    use adamesh::safe_io::AtomicFile;
+    let dir = tempfile::tempdir().unwrap();
+    let out = dir.path().join("me.profile");
+    let pose = PoseStyle {
+        embedding: vec![0.1; 4],
+        index: 0,
+        clusters: vec![1, 2],
+        vectors: vec![0.0, 1.0, f32::NAN, 0.5],
+    };
+    let write = |pose: &PoseStyle| {
+        Profile::write_combined(
+            AtomicFile::create(&out).unwrap(),
+            &out,
+            "me",
+            None,
+            pose,
+            2,
+            serde_json::Map::new(),
+        )
+    };
+    let e = write(&pose).unwrap_err().to_string();
+    assert!(
+        e.contains("not written") && e.contains("`pose_style_vectors`") && e.contains("NaN"),
+        "{e}"
+    );
+    let left: Vec<_> = std::fs::read_dir(dir.path()).unwrap().collect();
+    assert!(left.is_empty(), "a file was left: {left:?}");
+    let mut fine = pose.clone();
+    fine.vectors[2] = 0.25;
+    write(&fine).unwrap();
+    let back = Profile::read(&out).unwrap().pose_style().unwrap().unwrap();
+    assert_eq!(back, fine);
+}
+
+#[test]
+fn profile_show_truncates_long_meta_on_a_character_boundary() {
+    let dir = tempfile::tempdir().unwrap();
+    let path = dir.path().join("p.profile");
+    let mut meta = serde_json::Map::new();
+    // As JSON the value is `"` then two-byte characters: byte 100 falls inside one.
+    meta.insert("note".into(), "é".repeat(150).into());
+    let mut c = Container::new(meta);
+    c.insert("identity", Tensor::f32(vec![2], vec![0.0, 0.0]));
+    c.write(&path).unwrap();
+    let text = Profile::read(&path).unwrap().describe();
+    let line = text.lines().find(|l| l.contains("meta note")).unwrap();
+    assert!(line.ends_with('…'), "{line}");
+    assert_eq!(
+        line.trim_start_matches("  meta note: ").chars().count(),
+        101,
+        "{line}"
+    );
+}
+
+/// `adamesh profile create -o TARGET` where TARGET is not a regular file: refused at once, TARGET untouched.
+#[cfg(unix)]
+#[test]
+fn profile_create_refuses_devices_and_symlinks_as_output() {
+    use std::os::unix::fs::FileTypeExt;
+    let dir = tempfile::tempdir().unwrap();
+    let victim = dir.path().join("victim");
+    std::fs::write(&victim, b"keep").unwrap();
+    let link = dir.path().join("me.profile");
+    std::os::unix::fs::symlink(&victim, &link).unwrap();
+    let profiles = Path::new(env!("CARGO_MANIFEST_DIR")).join("models/profiles");
+    for target in [Path::new("/dev/null"), link.as_path()] {
+        let run = std::process::Command::new(env!("CARGO_BIN_EXE_adamesh"))
+            .args(["profile", "create", "--audio"])
+            .arg(profiles.join("example.ref.wav"))
+            .arg("--track")
+            .arg(profiles.join("example.ref.csv"))
+            .arg("-o")
+            .arg(target)
+            .output()
+            .unwrap();
+        let err = String::from_utf8_lossy(&run.stderr);
+        assert!(!run.status.success(), "{err}");
+        assert!(err.contains("refusing to replace"), "{err}");
+    }
+    assert!(std::fs::symlink_metadata("/dev/null")
+        .unwrap()
+        .file_type()
+        .is_char_device());
+    assert_eq!(std::fs::read(&victim).unwrap(), b"keep");
+    assert!(std::fs::symlink_metadata(&link)
+        .unwrap()
+        .file_type()
+        .is_symlink());
+    let names: Vec<_> = std::fs::read_dir(dir.path()).unwrap().collect();
+    assert_eq!(names.len(), 2, "temporary files left: {names:?}");
+}

@@ -5,9 +5,11 @@
 use super::{Profile, ProfileError};
 use crate::audio::{resample::resample_all, wav, MODEL_RATE};
 use crate::config::Config;
+use crate::container::ContainerError;
 use crate::error::Error;
 use crate::model::{Manifest, Role};
 use crate::pose::reference::{retrieve_pose_style, Retrieval};
+use crate::safe_io::AtomicFile;
 use crate::track::Track;
 use std::path::Path;
 
@@ -62,8 +64,18 @@ impl Created {
 }
 
 /// Makes the profile `req` asks for with the models of `cfg.models.dir` and writes it to `req.output`
-/// (creating its folder).
+/// (creating its folder). The output is opened first, through [`AtomicFile`]: a target that is not a regular
+/// file (`/dev/full`, a symlink) is refused before any work, and the profile appears only complete (an error or
+/// an interruption leaves `req.output` as it was).
 pub fn create(cfg: &Config, req: &CreateRequest) -> Result<Created, Error> {
+    if let Some(dir) = req.output.parent().filter(|d| !d.as_os_str().is_empty()) {
+        std::fs::create_dir_all(dir).map_err(|source| Error::Write {
+            path: dir.to_path_buf(),
+            source,
+        })?;
+    }
+    let out = AtomicFile::create(req.output)
+        .map_err(|e| ProfileError::Container(ContainerError::File(e)))?;
     let audio = wav::read_wav(req.audio)?;
     let audio_warning = (!audio.report.is_clean())
         .then(|| format!("{}: {}", req.audio.display(), audio.report.describe()));
@@ -85,13 +97,8 @@ pub fn create(cfg: &Config, req: &CreateRequest) -> Result<Created, Error> {
             .map(|s| s.to_string_lossy().into_owned())
             .unwrap_or_else(|| "profile".into())
     });
-    if let Some(dir) = req.output.parent().filter(|d| !d.as_os_str().is_empty()) {
-        std::fs::create_dir_all(dir).map_err(|source| Error::Write {
-            path: dir.to_path_buf(),
-            source,
-        })?;
-    }
     Profile::write_combined(
+        out,
         req.output,
         &name,
         expression.as_ref(),
