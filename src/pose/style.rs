@@ -11,15 +11,21 @@
 //!    infinite. Retrieval = argmin (lowest index on ties); if every distance is infinite, the L1 distance of
 //!    the count-weighted mean latents decides.
 
-use crate::container::{Container, ContainerError};
+use crate::container::{Container, ContainerError, MAX_CONTAINER_BYTES};
+use crate::safe_io::{self, SafeIoError};
 use std::path::{Path, PathBuf};
 
 pub const N_CLUSTERS: usize = 512;
+
+/// The largest k-means `.npy` read: 64 MiB (the shipped 512 x 256 centroids are 512 KiB).
+pub const MAX_NPY_BYTES: u64 = 64 << 20;
 
 #[derive(Debug, thiserror::Error)]
 pub enum StyleError {
     #[error(transparent)]
     Container(#[from] ContainerError),
+    #[error(transparent)]
+    File(#[from] SafeIoError),
     #[error("{path}: {reason}")]
     Invalid { path: PathBuf, reason: String },
 }
@@ -33,10 +39,11 @@ fn invalid(path: &Path, reason: impl Into<String>) -> StyleError {
 
 /// A float32 `.npy` file of rank 2 (the k-means centroids), read with `ndarray-npy`: either byte order and
 /// either memory order; values in row-major order. The header's shape is checked against the file's size
-/// before anything is allocated.
+/// before anything is allocated. Only a regular file of at most [`MAX_NPY_BYTES`] is read (a FIFO or a device
+/// is refused at once).
 pub fn read_npy_f32_2d(path: &Path) -> Result<(usize, usize, Vec<f32>), StyleError> {
     use ndarray_npy::ReadNpyExt;
-    let raw = std::fs::read(path).map_err(|e| invalid(path, format!("cannot read: {e}")))?;
+    let raw = safe_io::read_regular(path, MAX_NPY_BYTES)?;
     let mut rest = raw.as_slice();
     let header = ndarray_npy::npy::header::Header::from_reader(&mut rest)
         .map_err(|e| invalid(path, format!("not a readable .npy file: {e}")))?;
@@ -292,8 +299,10 @@ pub struct StyleDb {
 }
 
 impl StyleDb {
+    /// Reads the database at `path`: a regular file of at most [`MAX_CONTAINER_BYTES`] (a FIFO or a device is
+    /// refused at once), checked for consistency.
     pub fn load(path: &Path) -> Result<StyleDb, StyleError> {
-        let raw = std::fs::read(path).map_err(|e| invalid(path, format!("cannot read: {e}")))?;
+        let raw = safe_io::read_regular(path, MAX_CONTAINER_BYTES)?;
         let sha256 = crate::model::manifest::sha256_hex(&raw);
         let c = Container::parse(path, &raw)?;
         let (_, offsets) = c.i64("offsets")?;
@@ -585,6 +594,28 @@ mod tests {
         assert!(e.contains("does not match the shape"), "{e}");
         let e = read(b"RIFF0000WAVEfmt ").unwrap_err();
         assert!(e.contains("not a readable .npy"), "{e}");
+    }
+
+    #[cfg(unix)]
+    #[test]
+    fn loaders_read_only_regular_files() {
+        let dir = tempfile::tempdir().unwrap();
+        let fifo = dir.path().join("fifo");
+        let c = std::ffi::CString::new(fifo.to_str().unwrap()).unwrap();
+        assert_eq!(unsafe { libc::mkfifo(c.as_ptr(), 0o600) }, 0);
+        for p in [fifo.as_path(), Path::new("/dev/zero")] {
+            let e = StyleDb::load(p).err().unwrap().to_string();
+            assert!(e.contains("not a regular file"), "{e}");
+            let e = Clusters::load(p, 256).err().unwrap().to_string();
+            assert!(e.contains("not a regular file"), "{e}");
+        }
+        let big = dir.path().join("big.npy");
+        std::fs::File::create(&big)
+            .unwrap()
+            .set_len(MAX_NPY_BYTES + 1)
+            .unwrap();
+        let e = read_npy_f32_2d(&big).unwrap_err().to_string();
+        assert!(e.contains("more than"), "{e}");
     }
 
     #[test]
