@@ -2,7 +2,7 @@
 //! library and prints what it did.
 
 use adamesh::audio::raw::RawFormat;
-use adamesh::audio::{capture, wav, MODEL_RATE};
+use adamesh::audio::{capture, wav, MAX_RATE, MIN_RATE, MODEL_RATE};
 use adamesh::config::Config;
 use adamesh::live::{run_live, run_live_beside, LiveOptions, LiveReport, LiveSource};
 use adamesh::model::{manifest, Manifest, OnnxModel};
@@ -35,8 +35,8 @@ struct Cli {
     /// Personal profile file, "none" or "default" (overrides models.profile).
     #[arg(long, global = true)]
     profile: Option<String>,
-    /// Encoder lookahead in ms, multiple of 20 (overrides stream.lookahead_ms).
-    #[arg(long, global = true)]
+    /// Encoder lookahead in ms, multiple of 20, at most 1000 (overrides stream.lookahead_ms).
+    #[arg(long, global = true, value_parser = clap::value_parser!(u32).range(0..=MAX_LOOKAHEAD_MS))]
     lookahead_ms: Option<u32>,
     /// More log output (-v info, -vv debug).
     #[arg(short, long, global = true, action = clap::ArgAction::Count)]
@@ -103,11 +103,12 @@ struct LiveArgs {
     /// Read raw PCM from stdin instead of a microphone.
     #[arg(long)]
     stdin: bool,
-    /// Sample rate: of the raw PCM (--stdin, default 16000) or asked of the microphone (default: its own).
-    #[arg(long)]
+    /// Sample rate in Hz, 4000..=384000: of the raw PCM (--stdin, default 16000) or asked of the
+    /// microphone (default: its own).
+    #[arg(long, value_parser = clap::value_parser!(u32).range(i64::from(MIN_RATE)..=i64::from(MAX_RATE)))]
     rate: Option<u32>,
-    /// Channels: of the raw PCM (--stdin, default 1) or asked of the microphone (default: its own).
-    #[arg(long)]
+    /// Channels, 1..=32: of the raw PCM (--stdin, default 1) or asked of the microphone (default: its own).
+    #[arg(long, value_parser = clap::value_parser!(u16).range(1..=i64::from(MAX_CHANNELS)))]
     channels: Option<u16>,
     /// Sample format: raw PCM s16le|f32le (--stdin, default s16le) or asked of the microphone
     /// (i16, f32, ...; default: its own).
@@ -131,9 +132,9 @@ struct LiveArgs {
     /// Output file (.jsonl or .csv) for the played-out frames.
     #[arg(short, long)]
     output: Option<PathBuf>,
-    /// Stop after this many seconds.
-    #[arg(long)]
-    duration: Option<f64>,
+    /// Stop after this many seconds (more than 0, at most one week).
+    #[arg(long, value_parser = run_duration)]
+    duration: Option<Duration>,
     /// Print latency p50/p99, late frames and CPU share once a second.
     #[arg(long)]
     stats: bool,
@@ -148,8 +149,9 @@ struct LiveArgs {
     /// cross-faded (e.g. to compare styles live).
     #[arg(long, value_delimiter = ',')]
     cycle_profiles: Vec<PathBuf>,
-    #[arg(long, default_value_t = 10.0)]
-    cycle_seconds: f64,
+    /// Seconds between profile switches with --cycle-profiles, 0.5..=3600.
+    #[arg(long, default_value = "10", value_parser = cycle_period)]
+    cycle_seconds: Duration,
 }
 
 #[derive(Subcommand)]
@@ -175,6 +177,54 @@ enum ProfileCommand {
         #[arg(short, long)]
         output: PathBuf,
     },
+}
+
+/// The largest `--lookahead-ms` (the config's own bound on stream.lookahead_ms).
+const MAX_LOOKAHEAD_MS: i64 = 1000;
+/// The most channels `--channels` may name (raw PCM on stdin or asked of a microphone).
+const MAX_CHANNELS: u16 = 32;
+/// The longest `--duration`: one week.
+const MAX_RUN_SECONDS: f64 = 7.0 * 24.0 * 3600.0;
+/// The range of `--cycle-seconds`.
+const CYCLE_SECONDS: std::ops::RangeInclusive<f64> = 0.5..=3600.0;
+
+/// A number of seconds within `range` (finite, so `Duration::from_secs_f64` cannot panic on it); `what`
+/// says the range in words for the error.
+fn seconds_within(
+    s: &str,
+    range: std::ops::RangeInclusive<f64>,
+    what: &str,
+) -> Result<Duration, String> {
+    let v: f64 = s
+        .trim()
+        .parse()
+        .map_err(|_| format!("expected a number of seconds {what}, e.g. 30 or 2.5"))?;
+    if !v.is_finite() || !range.contains(&v) {
+        return Err(format!("must be a number of seconds {what}"));
+    }
+    let d = Duration::from_secs_f64(v);
+    if d.is_zero() {
+        return Err(format!("must be a number of seconds {what}"));
+    }
+    Ok(d)
+}
+
+/// `--duration`: more than 0 seconds, at most one week.
+fn run_duration(s: &str) -> Result<Duration, String> {
+    seconds_within(
+        s,
+        0.0..=MAX_RUN_SECONDS,
+        &format!("more than 0 and at most {MAX_RUN_SECONDS} (one week)"),
+    )
+}
+
+/// `--cycle-seconds`: 0.5..=3600.
+fn cycle_period(s: &str) -> Result<Duration, String> {
+    seconds_within(
+        s,
+        CYCLE_SECONDS,
+        &format!("within {}..={}", CYCLE_SECONDS.start(), CYCLE_SECONDS.end()),
+    )
 }
 
 fn load_config(cli: &Cli) -> Result<Config> {
@@ -368,11 +418,11 @@ fn live(cfg: &Config, a: &LiveArgs) -> Result<()> {
     ctrlc::set_handler(move || s2.store(true, Ordering::SeqCst))
         .context("installing the Ctrl-C handler")?;
     let opts = LiveOptions {
-        duration: a.duration.map(Duration::from_secs_f64),
+        duration: a.duration,
         stop,
         stats: a.stats || cfg.runtime.stats,
         profile_cycle: a.cycle_profiles.clone(),
-        profile_period: Some(Duration::from_secs_f64(a.cycle_seconds.max(0.5))),
+        profile_period: Some(a.cycle_seconds),
     };
     let r = if a.headless {
         run_live(cfg, source, sinks, &opts)?

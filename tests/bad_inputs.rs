@@ -387,3 +387,76 @@ fn shipped_models_validate_and_fit_together() {
     let s = String::from_utf8_lossy(&o.stdout);
     assert!(s.contains("fit together"), "{s}");
 }
+
+/// A usage error from clap: exit 2, the flag named, the reason given, no panic.
+fn assert_usage_error(o: &Output, flag: &str, reason: &str) {
+    let e = stderr(o);
+    assert_eq!(o.status.code(), Some(2), "expected a usage error: {e}");
+    assert!(!e.contains("panicked"), "panic: {e}");
+    assert!(e.starts_with("error: "), "{e}");
+    assert!(e.contains(flag), "stderr should name {flag}: {e}");
+    assert!(e.contains(reason), "stderr should say {reason:?}: {e}");
+}
+
+#[test]
+fn out_of_range_numbers_on_the_command_line_are_usage_errors() {
+    let live = |extra: &[&str]| {
+        let mut args = vec![
+            "live",
+            "--stdin",
+            "--headless",
+            "-o",
+            "/nonexistent/x.jsonl",
+        ];
+        args.extend_from_slice(extra);
+        adamesh(&args, &[])
+    };
+    for bad in [
+        "-1", "0", "nan", "NaN", "inf", "-inf", "1e300", "604801", "abc", "",
+    ] {
+        let o = live(&[&format!("--duration={bad}")]);
+        assert_usage_error(
+            &o,
+            "--duration",
+            if bad == "abc" || bad.is_empty() {
+                "expected a number"
+            } else {
+                "seconds"
+            },
+        );
+    }
+    for bad in ["inf", "nan", "0.4", "0", "-3", "3601", "1e300"] {
+        let o = live(&[&format!("--cycle-seconds={bad}")]);
+        assert_usage_error(&o, "--cycle-seconds", "seconds within 0.5..=3600");
+    }
+    for bad in ["0", "33", "65536", "-1"] {
+        let o = live(&[&format!("--channels={bad}")]);
+        assert_usage_error(&o, "--channels", "1..=32");
+    }
+    for bad in ["0", "3999", "384001", "99999999999"] {
+        let o = live(&[&format!("--rate={bad}")]);
+        assert_usage_error(&o, "--rate", "4000..=384000");
+    }
+    for bad in ["1020", "-20", "99999999999"] {
+        let o = adamesh(
+            &[
+                "render",
+                "x.wav",
+                "-o",
+                "x.jsonl",
+                &format!("--lookahead-ms={bad}"),
+            ],
+            &[],
+        );
+        assert_usage_error(&o, "--lookahead-ms", "0..=1000");
+    }
+    // The bounds themselves are accepted: these runs get past parsing (and stop at the missing output folder).
+    let o = live(&[
+        "--duration=604800",
+        "--cycle-seconds=0.5",
+        "--channels=32",
+        "--rate=4000",
+    ]);
+    assert_ne!(o.status.code(), Some(2), "{}", stderr(&o));
+    assert!(!stderr(&o).contains("panicked"), "{}", stderr(&o));
+}
