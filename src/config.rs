@@ -78,7 +78,8 @@ pub struct SchedulerConfig {
     /// Output frame rate.
     pub fps: f64,
     /// Frames are shown at capture time + this delay, milliseconds; None (default) = the pipeline's algorithmic
-    /// latency (lookahead + chunking) + `playout_margin_ms`.
+    /// latency (lookahead + chunking) + `playout_margin_ms`. A fixed delay below the algorithmic latency + 10 ms
+    /// is refused when the live pipeline is built (every frame would be late).
     pub playout_delay_ms: Option<f64>,
     /// Margin for compute time and callback jitter on top of the algorithmic latency, milliseconds.
     pub playout_margin_ms: f64,
@@ -198,12 +199,22 @@ impl Config {
                 format!("{} is outside 0.1..=30", a.ring_seconds),
             ));
         }
-        if a.max_backlog_ms < 50 || a.max_backlog_ms as f32 > a.ring_seconds * 1000.0 {
+        if a.max_backlog_ms < 50 {
+            return Err(invalid(
+                "audio.max_backlog_ms",
+                format!("{} ms is below the minimum 50 ms", a.max_backlog_ms),
+            ));
+        }
+        let ring_ms = f64::from(a.ring_seconds) * 1000.0;
+        if f64::from(a.max_backlog_ms) > ring_ms {
             return Err(invalid(
                 "audio.max_backlog_ms",
                 format!(
-                    "{} must be >= 50 and within audio.ring_seconds",
-                    a.max_backlog_ms
+                    "{} ms does not fit in the capture ring (audio.ring_seconds = {} s holds {ring_ms:.0} ms): \
+                     raise audio.ring_seconds to at least {} or lower audio.max_backlog_ms to at most {ring_ms:.0}",
+                    a.max_backlog_ms,
+                    a.ring_seconds,
+                    f64::from(a.max_backlog_ms) / 1000.0
                 ),
             ));
         }
@@ -313,6 +324,17 @@ mod tests {
             .unwrap_err()
             .to_string()
             .contains("scheduler.fps"));
+        // A capture ring smaller than the backlog it must hold is refused, naming both fixes.
+        std::fs::write(&p, "[audio]\nring_seconds = 0.3\nmax_backlog_ms = 400\n").unwrap();
+        let e = Config::load(&p).unwrap_err().to_string();
+        assert!(e.contains("audio.max_backlog_ms"), "{e}");
+        assert!(
+            e.contains("raise audio.ring_seconds to at least 0.4")
+                && e.contains("lower audio.max_backlog_ms to at most 300"),
+            "{e}"
+        );
+        std::fs::write(&p, "[audio]\nring_seconds = 0.4\nmax_backlog_ms = 400\n").unwrap();
+        Config::load(&p).unwrap();
         assert!(matches!(
             Config::load(&dir.path().join("none.toml")),
             Err(ConfigError::Read { .. })

@@ -460,3 +460,38 @@ fn out_of_range_numbers_on_the_command_line_are_usage_errors() {
     assert_ne!(o.status.code(), Some(2), "{}", stderr(&o));
     assert!(!stderr(&o).contains("panicked"), "{}", stderr(&o));
 }
+
+#[test]
+fn playout_delay_below_the_pipeline_latency_is_refused_with_the_fix() {
+    let dir = tempfile::tempdir().unwrap();
+    let live = |delay: &str| {
+        let cfg = dir.path().join("c.toml");
+        std::fs::write(&cfg, format!("[scheduler]\nplayout_delay_ms = {delay}\n")).unwrap();
+        Command::new(env!("CARGO_BIN_EXE_adamesh"))
+            .args(["--config", cfg.to_str().unwrap()])
+            .args(["--models", fixture_models().to_str().unwrap()])
+            .args(["live", "--stdin", "--headless", "-o"])
+            .arg(dir.path().join("o.jsonl"))
+            .stdin(std::process::Stdio::null())
+            .output()
+            .unwrap()
+    };
+    // The fixture pipeline's algorithmic latency is 125 ms: the minimum is 135 ms.
+    for bad in ["0.0", "100.0", "134.0"] {
+        let o = live(bad);
+        assert_clean_error(
+            &o,
+            &[
+                "scheduler.playout_delay_ms",
+                "minimum 135 ms",
+                "algorithmic latency 125 ms",
+                "omit the key",
+            ],
+        );
+        assert!(
+            !dir.path().join("o.jsonl").exists() || frames_in(&dir.path().join("o.jsonl")) == 0
+        );
+    }
+    let o = live("135.0");
+    assert!(o.status.success(), "{}", stderr(&o));
+}

@@ -28,7 +28,7 @@ use crate::audio::ring::{capture_ring, CaptureConsumer};
 use crate::audio::DecodedAudio;
 use crate::clock::MonotonicClock;
 use crate::config::Config;
-use crate::error::Error;
+use crate::error::{ConfigError, Error};
 use crate::pipeline::{Pipeline, PipelineMode};
 use crate::scheduler::{FrameScheduler, SchedulerSettings};
 use crate::sink::FrameSink;
@@ -96,7 +96,10 @@ pub fn run_live_with_stats(
     let writer = SinkWriter::spawn(sinks)?;
     let clock = MonotonicClock::new();
     let opened = open_source(cfg, source, clock, &opts.stop)?;
-    let pipeline = start_pipeline(cfg, opened.rate, opts)?;
+    let pipeline = start_pipeline(cfg, opened.rate, opts).inspect_err(|_| {
+        // The feeder or microphone supervisor already runs: stop it.
+        opts.stop.store(true, Ordering::SeqCst);
+    })?;
     let models_ready_seconds = started.elapsed().as_secs_f64();
     let algorithmic_latency = pipeline.algorithmic_latency();
     let worker = spawn_worker(
@@ -203,6 +206,7 @@ fn open_source(
 /// profile cycler if asked.
 fn start_pipeline(cfg: &Config, rate: u32, opts: &LiveOptions) -> Result<Pipeline, Error> {
     let (mut pipeline, profile) = Pipeline::from_config(cfg, rate, PipelineMode::Live)?;
+    check_playout_delay(&cfg.scheduler, pipeline.algorithmic_latency())?;
     if let Some(p) = profile {
         log::info!("profile {} ({})", p.name, p.path.display());
     }
@@ -217,6 +221,36 @@ fn start_pipeline(cfg: &Config, rate: u32, opts: &LiveOptions) -> Result<Pipelin
         )?;
     }
     Ok(pipeline)
+}
+
+/// The least compute time a frame needs after its last audio arrives, on top of the algorithmic latency: a
+/// fixed playout delay below latency + this makes (nearly) every frame late.
+pub const MIN_PLAYOUT_MARGIN_MS: f64 = 10.0;
+
+/// Refuses a fixed `scheduler.playout_delay_ms` the pipeline cannot meet: below its algorithmic latency (known
+/// only once the models are loaded) plus [`MIN_PLAYOUT_MARGIN_MS`] every frame would be ready after its
+/// playout time. The message gives the minimum and the fix.
+pub fn check_playout_delay(
+    c: &crate::config::SchedulerConfig,
+    algorithmic_latency: f64,
+) -> Result<(), ConfigError> {
+    let Some(delay) = c.playout_delay_ms else {
+        return Ok(());
+    };
+    let latency_ms = algorithmic_latency * 1e3;
+    let minimum = (latency_ms + MIN_PLAYOUT_MARGIN_MS).ceil();
+    if delay >= minimum {
+        return Ok(());
+    }
+    Err(ConfigError::Invalid {
+        field: "scheduler.playout_delay_ms",
+        reason: format!(
+            "{delay} ms is below this pipeline's minimum {minimum:.0} ms (algorithmic latency {latency_ms:.0} ms + \
+             {MIN_PLAYOUT_MARGIN_MS:.0} ms to compute), so every frame would be late: omit the key for the automatic \
+             delay (latency + scheduler.playout_margin_ms = {:.0} ms) or set it to at least {minimum:.0}",
+            latency_ms + c.playout_margin_ms
+        ),
+    })
 }
 
 fn scheduler_settings(cfg: &Config, algorithmic_latency: f64) -> SchedulerSettings {
