@@ -4,7 +4,7 @@
 use super::{AppliedProfile, Pipeline, PipelineFrame, PipelineMode, StreamingStage};
 use crate::audio::wav;
 use crate::config::Config;
-use crate::error::Error;
+use crate::error::{AudioError, Error};
 use crate::frame::{FaceState, OutputFrame, FPS};
 use crate::sink::open_file_sink;
 use std::path::Path;
@@ -16,26 +16,52 @@ pub fn render_mono(
     pipeline: &mut Pipeline,
     mono: &[f32],
     block: usize,
-    mut on_frame: impl FnMut(&OutputFrame) -> Result<(), Error>,
+    on_frame: impl FnMut(&OutputFrame) -> Result<(), Error>,
     mut on_progress: impl FnMut(usize, usize),
 ) -> Result<u64, Error> {
-    let mut frames: Vec<PipelineFrame> = Vec::with_capacity(64);
-    let mut count = 0u64;
-    let mut emit = |frames: &mut Vec<PipelineFrame>, count: &mut u64| -> Result<(), Error> {
-        for f in frames.drain(..) {
-            on_frame(&to_output(&f))?;
-            *count += 1;
-        }
-        Ok(())
-    };
+    let mut r = BlockRenderer::new(on_frame);
     for (i, chunk) in mono.chunks(block.max(1)).enumerate() {
-        pipeline.step(chunk, &mut frames)?;
-        emit(&mut frames, &mut count)?;
+        r.step(pipeline, chunk)?;
         on_progress(((i + 1) * block).min(mono.len()), mono.len());
     }
-    pipeline.finish(&mut frames)?;
-    emit(&mut frames, &mut count)?;
-    Ok(count)
+    r.finish(pipeline)
+}
+
+/// Pushes blocks of audio through a pipeline and hands every frame out in order (as an [`OutputFrame`]).
+struct BlockRenderer<F> {
+    frames: Vec<PipelineFrame>,
+    count: u64,
+    on_frame: F,
+}
+
+impl<F: FnMut(&OutputFrame) -> Result<(), Error>> BlockRenderer<F> {
+    fn new(on_frame: F) -> Self {
+        Self {
+            frames: Vec::with_capacity(64),
+            count: 0,
+            on_frame,
+        }
+    }
+
+    fn step(&mut self, pipeline: &mut Pipeline, block: &[f32]) -> Result<(), Error> {
+        pipeline.step(block, &mut self.frames)?;
+        self.emit()
+    }
+
+    /// Flushes the pipeline; returns the frames handed out in all.
+    fn finish(mut self, pipeline: &mut Pipeline) -> Result<u64, Error> {
+        pipeline.finish(&mut self.frames)?;
+        self.emit()?;
+        Ok(self.count)
+    }
+
+    fn emit(&mut self) -> Result<(), Error> {
+        for f in self.frames.drain(..) {
+            (self.on_frame)(&to_output(&f))?;
+            self.count += 1;
+        }
+        Ok(())
+    }
 }
 
 /// An offline frame as an output frame at the model rate ([`FPS`]) (no latency: nothing was live).
@@ -79,23 +105,34 @@ pub struct Rendered {
     pub non_finite_outputs: u64,
 }
 
-/// Renders `req.speech` to `req.output` with the pipeline `cfg` describes, as fast as possible;
-/// `on_progress(done, total)` (seconds of audio) after each second of audio.
+/// Renders `req.speech` to `req.output` with the pipeline `cfg` describes, as fast as possible, in constant
+/// memory: the WAV is decoded and pushed one second at a time (only [`Rendered::faces`], when asked for, grows
+/// with the length). `on_progress(done, total)` (seconds of audio; `total` from the WAV header, capped by the
+/// file's length) after each second of audio.
 pub fn render_file(
     cfg: &Config,
     req: &RenderRequest,
     mut on_progress: impl FnMut(f64, f64),
 ) -> Result<Rendered, Error> {
-    let audio = wav::read_wav(req.speech)?;
-    let audio_warning = (!audio.report.is_clean())
-        .then(|| format!("{}: {}", req.speech.display(), audio.report.describe()));
-    let mono = audio.to_mono();
+    let mut wav = wav::WavStream::open(req.speech)?;
+    let sample_rate = wav.sample_rate();
+    let rate = f64::from(sample_rate);
+    let block = sample_rate as usize;
+    let total = wav.frames_bound() as f64 / rate;
+    let (mut scratch, mut mono) = (Vec::new(), Vec::with_capacity(block));
+    // The first block before the models load and the output is created: an empty file is an error.
+    if wav.read_mono(block, &mut scratch, &mut mono)? == 0 {
+        return Err(AudioError::Empty {
+            path: req.speech.to_path_buf(),
+        }
+        .into());
+    }
     let mode = if req.stream_windows {
         PipelineMode::Live
     } else {
         PipelineMode::Offline
     };
-    let (mut pipeline, profile) = Pipeline::from_config(cfg, audio.sample_rate, mode)?;
+    let (mut pipeline, profile) = Pipeline::from_config(cfg, sample_rate, mode)?;
     if let Some(dir) = req.output.parent().filter(|d| !d.as_os_str().is_empty()) {
         std::fs::create_dir_all(dir).map_err(|source| Error::Write {
             path: dir.to_path_buf(),
@@ -105,29 +142,34 @@ pub fn render_file(
     let mut sink = open_file_sink(req.output, FPS)?;
     let t = Instant::now();
     let mut faces = Vec::new();
-    let rate = audio.sample_rate as f64;
-    let frames = render_mono(
-        &mut pipeline,
-        &mono,
-        audio.sample_rate as usize,
-        |f| {
-            if req.keep_faces {
-                faces.push(f.face);
-            }
-            sink.write(f).map_err(Into::into)
-        },
-        |done, total| on_progress(done as f64 / rate, total as f64 / rate),
-    )?;
+    let mut renderer = BlockRenderer::new(|f: &OutputFrame| {
+        if req.keep_faces {
+            faces.push(f.face);
+        }
+        sink.write(f).map_err(Error::from)
+    });
+    let mut done = 0u64;
+    while !mono.is_empty() {
+        renderer.step(&mut pipeline, &mono)?;
+        done += mono.len() as u64;
+        let done_seconds = done as f64 / rate;
+        on_progress(done_seconds, total.max(done_seconds));
+        mono.clear();
+        wav.read_mono(block, &mut scratch, &mut mono)?;
+    }
+    let frames = renderer.finish(&mut pipeline)?;
     sink.finish()?;
+    let report = wav.report();
     Ok(Rendered {
         frames,
         faces,
-        sample_rate: audio.sample_rate,
-        channels: audio.channels,
-        audio_seconds: audio.duration_seconds(),
+        sample_rate,
+        channels: wav.channels(),
+        audio_seconds: done as f64 / rate,
         render_seconds: t.elapsed().as_secs_f64(),
         profile,
-        audio_warning,
+        audio_warning: (!report.is_clean())
+            .then(|| format!("{}: {}", req.speech.display(), report.describe())),
         non_finite_outputs: pipeline.non_finite_outputs(),
     })
 }
