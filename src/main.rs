@@ -2,7 +2,7 @@
 //! library and prints what it did.
 
 use adamesh::audio::raw::RawFormat;
-use adamesh::audio::{capture, wav, MAX_RATE, MIN_RATE, MODEL_RATE};
+use adamesh::audio::{capture, MAX_RATE, MIN_RATE, MODEL_RATE};
 use adamesh::config::Config;
 use adamesh::live::{run_live, run_live_beside, LiveOptions, LiveReport, LiveSource};
 use adamesh::model::{manifest, Manifest, OnnxModel};
@@ -442,11 +442,7 @@ fn live(cfg: &Config, a: &LiveArgs) -> Result<()> {
 
 fn live_source(a: &LiveArgs) -> Result<LiveSource> {
     if let Some(w) = &a.wav {
-        let audio = wav::read_wav(w)?;
-        if !audio.report.is_clean() {
-            eprintln!("warning: {}: {}", w.display(), audio.report.describe());
-        }
-        return Ok(LiveSource::PacedAudio(audio));
+        return Ok(LiveSource::PacedWav(w.clone()));
     }
     if a.stdin {
         return Ok(LiveSource::Stdin {

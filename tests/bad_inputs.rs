@@ -495,3 +495,37 @@ fn playout_delay_below_the_pipeline_latency_is_refused_with_the_fix() {
     let o = live("135.0");
     assert!(o.status.success(), "{}", stderr(&o));
 }
+
+#[test]
+fn live_wav_streams_a_file_longer_than_fits_in_memory() {
+    // Over an hour (beyond wav::MAX_WHOLE_FILE_SECONDS, which a whole-file decode refuses) at the smallest
+    // rate and sample size: 14.4 MB on disk. `live --wav` decodes it as it plays.
+    let dir = tempfile::tempdir().unwrap();
+    let wav = dir.path().join("long.wav");
+    let rate = adamesh::audio::MIN_RATE;
+    let seconds = adamesh::audio::wav::MAX_WHOLE_FILE_SECONDS as u32 + 1;
+    let mut w = hound::WavWriter::create(&wav, spec(1, rate, 8, hound::SampleFormat::Int)).unwrap();
+    for i in 0..rate * seconds {
+        w.write_sample(((i as f32 * 0.3).sin() * 60.0) as i8)
+            .unwrap();
+    }
+    w.finalize().unwrap();
+    let out = dir.path().join("live.jsonl");
+    let o = adamesh(
+        &[
+            "--models",
+            fixture_models().to_str().unwrap(),
+            "live",
+            "--wav",
+            wav.to_str().unwrap(),
+            "--headless",
+            "-o",
+            out.to_str().unwrap(),
+            "--duration",
+            "2",
+        ],
+        &[],
+    );
+    assert!(o.status.success(), "{}", stderr(&o));
+    assert!(frames_in(&out) > 0, "no frames: {}", stderr(&o));
+}

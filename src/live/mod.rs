@@ -25,16 +25,17 @@ pub use report::{LiveReport, LiveStatsCell, ReportInputs, StatsPublisher, PUBLIS
 use crate::audio::capture::CaptureRequest;
 use crate::audio::raw::RawFormat;
 use crate::audio::ring::{capture_ring, CaptureConsumer};
+use crate::audio::wav::WavStream;
 use crate::audio::DecodedAudio;
 use crate::clock::MonotonicClock;
 use crate::config::Config;
-use crate::error::{ConfigError, Error};
+use crate::error::{AudioError, ConfigError, Error};
 use crate::pipeline::{Pipeline, PipelineMode};
 use crate::scheduler::{FrameScheduler, SchedulerSettings};
 use crate::sink::FrameSink;
 use playout::LiveLoop;
 use sink_writer::SinkWriter;
-use sources::SourceCounters;
+use sources::{PacedInput, SourceCounters};
 use std::sync::atomic::{AtomicBool, AtomicU64, Ordering};
 use std::sync::Arc;
 use std::time::{Duration, Instant};
@@ -48,6 +49,9 @@ pub enum LiveSource {
     },
     /// Decoded audio played into the ring at real-time pace.
     PacedAudio(DecodedAudio),
+    /// A WAV file played into the ring at real-time pace, decoded block by block as it plays (constant
+    /// memory); what the decoder repaired is logged as a warning at its end.
+    PacedWav(std::path::PathBuf),
     /// Raw PCM on stdin.
     Stdin {
         rate: u32,
@@ -178,7 +182,24 @@ fn open_source(
         LiveSource::PacedAudio(audio) => {
             let rate = audio.sample_rate;
             let (p, c) = feeder_ring(rate);
-            sources::spawn_paced_file(audio, p, clock, done.clone(), stop.clone())?;
+            sources::spawn_paced_file(
+                PacedInput::Decoded(audio),
+                p,
+                clock,
+                done.clone(),
+                stop.clone(),
+            )?;
+            (c, rate)
+        }
+        LiveSource::PacedWav(path) => {
+            let wav = WavStream::open(&path)?;
+            if wav.frames_bound() == 0 {
+                return Err(AudioError::Empty { path }.into());
+            }
+            let rate = wav.sample_rate();
+            let (p, c) = feeder_ring(rate);
+            let input = PacedInput::Wav(wav, path);
+            sources::spawn_paced_file(input, p, clock, done.clone(), stop.clone())?;
             (c, rate)
         }
         LiveSource::Stdin {

@@ -1,11 +1,13 @@
-//! The non-microphone sources: a decoded file played into the capture ring at real-time pace, and raw PCM read
+//! The non-microphone sources: a file (decoded, or streamed from a WAV) played into the capture ring at real-time pace, and raw PCM read
 //! from stdin. Both push from a feeder thread into the same ring a microphone would fill, so everything after the
 //! ring is the microphone path. Also [`SourceCounters`], the capture counters of whichever source is in use.
 
 use crate::audio::raw::{RawFormat, RawPcmReader};
 use crate::audio::ring::{CaptureCounters, CaptureProducer};
-use crate::audio::DecodedAudio;
+use crate::audio::wav::WavStream;
+use crate::audio::{DecodeReport, DecodedAudio};
 use crate::clock::{Clock, MonotonicClock};
+use crate::error::AudioError;
 use crate::error::Error;
 use parking_lot::Mutex;
 use std::sync::atomic::{AtomicBool, Ordering};
@@ -54,10 +56,70 @@ impl SourceCounters {
     }
 }
 
-/// Plays `audio` into the ring in 10 ms blocks, each when its last sample "has been captured"; sets `done` at
-/// the end (or when `stop` is set).
+/// Audio a paced feeder plays: decoded in memory, or a WAV file decoded block by block as it is played
+/// (constant memory, any length).
+pub enum PacedInput {
+    Decoded(DecodedAudio),
+    /// The stream and its file (names it in messages).
+    Wav(WavStream, std::path::PathBuf),
+}
+
+impl PacedInput {
+    fn sample_rate(&self) -> u32 {
+        match self {
+            PacedInput::Decoded(a) => a.sample_rate,
+            PacedInput::Wav(w, _) => w.sample_rate(),
+        }
+    }
+
+    fn channels(&self) -> usize {
+        match self {
+            PacedInput::Decoded(a) => a.channels,
+            PacedInput::Wav(w, _) => w.channels(),
+        }
+        .max(1) as usize
+    }
+}
+
+/// Reads a [`PacedInput`] in blocks of whole interleaved frames.
+struct PacedReader {
+    input: PacedInput,
+    /// Next sample of a decoded input.
+    pos: usize,
+}
+
+impl PacedReader {
+    /// Replaces `out` with up to `frames` interleaved frames; returns false at the end.
+    fn next_block(&mut self, frames: usize, out: &mut Vec<f32>) -> Result<bool, AudioError> {
+        out.clear();
+        let ch = self.input.channels();
+        match &mut self.input {
+            PacedInput::Decoded(a) => {
+                let end = (self.pos + frames * ch).min(a.samples.len());
+                out.extend_from_slice(&a.samples[self.pos..end]);
+                self.pos = end;
+            }
+            PacedInput::Wav(w, _) => {
+                w.read_interleaved(frames, out)?;
+            }
+        }
+        Ok(!out.is_empty())
+    }
+
+    /// What the decoder repaired (a decoded input was reported when it was read).
+    fn report(&self) -> Option<(&std::path::Path, DecodeReport)> {
+        match &self.input {
+            PacedInput::Decoded(_) => None,
+            PacedInput::Wav(w, path) => Some((path.as_path(), w.report())),
+        }
+    }
+}
+
+/// Plays `input` into the ring in 10 ms blocks, each when its last sample "has been captured"; sets `done` at
+/// the end (or when `stop` is set). A streamed WAV's repairs are logged as a warning at its end; a decoding
+/// error ends the source and is logged.
 pub fn spawn_paced_file(
-    audio: DecodedAudio,
+    input: PacedInput,
     mut producer: CaptureProducer,
     clock: MonotonicClock,
     done: Arc<AtomicBool>,
@@ -66,20 +128,33 @@ pub fn spawn_paced_file(
     std::thread::Builder::new()
         .name(FILE_THREAD.into())
         .spawn(move || {
-            let ch = audio.channels.max(1) as usize;
-            let block_frames = (audio.sample_rate as usize / 100).max(1);
+            let ch = input.channels();
+            let rate = input.sample_rate();
+            let block_frames = (rate as usize / 100).max(1);
+            let mut reader = PacedReader { input, pos: 0 };
+            let mut block = Vec::with_capacity(block_frames * ch);
             let start = Instant::now();
-            for (k, block) in audio.samples.chunks(block_frames * ch).enumerate() {
+            for k in 0u64.. {
                 if stop.load(Ordering::Relaxed) {
                     break;
                 }
-                let due = Duration::from_secs_f64(
-                    (k + 1) as f64 * block_frames as f64 / audio.sample_rate as f64,
-                );
+                match reader.next_block(block_frames, &mut block) {
+                    Ok(true) => {}
+                    Ok(false) => break,
+                    Err(e) => {
+                        log::error!("{}", crate::error::chain(&e));
+                        break;
+                    }
+                }
+                let due =
+                    Duration::from_secs_f64((k + 1) as f64 * block_frames as f64 / f64::from(rate));
                 if let Some(wait) = due.checked_sub(start.elapsed()) {
                     std::thread::sleep(wait);
                 }
-                producer.push_interleaved(block, ch, clock.now(), |s| s);
+                producer.push_interleaved(&block, ch, clock.now(), |s| s);
+            }
+            if let Some((path, report)) = reader.report().filter(|(_, r)| !r.is_clean()) {
+                log::warn!("{}: {}", path.display(), report.describe());
             }
             done.store(true, Ordering::SeqCst);
         })
