@@ -34,6 +34,7 @@ use crate::pipeline::{Pipeline, PipelineMode};
 use crate::scheduler::{FrameScheduler, SchedulerSettings};
 use crate::sink::FrameSink;
 use playout::LiveLoop;
+use profile_cycler::ProfileCycler;
 use sink_writer::SinkWriter;
 use sources::{PacedInput, SourceCounters};
 use std::sync::atomic::{AtomicBool, AtomicU64, Ordering};
@@ -100,7 +101,7 @@ pub fn run_live_with_stats(
     let writer = SinkWriter::spawn(sinks)?;
     let clock = MonotonicClock::new();
     let opened = open_source(cfg, source, clock, &opts.stop)?;
-    let pipeline = start_pipeline(cfg, opened.rate, opts).inspect_err(|_| {
+    let (pipeline, cycler) = start_pipeline(cfg, opened.rate, opts).inspect_err(|_| {
         // The feeder or microphone supervisor already runs: stop it.
         opts.stop.store(true, Ordering::SeqCst);
     })?;
@@ -133,9 +134,12 @@ pub fn run_live_with_stats(
     let report = live.report(&worker, &writer);
     opts.stop.store(true, Ordering::SeqCst);
     let worker_result = worker.join();
+    // Before the output is finished: nothing of the run (a late profile load) outlives it or logs after it.
+    let cycler_result = cycler.map_or(Ok(()), ProfileCycler::stop_and_join);
     writer.finish()?;
     result?;
     worker_result?;
+    cycler_result?;
     Ok(report)
 }
 
@@ -224,24 +228,29 @@ fn open_source(
 }
 
 /// Assembles the pipeline for `rate` Hz input (models, pose settings, profile), warms it up and starts the
-/// profile cycler if asked.
-fn start_pipeline(cfg: &Config, rate: u32, opts: &LiveOptions) -> Result<Pipeline, Error> {
+/// profile cycler if asked (the caller joins it).
+fn start_pipeline(
+    cfg: &Config,
+    rate: u32,
+    opts: &LiveOptions,
+) -> Result<(Pipeline, Option<ProfileCycler>), Error> {
     let (mut pipeline, profile) = Pipeline::from_config(cfg, rate, PipelineMode::Live)?;
     check_playout_delay(&cfg.scheduler, pipeline.algorithmic_latency())?;
     if let Some(p) = profile {
         log::info!("profile {} ({})", p.name, p.path.display());
     }
     pipeline.warm_up()?;
-    if let (false, Some(period)) = (opts.profile_cycle.is_empty(), opts.profile_period) {
-        profile_cycler::spawn_profile_cycler(
+    let cycler = match (opts.profile_cycle.is_empty(), opts.profile_period) {
+        (false, Some(period)) => Some(profile_cycler::spawn_profile_cycler(
             &pipeline,
             opts.profile_cycle.clone(),
             period,
             cfg.runtime.intra_threads,
             opts.stop.clone(),
-        )?;
-    }
-    Ok(pipeline)
+        )?),
+        _ => None,
+    };
+    Ok((pipeline, cycler))
 }
 
 /// The least compute time a frame needs after its last audio arrives, on top of the algorithmic latency: a
