@@ -226,14 +226,9 @@ mod tests {
         let mut tl = Timeline::new(RATE);
         let mut pos = 0;
         feed(&mut tl, &mut pos, 0.0, 100, |_| 0.0);
-        let seen = feed(&mut tl, &mut pos, 1.0, 100, |k| {
-            1.0 - k as f64 * 0.01 + k as f64 * 0.00005
-        });
+        let seen = feed(&mut tl, &mut pos, 1.0, 100, |k| 1.0 - k as f64 * 0.01 + k as f64 * 0.00005);
         let seen2 = feed(&mut tl, &mut pos, 2.0, 100, |_| 0.0);
-        assert!(seen
-            .iter()
-            .chain(&seen2)
-            .all(|o| !matches!(o, Observed::Gap { .. })));
+        assert!(seen.iter().chain(&seen2).all(|o| !matches!(o, Observed::Gap { .. })));
         assert_eq!(tl.frame_shift(), 0);
     }
 

@@ -178,11 +178,7 @@ fn mutate(rng: &mut Rng, seed: &[u8], other: &[u8], text: bool) -> Vec<u8> {
                     })
                     .collect();
                 if !starts.is_empty() {
-                    let from = if op == 10 {
-                        starts.len().saturating_sub(64)
-                    } else {
-                        0
-                    };
+                    let from = if op == 10 { starts.len().saturating_sub(64) } else { 0 };
                     let a = starts[from + rng.below(starts.len() - from)];
                     let mut b = a;
                     while b < len && (d[b].is_ascii_digit() || d[b] == b'.' || d[b] == b'e') {

@@ -37,22 +37,8 @@ fn stdin_run(before: f64, pause: f64, after: f64) -> GapRun {
     let dir = tempfile::tempdir().unwrap();
     let (out, report) = (dir.path().join("live.jsonl"), dir.path().join("r.json"));
     let mut child = Command::new(env!("CARGO_BIN_EXE_adamesh"))
-        .args([
-            "--models",
-            fixture_models().to_str().unwrap(),
-            "live",
-            "--stdin",
-        ])
-        .args([
-            "--rate",
-            "16000",
-            "--channels",
-            "1",
-            "--format",
-            "i16",
-            "--headless",
-            "-o",
-        ])
+        .args(["--models", fixture_models().to_str().unwrap(), "live", "--stdin"])
+        .args(["--rate", "16000", "--channels", "1", "--format", "i16", "--headless", "-o"])
         .arg(&out)
         .arg("--report")
         .arg(&report)
@@ -133,10 +119,7 @@ fn check_gap(pause: f64) {
             .filter(|f| f.time > before + 1.5 && f.time < before + pause - 0.2)
             .collect();
         assert!(!mid.is_empty());
-        assert!(
-            mid.iter().all(|f| f.latency.is_none()),
-            "frames shown in the gap"
-        );
+        assert!(mid.iter().all(|f| f.latency.is_none()), "frames shown in the gap");
         let last = mid.last().unwrap();
         let energy: f32 = last.face.weights.iter().map(|w| w.abs()).sum();
         assert!(energy < 0.05, "the face did not ease to neutral: {energy}");
@@ -164,22 +147,8 @@ fn a_stalled_audio_server_does_not_make_later_frames_late() {
     let dir = tempfile::tempdir().unwrap();
     let (out, report) = (dir.path().join("live.jsonl"), dir.path().join("r.json"));
     let child = Command::new(env!("CARGO_BIN_EXE_adamesh"))
-        .args([
-            "--models",
-            fixture_models().to_str().unwrap(),
-            "live",
-            "--device",
-            "wavmic",
-        ])
-        .args([
-            "--rate",
-            "16000",
-            "--channels",
-            "1",
-            "--format",
-            "i16",
-            "--headless",
-        ])
+        .args(["--models", fixture_models().to_str().unwrap(), "live", "--device", "wavmic"])
+        .args(["--rate", "16000", "--channels", "1", "--format", "i16", "--headless"])
         .arg("-o")
         .arg(&out)
         .args(["--duration", "9", "--report"])
@@ -209,12 +178,6 @@ fn a_stalled_audio_server_does_not_make_later_frames_late() {
         shown as f64 >= 0.9 * n as f64,
         "{shown} of {n} slots after the stall showed real frames: {rep}"
     );
-    assert!(
-        rep["held"].as_u64().unwrap() >= 10,
-        "the stall did not show: {rep}"
-    );
-    assert_eq!(
-        rep["device_reopens"], 0,
-        "a 1 s stall must not reopen: {rep}"
-    );
+    assert!(rep["held"].as_u64().unwrap() >= 10, "the stall did not show: {rep}");
+    assert_eq!(rep["device_reopens"], 0, "a 1 s stall must not reopen: {rep}");
 }
