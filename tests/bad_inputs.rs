@@ -387,3 +387,145 @@ fn shipped_models_validate_and_fit_together() {
     let s = String::from_utf8_lossy(&o.stdout);
     assert!(s.contains("fit together"), "{s}");
 }
+
+/// A usage error from clap: exit 2, the flag named, the reason given, no panic.
+fn assert_usage_error(o: &Output, flag: &str, reason: &str) {
+    let e = stderr(o);
+    assert_eq!(o.status.code(), Some(2), "expected a usage error: {e}");
+    assert!(!e.contains("panicked"), "panic: {e}");
+    assert!(e.starts_with("error: "), "{e}");
+    assert!(e.contains(flag), "stderr should name {flag}: {e}");
+    assert!(e.contains(reason), "stderr should say {reason:?}: {e}");
+}
+
+#[test]
+fn out_of_range_numbers_on_the_command_line_are_usage_errors() {
+    let live = |extra: &[&str]| {
+        let mut args = vec![
+            "live",
+            "--stdin",
+            "--headless",
+            "-o",
+            "/nonexistent/x.jsonl",
+        ];
+        args.extend_from_slice(extra);
+        adamesh(&args, &[])
+    };
+    for bad in [
+        "-1", "0", "nan", "NaN", "inf", "-inf", "1e300", "604801", "abc", "",
+    ] {
+        let o = live(&[&format!("--duration={bad}")]);
+        assert_usage_error(
+            &o,
+            "--duration",
+            if bad == "abc" || bad.is_empty() {
+                "expected a number"
+            } else {
+                "seconds"
+            },
+        );
+    }
+    for bad in ["inf", "nan", "0.4", "0", "-3", "3601", "1e300"] {
+        let o = live(&[&format!("--cycle-seconds={bad}")]);
+        assert_usage_error(&o, "--cycle-seconds", "seconds within 0.5..=3600");
+    }
+    for bad in ["0", "33", "65536", "-1"] {
+        let o = live(&[&format!("--channels={bad}")]);
+        assert_usage_error(&o, "--channels", "1..=32");
+    }
+    for bad in ["0", "3999", "384001", "99999999999"] {
+        let o = live(&[&format!("--rate={bad}")]);
+        assert_usage_error(&o, "--rate", "4000..=384000");
+    }
+    for bad in ["1020", "-20", "99999999999"] {
+        let o = adamesh(
+            &[
+                "render",
+                "x.wav",
+                "-o",
+                "x.jsonl",
+                &format!("--lookahead-ms={bad}"),
+            ],
+            &[],
+        );
+        assert_usage_error(&o, "--lookahead-ms", "0..=1000");
+    }
+    // The bounds themselves are accepted: these runs get past parsing (and stop at the missing output folder).
+    let o = live(&[
+        "--duration=604800",
+        "--cycle-seconds=0.5",
+        "--channels=32",
+        "--rate=4000",
+    ]);
+    assert_ne!(o.status.code(), Some(2), "{}", stderr(&o));
+    assert!(!stderr(&o).contains("panicked"), "{}", stderr(&o));
+}
+
+#[test]
+fn playout_delay_below_the_pipeline_latency_is_refused_with_the_fix() {
+    let dir = tempfile::tempdir().unwrap();
+    let live = |delay: &str| {
+        let cfg = dir.path().join("c.toml");
+        std::fs::write(&cfg, format!("[scheduler]\nplayout_delay_ms = {delay}\n")).unwrap();
+        Command::new(env!("CARGO_BIN_EXE_adamesh"))
+            .args(["--config", cfg.to_str().unwrap()])
+            .args(["--models", fixture_models().to_str().unwrap()])
+            .args(["live", "--stdin", "--headless", "-o"])
+            .arg(dir.path().join("o.jsonl"))
+            .stdin(std::process::Stdio::null())
+            .output()
+            .unwrap()
+    };
+    // The fixture pipeline's algorithmic latency is 125 ms: the minimum is 135 ms.
+    for bad in ["0.0", "100.0", "134.0"] {
+        let o = live(bad);
+        assert_clean_error(
+            &o,
+            &[
+                "scheduler.playout_delay_ms",
+                "minimum 135 ms",
+                "algorithmic latency 125 ms",
+                "omit the key",
+            ],
+        );
+        assert!(
+            !dir.path().join("o.jsonl").exists() || frames_in(&dir.path().join("o.jsonl")) == 0
+        );
+    }
+    let o = live("135.0");
+    assert!(o.status.success(), "{}", stderr(&o));
+}
+
+#[test]
+fn live_wav_streams_a_file_longer_than_fits_in_memory() {
+    // Over an hour (beyond wav::MAX_WHOLE_FILE_SECONDS, which a whole-file decode refuses) at the smallest
+    // rate and sample size: 14.4 MB on disk. `live --wav` decodes it as it plays.
+    let dir = tempfile::tempdir().unwrap();
+    let wav = dir.path().join("long.wav");
+    let rate = adamesh::audio::MIN_RATE;
+    let seconds = adamesh::audio::wav::MAX_WHOLE_FILE_SECONDS as u32 + 1;
+    let mut w = hound::WavWriter::create(&wav, spec(1, rate, 8, hound::SampleFormat::Int)).unwrap();
+    for i in 0..rate * seconds {
+        w.write_sample(((i as f32 * 0.3).sin() * 60.0) as i8)
+            .unwrap();
+    }
+    w.finalize().unwrap();
+    let out = dir.path().join("live.jsonl");
+    let o = adamesh(
+        &[
+            "--models",
+            fixture_models().to_str().unwrap(),
+            "live",
+            "--wav",
+            wav.to_str().unwrap(),
+            "--headless",
+            "-o",
+            out.to_str().unwrap(),
+            "--duration",
+            "2",
+        ],
+        &[],
+    );
+    assert!(o.status.success(), "{}", stderr(&o));
+    assert!(frames_in(&out) > 0, "no frames: {}", stderr(&o));
+}

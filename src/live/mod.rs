@@ -25,16 +25,18 @@ pub use report::{LiveReport, LiveStatsCell, ReportInputs, StatsPublisher, PUBLIS
 use crate::audio::capture::CaptureRequest;
 use crate::audio::raw::RawFormat;
 use crate::audio::ring::{capture_ring, CaptureConsumer};
+use crate::audio::wav::WavStream;
 use crate::audio::DecodedAudio;
 use crate::clock::MonotonicClock;
 use crate::config::Config;
-use crate::error::Error;
+use crate::error::{AudioError, ConfigError, Error};
 use crate::pipeline::{Pipeline, PipelineMode};
 use crate::scheduler::{FrameScheduler, SchedulerSettings};
 use crate::sink::FrameSink;
 use playout::LiveLoop;
+use profile_cycler::ProfileCycler;
 use sink_writer::SinkWriter;
-use sources::SourceCounters;
+use sources::{PacedInput, SourceCounters};
 use std::sync::atomic::{AtomicBool, AtomicU64, Ordering};
 use std::sync::Arc;
 use std::time::{Duration, Instant};
@@ -48,6 +50,9 @@ pub enum LiveSource {
     },
     /// Decoded audio played into the ring at real-time pace.
     PacedAudio(DecodedAudio),
+    /// A WAV file played into the ring at real-time pace, decoded block by block as it plays (constant
+    /// memory); what the decoder repaired is logged as a warning at its end.
+    PacedWav(std::path::PathBuf),
     /// Raw PCM on stdin.
     Stdin {
         rate: u32,
@@ -96,7 +101,10 @@ pub fn run_live_with_stats(
     let writer = SinkWriter::spawn(sinks)?;
     let clock = MonotonicClock::new();
     let opened = open_source(cfg, source, clock, &opts.stop)?;
-    let pipeline = start_pipeline(cfg, opened.rate, opts)?;
+    let (pipeline, cycler) = start_pipeline(cfg, opened.rate, opts).inspect_err(|_| {
+        // The feeder or microphone supervisor already runs: stop it.
+        opts.stop.store(true, Ordering::SeqCst);
+    })?;
     let models_ready_seconds = started.elapsed().as_secs_f64();
     let algorithmic_latency = pipeline.algorithmic_latency();
     let worker = spawn_worker(
@@ -126,9 +134,12 @@ pub fn run_live_with_stats(
     let report = live.report(&worker, &writer);
     opts.stop.store(true, Ordering::SeqCst);
     let worker_result = worker.join();
+    // Before the output is finished: nothing of the run (a late profile load) outlives it or logs after it.
+    let cycler_result = cycler.map_or(Ok(()), ProfileCycler::stop_and_join);
     writer.finish()?;
     result?;
     worker_result?;
+    cycler_result?;
     Ok(report)
 }
 
@@ -175,7 +186,24 @@ fn open_source(
         LiveSource::PacedAudio(audio) => {
             let rate = audio.sample_rate;
             let (p, c) = feeder_ring(rate);
-            sources::spawn_paced_file(audio, p, clock, done.clone(), stop.clone())?;
+            sources::spawn_paced_file(
+                PacedInput::Decoded(audio),
+                p,
+                clock,
+                done.clone(),
+                stop.clone(),
+            )?;
+            (c, rate)
+        }
+        LiveSource::PacedWav(path) => {
+            let wav = WavStream::open(&path)?;
+            if wav.frames_bound() == 0 {
+                return Err(AudioError::Empty { path }.into());
+            }
+            let rate = wav.sample_rate();
+            let (p, c) = feeder_ring(rate);
+            let input = PacedInput::Wav(wav, path);
+            sources::spawn_paced_file(input, p, clock, done.clone(), stop.clone())?;
             (c, rate)
         }
         LiveSource::Stdin {
@@ -200,23 +228,59 @@ fn open_source(
 }
 
 /// Assembles the pipeline for `rate` Hz input (models, pose settings, profile), warms it up and starts the
-/// profile cycler if asked.
-fn start_pipeline(cfg: &Config, rate: u32, opts: &LiveOptions) -> Result<Pipeline, Error> {
+/// profile cycler if asked (the caller joins it).
+fn start_pipeline(
+    cfg: &Config,
+    rate: u32,
+    opts: &LiveOptions,
+) -> Result<(Pipeline, Option<ProfileCycler>), Error> {
     let (mut pipeline, profile) = Pipeline::from_config(cfg, rate, PipelineMode::Live)?;
+    check_playout_delay(&cfg.scheduler, pipeline.algorithmic_latency())?;
     if let Some(p) = profile {
         log::info!("profile {} ({})", p.name, p.path.display());
     }
     pipeline.warm_up()?;
-    if let (false, Some(period)) = (opts.profile_cycle.is_empty(), opts.profile_period) {
-        profile_cycler::spawn_profile_cycler(
+    let cycler = match (opts.profile_cycle.is_empty(), opts.profile_period) {
+        (false, Some(period)) => Some(profile_cycler::spawn_profile_cycler(
             &pipeline,
             opts.profile_cycle.clone(),
             period,
             cfg.runtime.intra_threads,
             opts.stop.clone(),
-        )?;
+        )?),
+        _ => None,
+    };
+    Ok((pipeline, cycler))
+}
+
+/// The least compute time a frame needs after its last audio arrives, on top of the algorithmic latency: a
+/// fixed playout delay below latency + this makes (nearly) every frame late.
+pub const MIN_PLAYOUT_MARGIN_MS: f64 = 10.0;
+
+/// Refuses a fixed `scheduler.playout_delay_ms` the pipeline cannot meet: below its algorithmic latency (known
+/// only once the models are loaded) plus [`MIN_PLAYOUT_MARGIN_MS`] every frame would be ready after its
+/// playout time. The message gives the minimum and the fix.
+pub fn check_playout_delay(
+    c: &crate::config::SchedulerConfig,
+    algorithmic_latency: f64,
+) -> Result<(), ConfigError> {
+    let Some(delay) = c.playout_delay_ms else {
+        return Ok(());
+    };
+    let latency_ms = algorithmic_latency * 1e3;
+    let minimum = (latency_ms + MIN_PLAYOUT_MARGIN_MS).ceil();
+    if delay >= minimum {
+        return Ok(());
     }
-    Ok(pipeline)
+    Err(ConfigError::Invalid {
+        field: "scheduler.playout_delay_ms",
+        reason: format!(
+            "{delay} ms is below this pipeline's minimum {minimum:.0} ms (algorithmic latency {latency_ms:.0} ms + \
+             {MIN_PLAYOUT_MARGIN_MS:.0} ms to compute), so every frame would be late: omit the key for the automatic \
+             delay (latency + scheduler.playout_margin_ms = {:.0} ms) or set it to at least {minimum:.0}",
+            latency_ms + c.playout_margin_ms
+        ),
+    })
 }
 
 fn scheduler_settings(cfg: &Config, algorithmic_latency: f64) -> SchedulerSettings {
