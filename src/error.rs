@@ -122,6 +122,8 @@ pub enum Error {
     Profile(#[from] crate::profile::ProfileError),
     #[error(transparent)]
     Track(#[from] crate::track::TrackError),
+    #[error(transparent)]
+    Style(#[from] crate::pose::style::StyleError),
     /// A runtime thread could not start, panicked or ended too early.
     #[error("thread {name}")]
     Thread {

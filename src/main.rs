@@ -5,9 +5,7 @@ use adamesh::audio::raw::RawFormat;
 use adamesh::audio::{capture, MAX_RATE, MIN_RATE, MODEL_RATE};
 use adamesh::config::Config;
 use adamesh::live::{run_live, run_live_beside, LiveOptions, LiveReport, LiveSource};
-use adamesh::model::{manifest, Manifest, OnnxModel};
 use adamesh::pipeline::offline::{render_file, RenderRequest};
-use adamesh::pipeline::Models;
 use adamesh::profile::create::CreateRequest;
 use adamesh::profile::Profile;
 use adamesh::sink::{open_file_sink, FrameSink};
@@ -610,67 +608,7 @@ fn doctor(cfg: &Config) -> Result<()> {
 }
 
 fn check_models(cfg: &Config) -> Result<Vec<String>> {
-    let m = Manifest::load(&cfg.models.dir)?;
-    let mut lines = Vec::new();
-    for e in &m.models {
-        let path = m.dir.join(&e.file);
-        manifest::verify_file(&path, e.bytes, &e.sha256)?;
-        if !e.role.is_onnx() {
-            let what = match e.role {
-                adamesh::model::Role::Profile => adamesh::profile::Profile::read(&path)
-                    .map(|p| format!("profile {}", p.name()))
-                    .map_err(anyhow::Error::from)?,
-                adamesh::model::Role::PoseStyles => adamesh::pose::StyleDb::load(&path)
-                    .map(|d| {
-                        format!(
-                            "{} pose styles, latent width {}, embedding width {}",
-                            d.len(),
-                            d.dz,
-                            d.style_dim
-                        )
-                    })
-                    .map_err(anyhow::Error::from)?,
-                _ => adamesh::pose::style::read_npy_f32_2d(&path)
-                    .map(|(k, d, _)| format!("{k} centroids of width {d}"))
-                    .map_err(anyhow::Error::from)?,
-            };
-            lines.push(format!(
-                "{} {} ({} bytes, sha256 ok): {what}",
-                e.role,
-                path.display(),
-                e.bytes
-            ));
-            continue;
-        }
-        let model = OnnxModel::load(&path, Some(e.role), 1)?;
-        let i = &model.info;
-        lines.push(format!(
-            "{} {} ({} bytes, sha256 ok): version {}, {} Hz frames, feature_dim {}, context {}, lookahead {}",
-            e.role, path.display(), e.bytes, i.version, i.frame_rate, i.feature_dim, i.context, i.lookahead
-        ));
-    }
-    if m.models.is_empty() {
-        bail!(
-            "{} lists no models",
-            m.dir.join(manifest::MANIFEST_FILE).display()
-        );
-    }
-    let loaded = Models::load(&cfg.models.dir, 1)?;
-    lines.push(format!(
-        "models in {} fit together (16 kHz -> {MODEL_RATE} Hz input); encoder {}; pose adapter {}",
-        cfg.models.dir.display(),
-        if loaded.encoder_split.is_some() {
-            "incremental (split graphs)"
-        } else {
-            "whole-window"
-        },
-        if loaded.pose.is_some() {
-            "on"
-        } else {
-            "absent (still head)"
-        }
-    ));
-    Ok(lines)
+    Ok(adamesh::model::check::check_bundle(&cfg.models.dir)?)
 }
 
 fn models(cfg: &Config) -> Result<()> {
