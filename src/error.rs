@@ -92,6 +92,12 @@ pub enum SinkError {
     },
     #[error("output {path}: unknown format (use a .jsonl or .csv file name)")]
     UnknownFormat { path: PathBuf },
+    #[error("output {path}")]
+    File {
+        path: PathBuf,
+        #[source]
+        source: crate::safe_io::SafeIoError,
+    },
 }
 
 /// Why a runtime thread failed (the source of [`Error::Thread`]).

@@ -3,16 +3,14 @@
 //! Blendshape columns use LiveLink's UpperCamelCase names; head angles are written in radians; eye rotations
 //! are 0 (the model does not predict gaze). Timecode is `HH:MM:SS:FF.mmm` at the output frame rate.
 
-use super::{io_err, FrameSink};
+use super::FrameSink;
 use crate::arkit;
 use crate::error::SinkError;
 use crate::frame::OutputFrame;
-use std::io::{BufWriter, Write};
-use std::path::{Path, PathBuf};
+use std::path::Path;
 
 pub struct LiveLinkCsvSink {
-    out: BufWriter<std::fs::File>,
-    path: PathBuf,
+    out: super::AtomicOut,
     fps: f64,
 }
 
@@ -47,14 +45,9 @@ fn timecode(index: u64, fps: f64) -> String {
 
 impl LiveLinkCsvSink {
     pub fn create(path: &Path, fps: f64) -> Result<Self, SinkError> {
-        let f = std::fs::File::create(path).map_err(io_err(path))?;
-        let mut out = BufWriter::new(f);
-        writeln!(out, "{}", header()).map_err(io_err(path))?;
-        Ok(Self {
-            out,
-            path: path.to_path_buf(),
-            fps,
-        })
+        let mut out = super::AtomicOut::create(path)?;
+        out.line(&header())?;
+        Ok(Self { out, fps })
     }
 }
 
@@ -71,11 +64,11 @@ impl FrameSink for LiveLinkCsvSink {
             row.push_str(&format!(",{:.6}", a.to_radians()));
         }
         row.push_str(",0,0,0,0,0,0");
-        writeln!(self.out, "{row}").map_err(io_err(&self.path))
+        self.out.line(&row)
     }
 
     fn finish(&mut self) -> Result<(), SinkError> {
-        self.out.flush().map_err(io_err(&self.path))
+        self.out.commit()
     }
 }
 

@@ -5,16 +5,15 @@
 //! {"frame":0,"time":0.0,"blendshapes":[...52...],"head":{"pitch":0.0,"yaw":0.0,"roll":0.0},"latency_ms":null}
 //! ```
 
-use super::{io_err, FrameSink};
+use super::{io_err, AtomicOut, FrameSink};
 use crate::arkit;
 use crate::error::SinkError;
 use crate::frame::{FaceState, HeadPose, OutputFrame};
-use std::io::{BufRead, BufWriter, Write};
-use std::path::{Path, PathBuf};
+use std::io::BufRead;
+use std::path::Path;
 
 pub struct JsonlSink {
-    out: BufWriter<std::fs::File>,
-    path: PathBuf,
+    out: AtomicOut,
 }
 
 #[derive(serde::Serialize, serde::Deserialize)]
@@ -37,8 +36,7 @@ struct Line {
 
 impl JsonlSink {
     pub fn create(path: &Path, fps: f64) -> Result<Self, SinkError> {
-        let f = std::fs::File::create(path).map_err(io_err(path))?;
-        let mut out = BufWriter::new(f);
+        let mut out = AtomicOut::create(path)?;
         let header = Header {
             format: "adamesh-animation".into(),
             version: 1,
@@ -50,11 +48,8 @@ impl JsonlSink {
             path: path.to_path_buf(),
             source: std::io::Error::other(e),
         })?;
-        writeln!(out, "{text}").map_err(io_err(path))?;
-        Ok(Self {
-            out,
-            path: path.to_path_buf(),
-        })
+        out.line(&text)?;
+        Ok(Self { out })
     }
 }
 
@@ -68,14 +63,14 @@ impl FrameSink for JsonlSink {
             latency_ms: f.latency.map(|l| l * 1e3),
         };
         let text = serde_json::to_string(&line).map_err(|e| SinkError::Io {
-            path: self.path.clone(),
+            path: self.out.path().to_path_buf(),
             source: std::io::Error::other(e),
         })?;
-        writeln!(self.out, "{text}").map_err(io_err(&self.path))
+        self.out.line(&text)
     }
 
     fn finish(&mut self) -> Result<(), SinkError> {
-        self.out.flush().map_err(io_err(&self.path))
+        self.out.commit()
     }
 }
 
@@ -125,6 +120,41 @@ pub fn read_jsonl(path: &Path) -> Result<(f64, Vec<OutputFrame>), SinkError> {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn output_appears_only_when_finished_and_devices_are_refused() {
+        let dir = tempfile::tempdir().unwrap();
+        let p = dir.path().join("a.jsonl");
+        std::fs::write(&p, "previous run\n").unwrap();
+        let frame = OutputFrame {
+            index: 0,
+            time: 0.0,
+            face: FaceState::NEUTRAL,
+            latency: None,
+        };
+        {
+            let mut s = JsonlSink::create(&p, 25.0).unwrap();
+            s.write(&frame).unwrap();
+            // dropped without finish: a failed or interrupted run
+        }
+        assert_eq!(std::fs::read_to_string(&p).unwrap(), "previous run\n");
+        assert_eq!(std::fs::read_dir(dir.path()).unwrap().count(), 1);
+        let mut s = JsonlSink::create(&p, 25.0).unwrap();
+        s.write(&frame).unwrap();
+        s.finish().unwrap();
+        assert_eq!(read_jsonl(&p).unwrap().1.len(), 1);
+        #[cfg(unix)]
+        {
+            let e = JsonlSink::create(Path::new("/dev/full"), 25.0)
+                .err()
+                .unwrap();
+            assert!(crate::error::chain(&e).contains("character device"), "{e}");
+            let e = super::super::csv::LiveLinkCsvSink::create(Path::new("/dev/full"), 25.0)
+                .err()
+                .unwrap();
+            assert!(crate::error::chain(&e).contains("character device"), "{e}");
+        }
+    }
 
     #[test]
     fn round_trip() {

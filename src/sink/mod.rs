@@ -32,6 +32,55 @@ pub fn open_file_sink(path: &Path, fps: f64) -> Result<Box<dyn FrameSink + Send>
     }
 }
 
+/// A file sink's output: written through an exclusive temporary file next to the target, renamed over it when
+/// the sink finishes (`safe_io::AtomicFile`). A run that fails or is killed leaves the previous file (or none),
+/// never a truncated one, and a target that is a device, a directory or a symlink is refused at once.
+pub(crate) struct AtomicOut {
+    out: Option<std::io::BufWriter<crate::safe_io::AtomicFile>>,
+    path: std::path::PathBuf,
+}
+
+impl AtomicOut {
+    pub(crate) fn create(path: &Path) -> Result<AtomicOut, SinkError> {
+        let f = crate::safe_io::AtomicFile::create(path).map_err(|source| SinkError::File {
+            path: path.to_path_buf(),
+            source,
+        })?;
+        Ok(AtomicOut {
+            out: Some(std::io::BufWriter::new(f)),
+            path: path.to_path_buf(),
+        })
+    }
+
+    pub(crate) fn path(&self) -> &Path {
+        &self.path
+    }
+
+    /// Writes one line (after `finish`: an error).
+    pub(crate) fn line(&mut self, text: &str) -> Result<(), SinkError> {
+        use std::io::Write;
+        let path = &self.path;
+        match self.out.as_mut() {
+            Some(w) => writeln!(w, "{text}").map_err(io_err(path)),
+            None => Err(io_err(path)(std::io::Error::other("written after finish"))),
+        }
+    }
+
+    /// Flushes and renames the temporary file over the target (once; later calls do nothing).
+    pub(crate) fn commit(&mut self) -> Result<(), SinkError> {
+        let Some(w) = self.out.take() else {
+            return Ok(());
+        };
+        let f = w
+            .into_inner()
+            .map_err(|e| io_err(&self.path)(e.into_error()))?;
+        f.commit().map_err(|source| SinkError::File {
+            path: self.path.clone(),
+            source,
+        })
+    }
+}
+
 pub(crate) fn io_err(path: &Path) -> impl Fn(std::io::Error) -> SinkError + '_ {
     move |source| SinkError::Io {
         path: path.to_path_buf(),
