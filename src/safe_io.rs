@@ -149,9 +149,16 @@ impl AtomicFile {
             .file_name()
             .map(|n| format!(".{}.", n.to_string_lossy()))
             .unwrap_or_else(|| ".adamesh.".into());
-        let tmp = tempfile::Builder::new()
-            .prefix(&name)
-            .suffix(".tmp")
+        let mut builder = tempfile::Builder::new();
+        builder.prefix(&name).suffix(".tmp");
+        #[cfg(unix)]
+        {
+            // tempfile creates 0600 files; an output should get the permissions `File::create` gives (0666
+            // less the umask), or the renamed file would be readable by its owner only.
+            use std::os::unix::fs::PermissionsExt;
+            builder.permissions(std::fs::Permissions::from_mode(0o666));
+        }
+        let tmp = builder
             .tempfile_in(&dir)
             .map_err(|source| SafeIoError::Write {
                 path: target.to_path_buf(),
@@ -270,6 +277,18 @@ mod tests {
         assert_eq!(std::fs::read(&p).unwrap(), b"new");
         let left: Vec<_> = std::fs::read_dir(dir.path()).unwrap().collect();
         assert_eq!(left.len(), 1, "temporary files left behind");
+    }
+
+    #[cfg(unix)]
+    #[test]
+    fn atomic_write_gives_the_permissions_file_create_gives() {
+        use std::os::unix::fs::PermissionsExt;
+        let dir = tempfile::tempdir().unwrap();
+        let (a, b) = (dir.path().join("a"), dir.path().join("b"));
+        std::fs::File::create(&a).unwrap();
+        write_atomic(&b, b"x").unwrap();
+        let mode = |p: &Path| std::fs::metadata(p).unwrap().permissions().mode() & 0o777;
+        assert_eq!(mode(&b), mode(&a));
     }
 
     #[cfg(unix)]
