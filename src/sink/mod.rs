@@ -3,6 +3,7 @@
 pub mod csv;
 pub mod face_channel;
 pub mod jsonl;
+pub mod livelink;
 pub mod osc;
 pub mod vmc;
 
@@ -86,4 +87,36 @@ pub(crate) fn io_err(path: &Path) -> impl Fn(std::io::Error) -> SinkError + '_ {
         path: path.to_path_buf(),
         source,
     }
+}
+
+/// A non-blocking UDP socket for sending to `target` ("host:port", or "host" for `default_port`); errors name
+/// the target as `scheme://host:port`.
+pub(crate) fn udp_to(
+    target: &str,
+    default_port: u16,
+    scheme: &str,
+) -> Result<(std::net::UdpSocket, std::net::SocketAddr), SinkError> {
+    use std::net::{SocketAddr, ToSocketAddrs};
+    let spec = if target.contains(':') {
+        target.to_string()
+    } else {
+        format!("{target}:{default_port}")
+    };
+    let err = |e: std::io::Error| SinkError::Io {
+        path: format!("{scheme}://{spec}").into(),
+        source: e,
+    };
+    let addr = spec
+        .to_socket_addrs()
+        .map_err(err)?
+        .next()
+        .ok_or_else(|| err(std::io::Error::other("the address resolves to nothing")))?;
+    let bind: SocketAddr = if addr.is_ipv4() {
+        ([0, 0, 0, 0], 0).into()
+    } else {
+        (std::net::Ipv6Addr::UNSPECIFIED, 0).into()
+    };
+    let socket = std::net::UdpSocket::bind(bind).map_err(err)?;
+    socket.set_nonblocking(true).map_err(err)?;
+    Ok((socket, addr))
 }

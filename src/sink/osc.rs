@@ -1,6 +1,7 @@
 //! Minimal OSC 1.0 encoding (messages with int32 / float32 / string arguments, and bundles), enough for the
 //! VMC protocol. Big-endian, 4-byte aligned, as the spec says. Encoding appends to a reused buffer.
 
+#[derive(Debug, Clone, Copy)]
 pub enum Arg<'a> {
     I(i32),
     F(f32),
@@ -76,6 +77,76 @@ impl Bundle {
     }
 }
 
+/// Messages packed into as many OSC bundles as it takes to keep every datagram at most `max` bytes: a message
+/// that would push the current bundle past `max` opens the next one. Messages keep their order (a receiver that
+/// acts on the last message of a frame sees it last). A single message longer than `max - 20` bytes still gets
+/// a bundle of its own (over `max`); the VMC messages are under 100 bytes. Buffers are reused from frame to frame.
+pub struct SplitBundles {
+    max: usize,
+    bytes: Vec<u8>,
+    /// End offset in `bytes` of every closed bundle.
+    ends: Vec<usize>,
+    /// Start of the open bundle.
+    start: usize,
+    element: Vec<u8>,
+}
+
+/// A bundle's header: `#bundle\0` and the "immediately" time tag.
+const BUNDLE_HEADER: usize = 16;
+
+impl SplitBundles {
+    pub fn new(max: usize) -> SplitBundles {
+        SplitBundles {
+            max,
+            bytes: Vec::with_capacity(8192),
+            ends: Vec::with_capacity(16),
+            start: 0,
+            element: Vec::with_capacity(256),
+        }
+    }
+
+    /// Starts a new set of bundles (drops the previous one).
+    pub fn begin(&mut self) {
+        self.bytes.clear();
+        self.ends.clear();
+        self.open();
+    }
+
+    fn open(&mut self) {
+        self.start = self.bytes.len();
+        string(&mut self.bytes, "#bundle");
+        self.bytes.extend_from_slice(&1u64.to_be_bytes());
+    }
+
+    pub fn add(&mut self, address: &str, args: &[Arg<'_>]) {
+        self.element.clear();
+        message(&mut self.element, address, args);
+        let open_len = self.bytes.len() - self.start;
+        if open_len > BUNDLE_HEADER && open_len + 4 + self.element.len() > self.max {
+            self.ends.push(self.bytes.len());
+            self.open();
+        }
+        self.bytes
+            .extend_from_slice(&(self.element.len() as i32).to_be_bytes());
+        self.bytes.extend_from_slice(&self.element);
+    }
+
+    /// Closes the open bundle; `datagrams` then yields every bundle.
+    pub fn finish(&mut self) {
+        if self.ends.last() != Some(&self.bytes.len()) {
+            self.ends.push(self.bytes.len());
+        }
+    }
+
+    /// The closed bundles, one datagram each, in order.
+    pub fn datagrams(&self) -> impl Iterator<Item = &[u8]> + '_ {
+        let starts = std::iter::once(0).chain(self.ends.iter().copied());
+        starts
+            .zip(self.ends.iter().copied())
+            .map(move |(a, b)| &self.bytes[a..b])
+    }
+}
+
 /// Decodes one message (tests, tools): address and arguments.
 pub fn decode_message(b: &[u8]) -> Option<(String, Vec<String>)> {
     fn read_str(b: &[u8], at: &mut usize) -> Option<String> {
@@ -147,5 +218,32 @@ mod tests {
         assert_eq!(msgs.len(), 2);
         assert_eq!(msgs[0], ("/VMC/Ext/OK".to_string(), vec!["1".to_string()]));
         assert_eq!(msgs[1].0, "/VMC/Ext/Blend/Apply");
+    }
+
+    #[test]
+    fn split_bundles_stay_under_the_limit_and_keep_order() {
+        let mut b = SplitBundles::new(200);
+        b.begin();
+        for i in 0..40 {
+            b.add(
+                "/VMC/Ext/Blend/Val",
+                &[Arg::S("MouthSmileLeft"), Arg::F(i as f32)],
+            );
+        }
+        b.add("/VMC/Ext/Blend/Apply", &[]);
+        b.finish();
+        b.finish();
+        let grams: Vec<&[u8]> = b.datagrams().collect();
+        assert!(grams.len() > 1);
+        let mut all = Vec::new();
+        for g in &grams {
+            assert!(g.len() <= 200, "{}", g.len());
+            all.extend(decode_bundle(g).unwrap());
+        }
+        assert_eq!(all.len(), 41);
+        for (i, m) in all[..40].iter().enumerate() {
+            assert_eq!(m.1[1], format!("{}", i as f32));
+        }
+        assert_eq!(all[40].0, "/VMC/Ext/Blend/Apply");
     }
 }
