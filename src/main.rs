@@ -143,6 +143,28 @@ struct LiveArgs {
     /// VSeeFace, VNyan, VMagicMirror as a face-tracking "assistant"; 39539 for a Marionette such as EVMC4U).
     #[arg(long)]
     vmc: Option<String>,
+    /// Expression names sent over VMC: arkit (the 52 perfect-sync clips, UpperCamelCase such as JawOpen),
+    /// vrm0 (A I U E O Blink Blink_L Blink_R), vrm1 (aa ih ou ee oh blink blinkLeft blinkRight) or both
+    /// (arkit and vrm0; a model with both sets moves its mouth twice).
+    #[arg(long, default_value = "arkit", value_parser = clap::value_parser!(VmcNames))]
+    vmc_blendshapes: VmcNames,
+    /// The Head bone's local position sent over VMC: X,Y,Z in metres (Unity frame; your model's Head
+    /// localPosition), or none to send the rotation alone (EVMC4U and VSeeFace need a position).
+    #[arg(long, default_value = "0,0.1,0", value_parser = bone_position)]
+    vmc_head_pos: BonePosition,
+    /// Share of the head rotation the Neck bone carries over VMC, 0..=1 (0: the Head turns alone).
+    #[arg(long, default_value = "0", value_parser = unit_share)]
+    vmc_neck_share: f32,
+    /// The Neck bone's local position (with --vmc-neck-share): X,Y,Z in metres or none.
+    #[arg(long, default_value = "0,0.1,0", value_parser = bone_position)]
+    vmc_neck_pos: BonePosition,
+    /// Also send every played-out frame as Live Link Face packets (UDP) to HOST[:PORT] (default port 11111):
+    /// Unreal's Live Link "Apple ARKit Face" source, as from the Live Link Face app.
+    #[arg(long)]
+    livelink: Option<String>,
+    /// Subject name in the Live Link Face packets (1 to 255 bytes).
+    #[arg(long, default_value = adamesh::sink::livelink::DEFAULT_SUBJECT)]
+    livelink_subject: String,
     /// While running, switch to the next of these profiles (comma-separated) every --cycle-seconds,
     /// cross-faded (e.g. to compare styles live).
     #[arg(long, value_delimiter = ',')]
@@ -175,6 +197,33 @@ enum ProfileCommand {
         #[arg(short, long)]
         output: PathBuf,
     },
+}
+
+/// `--vmc-blendshapes`.
+#[derive(Clone, Copy)]
+struct VmcNames(adamesh::sink::vmc::BlendshapeNames);
+
+impl std::str::FromStr for VmcNames {
+    type Err = String;
+    fn from_str(s: &str) -> Result<Self, String> {
+        s.parse().map(VmcNames)
+    }
+}
+
+/// `--vmc-head-pos` / `--vmc-neck-pos`: a position, or none.
+#[derive(Clone, Copy)]
+struct BonePosition(Option<[f32; 3]>);
+
+fn bone_position(s: &str) -> Result<BonePosition, String> {
+    adamesh::sink::vmc::parse_position(s).map(BonePosition)
+}
+
+/// A share in [0, 1].
+fn unit_share(s: &str) -> Result<f32, String> {
+    match s.trim().parse::<f32>() {
+        Ok(v) if (0.0..=1.0).contains(&v) => Ok(v),
+        _ => Err(format!("expected a share from 0 to 1, not {s:?}")),
+    }
 }
 
 /// The largest `--lookahead-ms` (the config's own bound on stream.lookahead_ms).
@@ -407,8 +456,26 @@ fn live(cfg: &Config, a: &LiveArgs) -> Result<()> {
         sinks.push(open_file_sink(out, cfg.scheduler.fps)?);
     }
     if let Some(target) = &a.vmc {
-        let sink = adamesh::sink::vmc::VmcSink::connect(target)?;
+        let options = adamesh::sink::vmc::VmcOptions {
+            blendshapes: a.vmc_blendshapes.0,
+            head_position: a.vmc_head_pos.0,
+            neck_position: a.vmc_neck_pos.0,
+            neck_share: a.vmc_neck_share,
+        };
+        let sink = adamesh::sink::vmc::VmcSink::connect(target, options)?;
         eprintln!("sending VMC (OSC/UDP) to {target}");
+        sinks.push(Box::new(sink));
+    }
+    if let Some(target) = &a.livelink {
+        let sink = adamesh::sink::livelink::LiveLinkFaceSink::connect(
+            target,
+            &a.livelink_subject,
+            cfg.scheduler.fps,
+        )?;
+        eprintln!(
+            "sending Live Link Face (UDP) to {target}, subject {}",
+            a.livelink_subject
+        );
         sinks.push(Box::new(sink));
     }
     let stop = Arc::new(AtomicBool::new(false));
