@@ -1,0 +1,44 @@
+//! Runs a checker under tests/interop/ with the toolkit's Python (`.venv/bin/python`, made by
+//! scripts/setup-python.sh with python-osc and pylivelinkface from training/requirements.txt). A missing
+//! interpreter or package fails the test: these checks are the point of the test, never skipped.
+
+use std::path::{Path, PathBuf};
+
+fn root() -> PathBuf {
+    PathBuf::from(env!("CARGO_MANIFEST_DIR"))
+}
+
+/// Hex of a byte string (the captures are JSON).
+pub fn hex(b: &[u8]) -> String {
+    b.iter().map(|x| format!("{x:02x}")).collect()
+}
+
+/// Writes `capture` as JSON next to the test's temporary files and runs `script` on it; panics with the
+/// checker's message when it fails. Returns the checker's stdout (a JSON summary).
+pub fn check(script: &str, capture: &serde_json::Value, dir: &Path) -> serde_json::Value {
+    let python = root().join(".venv/bin/python");
+    assert!(
+        python.exists(),
+        "{} is missing: run scripts/setup-python.sh (the interop checks need python-osc and pylivelinkface)",
+        python.display()
+    );
+    let file = dir.join(format!("{script}.capture.json"));
+    std::fs::write(&file, serde_json::to_vec(capture).unwrap()).unwrap();
+    let out = std::process::Command::new(&python)
+        .arg(root().join("tests/interop").join(script))
+        .arg(&file)
+        .output()
+        .unwrap();
+    assert!(
+        out.status.success(),
+        "{script} failed:\n{}{}",
+        String::from_utf8_lossy(&out.stdout),
+        String::from_utf8_lossy(&out.stderr)
+    );
+    serde_json::from_slice(&out.stdout).unwrap_or_else(|e| {
+        panic!(
+            "{script} printed no JSON summary ({e}): {}",
+            String::from_utf8_lossy(&out.stdout)
+        )
+    })
+}
