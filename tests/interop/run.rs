@@ -1,6 +1,8 @@
 //! Runs a checker under tests/interop/ with the toolkit's Python (`.venv/bin/python`, made by
 //! scripts/setup-python.sh with python-osc and pylivelinkface from training/requirements.txt). A missing
 //! interpreter or package fails the test: these checks are the point of the test, never skipped.
+//! Included by several test crates (`#[path]`), each using part of it.
+#![allow(dead_code)]
 
 use std::path::{Path, PathBuf};
 
@@ -16,17 +18,22 @@ pub fn hex(b: &[u8]) -> String {
 /// Writes `capture` as JSON next to the test's temporary files and runs `script` on it; panics with the
 /// checker's message when it fails. Returns the checker's stdout (a JSON summary).
 pub fn check(script: &str, capture: &serde_json::Value, dir: &Path) -> serde_json::Value {
+    let file = dir.join(format!("{script}.capture.json"));
+    std::fs::write(&file, serde_json::to_vec(capture).unwrap()).unwrap();
+    run(script, &[file.as_os_str()])
+}
+
+/// Runs `script` with `args`; panics with its message when it fails. Returns its stdout as JSON.
+pub fn run(script: &str, args: &[&std::ffi::OsStr]) -> serde_json::Value {
     let python = root().join(".venv/bin/python");
     assert!(
         python.exists(),
         "{} is missing: run scripts/setup-python.sh (the interop checks need python-osc and pylivelinkface)",
         python.display()
     );
-    let file = dir.join(format!("{script}.capture.json"));
-    std::fs::write(&file, serde_json::to_vec(capture).unwrap()).unwrap();
     let out = std::process::Command::new(&python)
         .arg(root().join("tests/interop").join(script))
-        .arg(&file)
+        .args(args)
         .output()
         .unwrap();
     assert!(
