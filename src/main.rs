@@ -143,6 +143,12 @@ struct LiveArgs {
     /// VSeeFace, VNyan, VMagicMirror as a face-tracking "assistant"; 39539 for a Marionette such as EVMC4U).
     #[arg(long)]
     vmc: Option<String>,
+    /// Also drive a VTube Studio model as a plugin of its WebSocket API at URL (default
+    /// ws://127.0.0.1:8001): approve "AdaMesh Live" in VTS's popup once; the token is kept in
+    /// ~/.config/adamesh/vtube-studio.json. Reconnects when VTS restarts.
+    #[arg(long, value_name = "URL", num_args = 0..=1,
+          default_missing_value = adamesh::sink::vtube_studio::DEFAULT_URL)]
+    vtube_studio: Option<String>,
     /// While running, switch to the next of these profiles (comma-separated) every --cycle-seconds,
     /// cross-faded (e.g. to compare styles live).
     #[arg(long, value_delimiter = ',')]
@@ -409,6 +415,12 @@ fn live(cfg: &Config, a: &LiveArgs) -> Result<()> {
     if let Some(target) = &a.vmc {
         let sink = adamesh::sink::vmc::VmcSink::connect(target)?;
         eprintln!("sending VMC (OSC/UDP) to {target}");
+        sinks.push(Box::new(sink));
+    }
+    if let Some(url) = &a.vtube_studio {
+        use adamesh::sink::vtube_studio::{token::TokenStore, VtsSink};
+        let sink = VtsSink::connect(url, TokenStore::new(TokenStore::default_path()))?;
+        eprintln!("driving VTube Studio at {url} (plugin API)");
         sinks.push(Box::new(sink));
     }
     let stop = Arc::new(AtomicBool::new(false));

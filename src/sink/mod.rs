@@ -5,6 +5,7 @@ pub mod face_channel;
 pub mod jsonl;
 pub mod osc;
 pub mod vmc;
+pub mod vtube_studio;
 
 use crate::error::SinkError;
 use crate::frame::OutputFrame;

@@ -10,8 +10,9 @@
 //!
 //! Overlay transparency needs a compositor. With Mesa lavapipe (Vulkan) a window with the 32-bit ARGB visual
 //! stays black under Xvfb, so on a CPU Vulkan adapter the overlay switches to wgpu's GL backend (llvmpipe
-//! through EGL) unless `WGPU_BACKEND` is set. wgpu's GL backend offers only an opaque alpha mode, so there the
-//! transparency rests on the compositor reading the ARGB visual's alpha (not verifiable without one).
+//! through EGL) unless `WGPU_BACKEND` is set. wgpu's GL backend reports only an opaque alpha mode, but the
+//! alpha it renders into the window's ARGB visual reaches the compositor: under Xvfb with xcompmgr the window
+//! below shows around the head (`tests/overlay_transparency.rs`).
 
 use super::avatar::Avatar;
 use super::hud::{Hud, HudState};
@@ -371,15 +372,16 @@ impl App {
             }
         }
         if o.mode == WindowMode::Overlay {
-            let wanted = [
-                wgpu::CompositeAlphaMode::PreMultiplied,
-                wgpu::CompositeAlphaMode::PostMultiplied,
-                wgpu::CompositeAlphaMode::Inherit,
-            ];
-            match wanted.into_iter().find(|m| caps.alpha_modes.contains(m)) {
-                Some(m) => config.alpha_mode = m,
-                None => log::warn!(
-                    "overlay: the surface has no transparent alpha mode; background is black"
+            match overlay_alpha(adapter.get_info().backend, &caps.alpha_modes) {
+                OverlayAlpha::Mode(m) => config.alpha_mode = m,
+                OverlayAlpha::ArgbVisual => log::info!(
+                    "overlay: GL surface (alpha modes {:?}): the window's ARGB visual carries the alpha to the \
+                     compositor",
+                    caps.alpha_modes
+                ),
+                OverlayAlpha::None => log::warn!(
+                    "overlay: the surface offers no transparent alpha mode ({:?}); the background shows black",
+                    caps.alpha_modes
                 ),
             }
         }
@@ -507,6 +509,35 @@ impl App {
 }
 
 /// A surface for `window` and an adapter that can present to it (`backends` overrides the environment's).
+/// How an overlay's transparent background reaches the screen.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+enum OverlayAlpha {
+    /// Configure the surface with this (pre-multiplied, post-multiplied or inherited) alpha mode.
+    Mode(wgpu::CompositeAlphaMode),
+    /// wgpu's GL backend reports only an opaque mode, yet renders into the window's 32-bit ARGB visual
+    /// (`with_transparent`), whose alpha a compositor uses: the background is transparent (checked under
+    /// xcompmgr by `tests/overlay_transparency.rs`).
+    ArgbVisual,
+    /// No way to transparency: the background shows black.
+    None,
+}
+
+/// The alpha handling for an overlay on `backend` whose surface offers `offered`: the first transparent mode
+/// offered (pre-multiplied first: the transparent clear (0, 0, 0, 0) around
+/// the opaque face, averaged by MSAA at its edges, is pre-multiplied colour).
+fn overlay_alpha(backend: wgpu::Backend, offered: &[wgpu::CompositeAlphaMode]) -> OverlayAlpha {
+    let wanted = [
+        wgpu::CompositeAlphaMode::PreMultiplied,
+        wgpu::CompositeAlphaMode::PostMultiplied,
+        wgpu::CompositeAlphaMode::Inherit,
+    ];
+    match wanted.into_iter().find(|m| offered.contains(m)) {
+        Some(m) => OverlayAlpha::Mode(m),
+        None if backend == wgpu::Backend::Gl => OverlayAlpha::ArgbVisual,
+        None => OverlayAlpha::None,
+    }
+}
+
 fn surface_and_adapter(
     el: &ActiveEventLoop,
     window: &Arc<Window>,
@@ -707,6 +738,31 @@ impl ApplicationHandler<Command> for App {
 
 #[cfg(test)]
 mod tests {
+    #[test]
+    fn overlay_alpha_prefers_transparent_modes_and_trusts_gl_argb_visuals() {
+        use super::{overlay_alpha, OverlayAlpha};
+        use wgpu::{Backend, CompositeAlphaMode as M};
+        assert_eq!(
+            overlay_alpha(
+                Backend::Vulkan,
+                &[M::Opaque, M::PostMultiplied, M::PreMultiplied]
+            ),
+            OverlayAlpha::Mode(M::PreMultiplied)
+        );
+        assert_eq!(
+            overlay_alpha(Backend::Vulkan, &[M::Opaque, M::Inherit]),
+            OverlayAlpha::Mode(M::Inherit)
+        );
+        assert_eq!(
+            overlay_alpha(Backend::Gl, &[M::Opaque]),
+            OverlayAlpha::ArgbVisual
+        );
+        assert_eq!(
+            overlay_alpha(Backend::Vulkan, &[M::Opaque]),
+            OverlayAlpha::None
+        );
+    }
+
     use super::*;
 
     #[test]

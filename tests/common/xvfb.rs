@@ -17,6 +17,11 @@ impl Drop for Xvfb {
 }
 
 pub fn start_xvfb() -> Xvfb {
+    start_xvfb_with(&[])
+}
+
+/// [`start_xvfb`] with extra server arguments (e.g. `+extension Composite`).
+pub fn start_xvfb_with(extra: &[&str]) -> Xvfb {
     // A display is taken while its lock file names a live process; the lock and socket of a server that was
     // killed stay behind (Xvfb itself replaces such stale locks), so they do not count.
     let live_lock = |n: u32| {
@@ -40,6 +45,7 @@ pub fn start_xvfb() -> Xvfb {
             "-nolisten",
             "tcp",
         ])
+        .args(extra)
         .stdout(Stdio::null())
         .stderr(Stdio::null())
         .spawn()
