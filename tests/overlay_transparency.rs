@@ -177,13 +177,14 @@ fn overlay_shows_the_window_below_around_the_head() {
     );
 
     // Pixels of the overlay's area that differ from the window below: the head, near the middle.
-    let (mut differ, mut min_x, mut max_x) = (0u64, u32::MAX, 0u32);
+    let (mut differ, mut min_x, mut max_x, mut min_y) = (0u64, u32::MAX, 0u32, u32::MAX);
     for y in wy..wy + wh {
         for x in wx..wx + ww {
             if after.pixel(x, y)[..3] != before.pixel(x, y)[..3] {
                 differ += 1;
                 min_x = min_x.min(x - wx);
                 max_x = max_x.max(x - wx);
+                min_y = min_y.min(y - wy);
             }
         }
     }
@@ -200,6 +201,10 @@ fn overlay_shows_the_window_below_around_the_head() {
     assert!(
         min_x > ww / 5 && max_x < ww - ww / 5,
         "pixels outside the head differ from the window below (columns {min_x}..={max_x} of {ww})"
+    );
+    assert!(
+        min_y > wh / 16,
+        "pixels above the head differ from the window below (from row {min_y} of {wh})"
     );
     let centre = after.pixel(wx + ww / 2, wy + wh / 2);
     assert_ne!(
