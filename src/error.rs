@@ -92,6 +92,9 @@ pub enum SinkError {
     },
     #[error("output {path}: unknown format (use a .jsonl or .csv file name)")]
     UnknownFormat { path: PathBuf },
+    /// A network sink's address that cannot be used.
+    #[error("{target}: {reason}")]
+    Address { target: String, reason: String },
     #[error("output {path}")]
     File {
         path: PathBuf,

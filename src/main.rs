@@ -146,7 +146,7 @@ struct LiveArgs {
     /// Also drive a VTube Studio model as a plugin of its WebSocket API at URL (default
     /// ws://127.0.0.1:8001): approve "AdaMesh Live" in VTS's popup once; the token is kept in
     /// ~/.config/adamesh/vtube-studio.json. Reconnects when VTS restarts.
-    #[arg(long, value_name = "URL", num_args = 0..=1,
+    #[arg(long, value_name = "URL", num_args = 0..=1, value_parser = vts_url,
           default_missing_value = adamesh::sink::vtube_studio::DEFAULT_URL)]
     vtube_studio: Option<String>,
     /// While running, switch to the next of these profiles (comma-separated) every --cycle-seconds,
@@ -220,6 +220,11 @@ fn run_duration(s: &str) -> Result<Duration, String> {
         0.0..=MAX_RUN_SECONDS,
         &format!("more than 0 and at most {MAX_RUN_SECONDS} (one week)"),
     )
+}
+
+/// `--vtube-studio`: a `ws://HOST[:PORT]` URL.
+fn vts_url(s: &str) -> Result<String, String> {
+    adamesh::sink::vtube_studio::session::parse_endpoint(s).map(|_| s.to_string())
 }
 
 /// `--cycle-seconds`: 0.5..=3600.

@@ -457,3 +457,16 @@ fn vts_plugin_authenticates_once_injects_reconnects_and_renews_a_revoked_token()
     drop(st);
     assert_eq!(stored_token(home.path()), "token-2");
 }
+
+#[test]
+fn a_bad_vts_url_is_refused_when_parsed() {
+    for url in ["wss://127.0.0.1:8001", "127.0.0.1:8001", "ws://:8001"] {
+        let out = std::process::Command::new(env!("CARGO_BIN_EXE_adamesh"))
+            .args(["live", "--headless", "--vtube-studio", url])
+            .output()
+            .unwrap();
+        let err = String::from_utf8_lossy(&out.stderr);
+        assert_eq!(out.status.code(), Some(2), "{url}: {err}");
+        assert!(err.contains("--vtube-studio"), "{url}: {err}");
+    }
+}

@@ -62,9 +62,9 @@ impl VtsSink {
     /// Starts the plugin thread for `url` (`ws://HOST[:PORT]`), with tokens in `store`. Returns at once: the
     /// connection is made (and remade) on the thread.
     pub fn connect(url: &str, store: TokenStore) -> Result<VtsSink, SinkError> {
-        let endpoint = session::parse_endpoint(url).map_err(|e| SinkError::Io {
-            path: url.into(),
-            source: std::io::Error::new(std::io::ErrorKind::InvalidInput, e),
+        let endpoint = session::parse_endpoint(url).map_err(|reason| SinkError::Address {
+            target: "--vtube-studio".into(),
+            reason,
         })?;
         let (tx, rx) = crossbeam_channel::bounded::<Values>(1);
         let stop = Arc::new(AtomicBool::new(false));
