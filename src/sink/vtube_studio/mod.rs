@@ -238,8 +238,7 @@ fn serve(
                 s.inject(&v, counters)?;
                 pending = None;
                 last = Some((v, now));
-            } else if let Some((v, t)) = last.filter(|(_, t)| now.duration_since(*t) >= KEEPALIVE) {
-                let _ = t;
+            } else if let Some((v, _)) = last.filter(|(_, t)| now.duration_since(*t) >= KEEPALIVE) {
                 s.inject(&v, counters)?;
                 last = Some((v, now));
             }
@@ -251,5 +250,41 @@ fn serve(
                 None => {}
             }
         }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::frame::FaceState;
+
+    #[test]
+    fn writes_never_wait_for_vts_and_keep_only_the_newest_frame() {
+        // Nothing listens on the discard port: the plugin thread is connecting or backing off.
+        let mut sink = VtsSink::connect("ws://127.0.0.1:9", TokenStore::new(None)).unwrap();
+        let frame = OutputFrame {
+            index: 0,
+            time: 0.0,
+            face: FaceState::NEUTRAL,
+            latency: None,
+        };
+        let t = Instant::now();
+        for _ in 0..200 {
+            sink.write(&frame).unwrap();
+        }
+        assert!(
+            t.elapsed() < Duration::from_millis(200),
+            "{:?}",
+            t.elapsed()
+        );
+        assert!(sink.replaced() >= 198, "{}", sink.replaced());
+        assert_eq!(sink.counters().sent.load(Ordering::Relaxed), 0);
+        let t = Instant::now();
+        sink.finish().unwrap();
+        assert!(
+            t.elapsed() < Duration::from_secs(3),
+            "finish waited {:?}",
+            t.elapsed()
+        );
     }
 }
