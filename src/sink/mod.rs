@@ -6,6 +6,7 @@ pub mod jsonl;
 pub mod livelink;
 pub mod osc;
 pub mod vmc;
+pub mod vtube_studio;
 
 use crate::error::SinkError;
 use crate::frame::OutputFrame;
