@@ -4,7 +4,17 @@ import os
 
 here = os.path.dirname(os.path.abspath(__file__))
 r = json.load(open(os.path.join(here, "results.json")))
-timing = {(x["candidate"], x["threads"]): x for x in r["results"] if x.get("kind") == "timing"}
+timing = {(x["candidate"], x["threads"]): x for x in r["results"] if x.get("kind") == "timing" and "round" not in x}
+rounds = {}
+for x in r["results"]:
+    if x.get("kind") == "timing" and "round" in x:
+        rounds.setdefault((x["candidate"], x["threads"]), []).append(x["median_ms"])
+
+
+def inter(c, t=1):
+    v = sorted(rounds.get((c, t), []))
+    return f"{v[len(v) // 2]:.0f} ({'/'.join(f'{m:.0f}' for m in v)})" if v else "-"
+
 grad = {x["candidate"]: x for x in r["results"] if x.get("kind") == "gradcheck"}
 
 
@@ -32,13 +42,13 @@ def gc(c):
     return f"{'pass' if g['pass'] else 'FAIL'}: {g['checked']} entries, max abs err {g['max_abs_err']}, max rel {g['max_rel_err']}"
 
 
-print("| candidate | ms/step, 1 thread | ms/step, 2 threads | cold release build | deps (crates) | binary | gradient check (f64, FD) |")
-print("| --- | --- | --- | --- | --- | --- | --- |")
+print("| candidate | ms/step, 1 thread, interleaved rounds: median (rounds) | ms/step, 1 thread | ms/step, 2 threads | cold release build | deps (crates) | binary | gradient check (f64, FD) |")
+print("| --- | --- | --- | --- | --- | --- | --- | --- |")
 for c, key in (("candle", "candle"), ("burn-ndarray", "burn")):
     bt, deps, size = build(key)
-    print(f"| {c} | {ms(c, 1)} | {ms(c, 2)} | {bt} | {deps} | {size} | {gc(c)} |")
-print(f"| ort `training` | cannot run: no training-enabled libonnxruntime >= 1.31 obtainable (below) | | | "
+    print(f"| {c} | {inter(c)} | {ms(c, 1)} | {ms(c, 2)} | {bt} | {deps} | {size} | {gc(c)} |")
+print(f"| ort `training` | - | cannot run: no training-enabled libonnxruntime >= 1.31 obtainable (below) | | | "
       f"{r['build'].get('ort-training', {}).get('dependencies', '-')} | - | - |")
 for c, label in (("pytorch-matched", "PyTorch, same workload"), ("pytorch-toolkit", "PyTorch, adapt() loop body")):
     v = timing.get((c, 1), {}).get("torch", "")
-    print(f"| {label} (torch {v}) | {ms(c, 1)} | {ms(c, 2)} | - | - | - | - |")
+    print(f"| {label} (torch {v}) | {inter(c)} | {ms(c, 1)} | {ms(c, 2)} | - | - | - | - |")

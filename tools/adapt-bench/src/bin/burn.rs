@@ -4,8 +4,30 @@
 //! `--gradcheck`: f64 tiny case vs central finite differences.
 
 use adapt_bench::{clamp_rank, report_gradcheck, report_timing, time_steps, Opts, Rng, Shape, ALPHA, LR, RANKS};
-use burn_tensor::activation::{relu, sigmoid, silu, softmax};
+use burn_tensor::activation::{relu, softmax};
 use burn_tensor::{DType, Device, Gradients, Tensor, TensorData};
+use std::sync::atomic::{AtomicBool, Ordering};
+
+/// burn-ndarray's sigmoid (and silu, built on it) rounds f64 tensors to f32 precision (`precision_probe`:
+/// ~1e-8 error), which swamps central differences. The gradient check therefore composes them from exact ops
+/// (1 / (1 + exp(-x))); the timed run uses burn's own activations.
+static COMPOSED_ACTIVATIONS: AtomicBool = AtomicBool::new(false);
+
+fn sigmoid<const D: usize>(x: Tensor<D>) -> Tensor<D> {
+    if COMPOSED_ACTIVATIONS.load(Ordering::Relaxed) {
+        x.neg().exp().add_scalar(1.0).recip()
+    } else {
+        burn_tensor::activation::sigmoid(x)
+    }
+}
+
+fn silu<const D: usize>(x: Tensor<D>) -> Tensor<D> {
+    if COMPOSED_ACTIVATIONS.load(Ordering::Relaxed) {
+        x.clone() * sigmoid(x)
+    } else {
+        burn_tensor::activation::silu(x)
+    }
+}
 
 /// The trainable parameters (all stored as rank-2 tensors; gates as [1, 4]).
 struct Params {
@@ -365,16 +387,40 @@ impl Adam {
     }
 }
 
+/// Which ops keep f64 precision (GRADCHECK_VERBOSE): each prints its error against the exact f64 value.
+fn precision_probe(dev: &Device) {
+    let third = 1.0f64 / 3.0;
+    let t = make(vec![third; 4], [2, 2], dev, DType::F64);
+    let err = |name: &str, got: f64, want: f64| eprintln!("precision {name}: {:.3e}", (got - want).abs());
+    err("from_data", t.clone().into_data().try_to_vec::<f64>().unwrap_or_default()[0], third);
+    err("mean", t.clone().mean().into_scalar::<f64>(), third);
+    err("sum", t.clone().sum().into_scalar::<f64>(), 4.0 * third);
+    err("add_scalar", t.clone().add_scalar(1.0).mean().into_scalar::<f64>(), 1.0 + third);
+    err("mul", (t.clone() * t.clone()).mean().into_scalar::<f64>(), third * third);
+    err("matmul", t.clone().matmul(t.clone()).mean().into_scalar::<f64>(), 2.0 * third * third);
+    err("sigmoid", burn_tensor::activation::sigmoid(t.clone()).mean().into_scalar::<f64>(), 1.0 / (1.0 + (-third).exp()));
+    err("exp", t.clone().exp().mean().into_scalar::<f64>(), third.exp());
+    err("sqrt", t.clone().sqrt().mean().into_scalar::<f64>(), third.sqrt());
+    err("abs", t.clone().abs().mean().into_scalar::<f64>(), third);
+    err("silu", burn_tensor::activation::silu(t.clone()).mean().into_scalar::<f64>(), third / (1.0 + (-third).exp()));
+    err("softmax", softmax(t.clone(), 1).mean().into_scalar::<f64>(), 0.5);
+    err("mean_dim", t.clone().mean_dim(1).mean().into_scalar::<f64>(), third);
+}
+
 fn gradcheck() {
     let (model, mut params, x, dev) = setup(Shape::tiny(), DType::F64, true);
+    if std::env::var_os("GRADCHECK_VERBOSE").is_some() {
+        precision_probe(&dev);
+    }
+    COMPOSED_ACTIVATIONS.store(true, Ordering::Relaxed);
     let grads = model.loss(&params, &x).backward();
     let mut rng = Rng::new(7);
     let (mut checked, mut max_abs, mut max_rel) = (0, 0f64, 0f64);
     let eps = 1e-6;
     for i in (0..params.p.len()).step_by(3) {
         let shape = params.p[i].dims();
-        let g = params.p[i].grad(&grads).map(|g| g.into_data().to_vec::<f64>().unwrap_or_default());
-        let orig = params.p[i].clone().inner().into_data().to_vec::<f64>().unwrap_or_default();
+        let g = params.p[i].grad(&grads).map(|g| g.into_data().try_to_vec::<f64>().unwrap_or_default());
+        let orig = params.p[i].clone().inner().into_data().try_to_vec::<f64>().unwrap_or_default();
         let j = (rng.next_u64() % orig.len() as u64) as usize;
         let mut fd = [0f64; 2];
         for (si, sign) in [1.0, -1.0].iter().enumerate() {
@@ -387,6 +433,9 @@ fn gradcheck() {
         let num = (fd[0] - fd[1]) / (2.0 * eps);
         let ana = g.and_then(|g| g.get(j).copied()).unwrap_or(0.0);
         let abs = (num - ana).abs();
+        if std::env::var_os("GRADCHECK_VERBOSE").is_some() {
+            eprintln!("param {i} {shape:?} [{j}]: autodiff {ana:.6e} finite-difference {num:.6e}");
+        }
         max_abs = max_abs.max(abs);
         max_rel = max_rel.max(abs / num.abs().max(ana.abs()).max(1e-6));
         checked += 1;

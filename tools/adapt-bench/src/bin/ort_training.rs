@@ -8,13 +8,13 @@ fn main() {
     let path = std::env::args().nth(1).or_else(|| std::env::var("ORT_DYLIB_PATH").ok()).unwrap_or_default();
     let (loaded, training, error) = match ort::init_from(&path) {
         Err(e) => (false, false, e.to_string()),
-        Ok(builder) => {
-            let _ = builder.commit();
-            match ort::training::training_api() {
+        Ok(builder) => match builder.build() {
+            Err(e) => (true, false, e.to_string()),
+            Ok(_env) => match ort::training::training_api() {
                 Ok(_) => (true, true, String::new()),
                 Err(e) => (true, false, e.to_string()),
-            }
-        }
+            },
+        },
     };
     let error = error.replace('\\', "\\\\").replace('"', "\\\"");
     println!(
