@@ -23,11 +23,20 @@ for part in ${PARTS:-candle burn torch ort}; do
     torch)
       PYTHONPATH=$root/training "$root/.venv/bin/python" "$here/torch_bench.py" "$steps" | tee "$raw" ;;
     ort)
+      # the project's libonnxruntime (scripts/setup-ort.sh) and the last onnxruntime-training wheel's library
       : > "$raw"
-      ortlib=$(ls "$root"/.deps/onnxruntime/onnxruntime/capi/libonnxruntime.so.* | head -n1)
+      libs=$(ls "$root"/.deps/onnxruntime/onnxruntime/capi/libonnxruntime.so.* | head -n1)
+      wheel=$here/target/ort-training-wheel
+      if [ ! -d "$wheel/onnxruntime" ]; then
+        "$root/.venv/bin/pip" download -q --no-deps onnxruntime-training-cpu==1.19.2 -d "$wheel"
+        python3 -m zipfile -e "$wheel"/onnxruntime_training_cpu-*.whl "$wheel"
+      fi
+      libs="$libs $(ls "$wheel"/onnxruntime/capi/onnxruntime_pybind11_state*.so)"
       probe=$here/target/ort-training/release/probe-ort-training
-      if [ -x "$probe" ]; then "$probe" "$ortlib" | tee -a "$raw"; fi
-      python3 "$here/ort_probe.py" "$ortlib" ${EXTRA_ORT_LIBS:-} | sed 's/^{/{"kind":"c-api-probe",/' | tee -a "$raw" ;;
+      for lib in $libs; do
+        if [ -x "$probe" ]; then "$probe" "$lib" | tee -a "$raw"; fi
+      done
+      python3 "$here/ort_probe.py" $libs | sed 's/^{/{"kind":"c-api-probe",/' | tee -a "$raw" ;;
   esac
 done
 python3 - "$here" <<'PY'

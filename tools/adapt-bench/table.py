@@ -42,13 +42,13 @@ def gc(c):
     return f"{'pass' if g['pass'] else 'FAIL'}: {g['checked']} entries, max abs err {g['max_abs_err']}, max rel {g['max_rel_err']}"
 
 
-print("| candidate | ms/step, 1 thread, interleaved rounds: median (rounds) | ms/step, 1 thread | ms/step, 2 threads | cold release build | deps (crates) | binary | gradient check (f64, FD) |")
-print("| --- | --- | --- | --- | --- | --- | --- | --- |")
+print("| candidate | 1 thread, interleaved: median (rounds) | 2 threads, interleaved: median (rounds) | 1 thread, run.sh | 2 threads, run.sh | cold release build | deps (crates) | binary | gradient check (f64, FD) |")
+print("| --- | --- | --- | --- | --- | --- | --- | --- | --- |")
 for c, key in (("candle", "candle"), ("burn-ndarray", "burn")):
     bt, deps, size = build(key)
-    print(f"| {c} | {inter(c)} | {ms(c, 1)} | {ms(c, 2)} | {bt} | {deps} | {size} | {gc(c)} |")
-print(f"| ort `training` | - | cannot run: no training-enabled libonnxruntime >= 1.31 obtainable (below) | | | "
+    print(f"| {c} | {inter(c)} | {inter(c, 2)} | {ms(c, 1)} | {ms(c, 2)} | {bt} | {deps} | {size} | {gc(c)} |")
+print(f"| ort `training` | - | - | cannot run: no training-enabled libonnxruntime >= 1.31 obtainable (below) | | | "
       f"{r['build'].get('ort-training', {}).get('dependencies', '-')} | - | - |")
 for c, label in (("pytorch-matched", "PyTorch, same workload"), ("pytorch-toolkit", "PyTorch, adapt() loop body")):
     v = timing.get((c, 1), {}).get("torch", "")
-    print(f"| {label} (torch {v}) | {inter(c)} | {ms(c, 1)} | {ms(c, 2)} | - | - | - | - |")
+    print(f"| {label} (torch {v}) | {inter(c)} | {inter(c, 2)} | {ms(c, 1)} | {ms(c, 2)} | - | - | - | - |")
