@@ -91,7 +91,9 @@ impl Rng {
 
     /// Uniform in [-a, a).
     pub fn uniform(&mut self, n: usize, a: f64) -> Vec<f64> {
-        (0..n).map(|_| ((self.next_u64() >> 11) as f64 / (1u64 << 53) as f64 * 2.0 - 1.0) * a).collect()
+        (0..n)
+            .map(|_| ((self.next_u64() >> 11) as f64 / (1u64 << 53) as f64 * 2.0 - 1.0) * a)
+            .collect()
     }
 }
 
@@ -101,7 +103,11 @@ pub fn clamp_rank(r: usize, m: usize, n: usize) -> usize {
 }
 
 /// Times `steps` calls of `f` after `warmup` calls; returns milliseconds per call.
-pub fn time_steps<E>(warmup: usize, steps: usize, mut f: impl FnMut() -> Result<(), E>) -> Result<Vec<f64>, E> {
+pub fn time_steps<E>(
+    warmup: usize,
+    steps: usize,
+    mut f: impl FnMut() -> Result<(), E>,
+) -> Result<Vec<f64>, E> {
     for _ in 0..warmup {
         f()?;
     }
@@ -133,13 +139,27 @@ pub struct Opts {
 
 impl Opts {
     pub fn parse() -> Self {
-        let mut o = Opts { steps: 30, warmup: 5, gradcheck: false };
+        let mut o = Opts {
+            steps: 30,
+            warmup: 5,
+            gradcheck: false,
+        };
         let args: Vec<String> = std::env::args().skip(1).collect();
         let mut i = 0;
         while i < args.len() {
             match args[i].as_str() {
-                "--steps" => o.steps = args.get(i + 1).and_then(|s| s.parse().ok()).unwrap_or(o.steps),
-                "--warmup" => o.warmup = args.get(i + 1).and_then(|s| s.parse().ok()).unwrap_or(o.warmup),
+                "--steps" => {
+                    o.steps = args
+                        .get(i + 1)
+                        .and_then(|s| s.parse().ok())
+                        .unwrap_or(o.steps)
+                }
+                "--warmup" => {
+                    o.warmup = args
+                        .get(i + 1)
+                        .and_then(|s| s.parse().ok())
+                        .unwrap_or(o.warmup)
+                }
                 "--gradcheck" => {
                     o.gradcheck = true;
                     i += 1;
@@ -155,7 +175,10 @@ impl Opts {
 
 /// Threads the candidate's CPU kernels use (rayon and matrixmultiply read these variables).
 pub fn threads() -> usize {
-    std::env::var("RAYON_NUM_THREADS").ok().and_then(|s| s.parse().ok()).unwrap_or(0)
+    std::env::var("RAYON_NUM_THREADS")
+        .ok()
+        .and_then(|s| s.parse().ok())
+        .unwrap_or(0)
 }
 
 /// One JSON line with the timing result.

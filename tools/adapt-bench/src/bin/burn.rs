@@ -3,7 +3,9 @@
 //! written here over the parameter list (the same update as torch.optim.Adam). Random weights (timing only).
 //! `--gradcheck`: f64 tiny case vs central finite differences.
 
-use adapt_bench::{clamp_rank, report_gradcheck, report_timing, time_steps, Opts, Rng, Shape, ALPHA, LR, RANKS};
+use adapt_bench::{
+    clamp_rank, report_gradcheck, report_timing, time_steps, Opts, Rng, Shape, ALPHA, LR, RANKS,
+};
 use burn_tensor::activation::{relu, softmax};
 use burn_tensor::{DType, Device, Gradients, Tensor, TensorData};
 use std::sync::atomic::{AtomicBool, Ordering};
@@ -77,20 +79,34 @@ impl Lora {
             let r = clamp_rank(r, m, n);
             let at = cx.data([r, n], bound);
             a.push(cx.push(at));
-            let bt = if cx.rand_b { cx.data([m, r], 0.1) } else { make(vec![0.0; m * r], [m, r], &cx.dev, cx.dt) };
+            let bt = if cx.rand_b {
+                cx.data([m, r], 0.1)
+            } else {
+                make(vec![0.0; m * r], [m, r], &cx.dev, cx.dt)
+            };
             b.push(cx.push(bt));
             scale.push(ALPHA / r as f64);
         }
         let g = make(vec![1.0; RANKS.len()], [1, RANKS.len()], &cx.dev, cx.dt);
         let gate = cx.push(g);
-        Lora { w0, bias, a, b, gate, scale }
+        Lora {
+            w0,
+            bias,
+            a,
+            b,
+            gate,
+            scale,
+        }
     }
 
     fn weight(&self, p: &Params) -> Tensor<2> {
         let mut w = self.w0.clone();
         for i in 0..self.a.len() {
             let d = p.p[self.b[i]].clone().matmul(p.p[self.a[i]].clone());
-            let g = p.p[self.gate].clone().narrow(1, i, 1).mul_scalar(self.scale[i]);
+            let g = p.p[self.gate]
+                .clone()
+                .narrow(1, i, 1)
+                .mul_scalar(self.scale[i]);
             w = w + d * g;
         }
         w
@@ -141,7 +157,10 @@ struct Norm {
 
 impl Norm {
     fn new(cx: &mut Ctx, d: usize) -> Self {
-        Norm { g: cx.data([1, 1, d], 0.1).add_scalar(1.0), b: cx.data([1, 1, d], 0.1) }
+        Norm {
+            g: cx.data([1, 1, d], 0.1).add_scalar(1.0),
+            b: cx.data([1, 1, d], 0.1),
+        }
     }
     fn fwd(&self, x: Tensor<3>) -> Tensor<3> {
         normalize(x) * self.g.clone() + self.b.clone()
@@ -157,7 +176,11 @@ struct FeedForward {
 impl FeedForward {
     fn new(cx: &mut Ctx, s: &Shape) -> Self {
         let d = s.width;
-        FeedForward { norm: Norm::new(cx, d), l1: Lora::new(cx, s.ff_mult * d, d), l2: Lora::new(cx, d, s.ff_mult * d) }
+        FeedForward {
+            norm: Norm::new(cx, d),
+            l1: Lora::new(cx, s.ff_mult * d, d),
+            l2: Lora::new(cx, d, s.ff_mult * d),
+        }
     }
     fn fwd(&self, p: &Params, x: Tensor<3>) -> Tensor<3> {
         self.l2.fwd(p, silu(self.l1.fwd(p, self.norm.fwd(x))))
@@ -185,20 +208,35 @@ impl Attention {
                 for q in 0..t {
                     for k in 0..t {
                         let ok = q >= k && q - k <= band;
-                        v[(hh * t + q) * t + k] = if ok { rel[hh * (band + 1) + (q - k)] } else { -1e9 };
+                        v[(hh * t + q) * t + k] = if ok {
+                            rel[hh * (band + 1) + (q - k)]
+                        } else {
+                            -1e9
+                        };
                     }
                 }
             }
             make(v, [1, h, t, t], &cx.dev, cx.dt)
         });
-        Attention { norm, qkv, proj, heads: h, bias }
+        Attention {
+            norm,
+            qkv,
+            proj,
+            heads: h,
+            bias,
+        }
     }
 
     fn fwd(&self, p: &Params, x: Tensor<3>) -> Tensor<3> {
         let [b, t, d] = x.dims();
         let (h, dh) = (self.heads, d / self.heads);
         let qkv = self.qkv.fwd(p, self.norm.fwd(x));
-        let split = |i: usize| qkv.clone().narrow(2, i * d, d).reshape([b, t, h, dh]).swap_dims(1, 2);
+        let split = |i: usize| {
+            qkv.clone()
+                .narrow(2, i * d, d)
+                .reshape([b, t, h, dh])
+                .swap_dims(1, 2)
+        };
         let (q, k, v) = (split(0), split(1), split(2));
         let mut att = q.matmul(k.transpose()).div_scalar((dh as f64).sqrt());
         if let Some(bias) = &self.bias {
@@ -236,7 +274,11 @@ impl ConvModule {
         let [b, t, d] = x.dims();
         let y = self.pw1.fwd(p, self.norm.fwd(x));
         let y = y.clone().narrow(2, 0, d) * sigmoid(y.narrow(2, d, d));
-        let (l, r) = if self.causal { (self.k - 1, 0) } else { ((self.k - 1) / 2, self.k / 2) };
+        let (l, r) = if self.causal {
+            (self.k - 1, 0)
+        } else {
+            ((self.k - 1) / 2, self.k / 2)
+        };
         let w = self.dw.weight(p).unsqueeze::<4>();
         let mut y = (windows(y, self.k, l, r) * w).sum_dim(3).reshape([b, t, d]);
         if let Some(bias) = &self.dw.bias {
@@ -280,7 +322,8 @@ struct CondNorm {
 
 impl CondNorm {
     fn fwd(&self, p: &Params, x: Tensor<3>, c: Tensor<2>) -> Tensor<3> {
-        normalize(x) * self.g.fwd(p, c.clone()).unsqueeze_dim::<3>(1) + self.b.fwd(p, c).unsqueeze_dim::<3>(1)
+        normalize(x) * self.g.fwd(p, c.clone()).unsqueeze_dim::<3>(1)
+            + self.b.fwd(p, c).unsqueeze_dim::<3>(1)
     }
 }
 
@@ -306,15 +349,25 @@ impl Model {
         Model {
             s,
             c1: Lora::new(cx, d, o * k),
-            n1: CondNorm { g: Lora::new(cx, d, o), b: Lora::new(cx, d, o) },
+            n1: CondNorm {
+                g: Lora::new(cx, d, o),
+                b: Lora::new(cx, d, o),
+            },
             c2: Lora::new(cx, d, d * k),
-            n2: CondNorm { g: Lora::new(cx, d, o), b: Lora::new(cx, d, o) },
+            n2: CondNorm {
+                g: Lora::new(cx, d, o),
+                b: Lora::new(cx, d, o),
+            },
             id_out: Lora::new(cx, s.emb, d),
             inp: Lora::new(cx, d, o),
-            style: (0..s.style_layers).map(|_| Conformer::new(cx, &s, None, false)).collect(),
+            style: (0..s.style_layers)
+                .map(|_| Conformer::new(cx, &s, None, false))
+                .collect(),
             style_out: Lora::new(cx, s.emb, d),
             cond: Lora::new(cx, d, 2 * s.emb),
-            decoder: (0..s.decoder_layers).map(|_| Conformer::new(cx, &s, band, true)).collect(),
+            decoder: (0..s.decoder_layers)
+                .map(|_| Conformer::new(cx, &s, band, true))
+                .collect(),
             head: Lora::new(cx, o, d),
         }
     }
@@ -324,9 +377,15 @@ impl Model {
         let (k, half) = (s.kernel, s.kernel / 2);
         let reference = x.reference.clone();
         let c = reference.clone().mean_dim(1).reshape([1, s.n_out]);
-        let h = self.c1.fwd(p, windows(reference.clone(), k, half, half).reshape([1, s.ref_frames, s.n_out * k]));
+        let h = self.c1.fwd(
+            p,
+            windows(reference.clone(), k, half, half).reshape([1, s.ref_frames, s.n_out * k]),
+        );
         let h = relu(self.n1.fwd(p, h, c.clone()));
-        let h = self.c2.fwd(p, windows(h, k, half, half).reshape([1, s.ref_frames, s.width * k]));
+        let h = self.c2.fwd(
+            p,
+            windows(h, k, half, half).reshape([1, s.ref_frames, s.width * k]),
+        );
         let h = relu(self.n2.fwd(p, h, c));
         let identity = self.id_out.fwd(p, h.mean_dim(1).reshape([1, s.width]));
         let mut h = self.inp.fwd(p, reference);
@@ -352,12 +411,27 @@ struct Batch {
 
 fn setup(s: Shape, dt: DType, rand_b: bool) -> (Model, Params, Batch, Device) {
     let dev = Device::ndarray().autodiff();
-    let mut cx = Ctx { rng: Rng::new(0), dt, dev: dev.clone(), params: Params { p: vec![] }, rand_b };
+    let mut cx = Ctx {
+        rng: Rng::new(0),
+        dt,
+        dev: dev.clone(),
+        params: Params { p: vec![] },
+        rand_b,
+    };
     let model = Model::new(&mut cx, s);
     let reference = cx.data([1, s.ref_frames, s.n_out], 0.5).add_scalar(0.5);
     let audio = cx.data([s.batch, s.crop, s.width], 1.5);
     let target = cx.data([s.batch, s.crop, s.n_out], 0.5).add_scalar(0.5);
-    (model, cx.params, Batch { reference, audio, target }, dev)
+    (
+        model,
+        cx.params,
+        Batch {
+            reference,
+            audio,
+            target,
+        },
+        dev,
+    )
 }
 
 /// torch.optim.Adam (betas 0.9, 0.999, eps 1e-8) over the parameter list.
@@ -370,17 +444,24 @@ struct Adam {
 impl Adam {
     fn new(p: &Params) -> Self {
         let z = |t: &Tensor<2>| t.clone().inner().zeros_like();
-        Adam { m: p.p.iter().map(z).collect(), v: p.p.iter().map(z).collect(), t: 0 }
+        Adam {
+            m: p.p.iter().map(z).collect(),
+            v: p.p.iter().map(z).collect(),
+            t: 0,
+        }
     }
     fn step(&mut self, p: &mut Params, grads: &Gradients) {
         let (b1, b2, eps) = (0.9f64, 0.999f64, 1e-8);
         self.t += 1;
         let (c1, c2) = (1.0 - b1.powi(self.t), 1.0 - b2.powi(self.t));
         for i in 0..p.p.len() {
-            let Some(g) = p.p[i].grad(grads) else { continue };
+            let Some(g) = p.p[i].grad(grads) else {
+                continue;
+            };
             self.m[i] = self.m[i].clone().mul_scalar(b1) + g.clone().mul_scalar(1.0 - b1);
             self.v[i] = self.v[i].clone().mul_scalar(b2) + g.square().mul_scalar(1.0 - b2);
-            let upd = self.m[i].clone().div_scalar(c1) / self.v[i].clone().div_scalar(c2).sqrt().add_scalar(eps);
+            let upd = self.m[i].clone().div_scalar(c1)
+                / self.v[i].clone().div_scalar(c2).sqrt().add_scalar(eps);
             let new = p.p[i].clone().inner() - upd.mul_scalar(LR);
             p.p[i] = Tensor::from_inner(new).require_grad();
         }
@@ -391,20 +472,68 @@ impl Adam {
 fn precision_probe(dev: &Device) {
     let third = 1.0f64 / 3.0;
     let t = make(vec![third; 4], [2, 2], dev, DType::F64);
-    let err = |name: &str, got: f64, want: f64| eprintln!("precision {name}: {:.3e}", (got - want).abs());
-    err("from_data", t.clone().into_data().try_to_vec::<f64>().unwrap_or_default()[0], third);
+    let err =
+        |name: &str, got: f64, want: f64| eprintln!("precision {name}: {:.3e}", (got - want).abs());
+    err(
+        "from_data",
+        t.clone()
+            .into_data()
+            .try_to_vec::<f64>()
+            .unwrap_or_default()[0],
+        third,
+    );
     err("mean", t.clone().mean().into_scalar::<f64>(), third);
     err("sum", t.clone().sum().into_scalar::<f64>(), 4.0 * third);
-    err("add_scalar", t.clone().add_scalar(1.0).mean().into_scalar::<f64>(), 1.0 + third);
-    err("mul", (t.clone() * t.clone()).mean().into_scalar::<f64>(), third * third);
-    err("matmul", t.clone().matmul(t.clone()).mean().into_scalar::<f64>(), 2.0 * third * third);
-    err("sigmoid", burn_tensor::activation::sigmoid(t.clone()).mean().into_scalar::<f64>(), 1.0 / (1.0 + (-third).exp()));
-    err("exp", t.clone().exp().mean().into_scalar::<f64>(), third.exp());
-    err("sqrt", t.clone().sqrt().mean().into_scalar::<f64>(), third.sqrt());
+    err(
+        "add_scalar",
+        t.clone().add_scalar(1.0).mean().into_scalar::<f64>(),
+        1.0 + third,
+    );
+    err(
+        "mul",
+        (t.clone() * t.clone()).mean().into_scalar::<f64>(),
+        third * third,
+    );
+    err(
+        "matmul",
+        t.clone().matmul(t.clone()).mean().into_scalar::<f64>(),
+        2.0 * third * third,
+    );
+    err(
+        "sigmoid",
+        burn_tensor::activation::sigmoid(t.clone())
+            .mean()
+            .into_scalar::<f64>(),
+        1.0 / (1.0 + (-third).exp()),
+    );
+    err(
+        "exp",
+        t.clone().exp().mean().into_scalar::<f64>(),
+        third.exp(),
+    );
+    err(
+        "sqrt",
+        t.clone().sqrt().mean().into_scalar::<f64>(),
+        third.sqrt(),
+    );
     err("abs", t.clone().abs().mean().into_scalar::<f64>(), third);
-    err("silu", burn_tensor::activation::silu(t.clone()).mean().into_scalar::<f64>(), third / (1.0 + (-third).exp()));
-    err("softmax", softmax(t.clone(), 1).mean().into_scalar::<f64>(), 0.5);
-    err("mean_dim", t.clone().mean_dim(1).mean().into_scalar::<f64>(), third);
+    err(
+        "silu",
+        burn_tensor::activation::silu(t.clone())
+            .mean()
+            .into_scalar::<f64>(),
+        third / (1.0 + (-third).exp()),
+    );
+    err(
+        "softmax",
+        softmax(t.clone(), 1).mean().into_scalar::<f64>(),
+        0.5,
+    );
+    err(
+        "mean_dim",
+        t.clone().mean_dim(1).mean().into_scalar::<f64>(),
+        third,
+    );
 }
 
 fn gradcheck() {
@@ -419,8 +548,15 @@ fn gradcheck() {
     let eps = 1e-6;
     for i in (0..params.p.len()).step_by(3) {
         let shape = params.p[i].dims();
-        let g = params.p[i].grad(&grads).map(|g| g.into_data().try_to_vec::<f64>().unwrap_or_default());
-        let orig = params.p[i].clone().inner().into_data().try_to_vec::<f64>().unwrap_or_default();
+        let g = params.p[i]
+            .grad(&grads)
+            .map(|g| g.into_data().try_to_vec::<f64>().unwrap_or_default());
+        let orig = params.p[i]
+            .clone()
+            .inner()
+            .into_data()
+            .try_to_vec::<f64>()
+            .unwrap_or_default();
         let j = (rng.next_u64() % orig.len() as u64) as usize;
         let mut fd = [0f64; 2];
         for (si, sign) in [1.0, -1.0].iter().enumerate() {
@@ -450,7 +586,11 @@ fn main() {
         return;
     }
     let (model, mut params, x, _dev) = setup(Shape::full(), DType::F32, false);
-    let trainable = params.p.iter().map(|t| t.dims().iter().product::<usize>()).sum();
+    let trainable = params
+        .p
+        .iter()
+        .map(|t| t.dims().iter().product::<usize>())
+        .sum();
     let mut opt = Adam::new(&params);
     let mut losses = vec![];
     let ms = time_steps(opts.warmup, opts.steps, || -> Result<(), ()> {
@@ -461,5 +601,11 @@ fn main() {
         Ok(())
     })
     .unwrap_or_default();
-    report_timing("burn-ndarray", &ms, trainable, losses[0], losses[losses.len() - 1]);
+    report_timing(
+        "burn-ndarray",
+        &ms,
+        trainable,
+        losses[0],
+        losses[losses.len() - 1],
+    );
 }

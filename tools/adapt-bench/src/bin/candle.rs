@@ -3,7 +3,9 @@
 //! activations, L1 loss, backward, Adam. Random weights (timing only). `--gradcheck`: f64 tiny case vs
 //! central finite differences.
 
-use adapt_bench::{clamp_rank, report_gradcheck, report_timing, time_steps, Opts, Rng, Shape, ALPHA, LR, RANKS};
+use adapt_bench::{
+    clamp_rank, report_gradcheck, report_timing, time_steps, Opts, Rng, Shape, ALPHA, LR, RANKS,
+};
 use candle_core::{DType, Device, Result, Tensor, Var, D};
 use candle_nn::{AdamW, Optimizer, ParamsAdamW};
 
@@ -36,7 +38,11 @@ impl Lora {
     fn new(cx: &mut Ctx, m: usize, n: usize, bias: bool) -> Result<Self> {
         let bound = 1.0 / (n as f64).sqrt();
         let w0 = cx.tensor(&[m, n], bound)?;
-        let bias = if bias { Some(cx.tensor(&[m], bound)?) } else { None };
+        let bias = if bias {
+            Some(cx.tensor(&[m], bound)?)
+        } else {
+            None
+        };
         let (mut a, mut b, mut scale) = (vec![], vec![], vec![]);
         for r in RANKS {
             let r = clamp_rank(r, m, n);
@@ -54,7 +60,14 @@ impl Lora {
         }
         let gate = Var::ones(RANKS.len(), cx.dt, cx.dev)?;
         cx.vars.push(gate.clone());
-        Ok(Lora { w0, bias, a, b, gate, scale })
+        Ok(Lora {
+            w0,
+            bias,
+            a,
+            b,
+            gate,
+            scale,
+        })
     }
 
     /// W0 + sum_i g_i (alpha / r_i) B_i A_i, [m, n].
@@ -62,7 +75,11 @@ impl Lora {
         let mut w = self.w0.clone();
         for i in 0..self.a.len() {
             let d = self.b[i].as_tensor().matmul(self.a[i].as_tensor())?;
-            let g = self.gate.as_tensor().narrow(0, i, 1)?.affine(self.scale[i], 0.0)?;
+            let g = self
+                .gate
+                .as_tensor()
+                .narrow(0, i, 1)?
+                .affine(self.scale[i], 0.0)?;
             w = (w + d.broadcast_mul(&g)?)?;
         }
         Ok(w)
@@ -90,7 +107,9 @@ impl Lora {
 fn windows(x: &Tensor, k: usize, left: usize, right: usize) -> Result<Tensor> {
     let t = x.dim(1)?;
     let p = x.pad_with_zeros(1, left, right)?;
-    let shifts = (0..k).map(|j| p.narrow(1, j, t)).collect::<Result<Vec<_>>>()?;
+    let shifts = (0..k)
+        .map(|j| p.narrow(1, j, t))
+        .collect::<Result<Vec<_>>>()?;
     Tensor::stack(&shifts, 3)
 }
 
@@ -127,7 +146,11 @@ struct FeedForward {
 impl FeedForward {
     fn new(cx: &mut Ctx, s: &Shape) -> Result<Self> {
         let d = s.width;
-        Ok(FeedForward { norm: Norm::new(cx, d)?, l1: Lora::new(cx, s.ff_mult * d, d, true)?, l2: Lora::new(cx, d, s.ff_mult * d, true)? })
+        Ok(FeedForward {
+            norm: Norm::new(cx, d)?,
+            l1: Lora::new(cx, s.ff_mult * d, d, true)?,
+            l2: Lora::new(cx, d, s.ff_mult * d, true)?,
+        })
     }
     fn fwd(&self, x: &Tensor) -> Result<Tensor> {
         self.l2.fwd(&self.l1.fwd(&self.norm.fwd(x)?)?.silu()?)
@@ -159,21 +182,36 @@ impl Attention {
                     for q in 0..t {
                         for k in 0..t {
                             let ok = q >= k && q - k <= band;
-                            v[(hh * t + q) * t + k] = if ok { rel[hh * (band + 1) + (q - k)] } else { -1e9 };
+                            v[(hh * t + q) * t + k] = if ok {
+                                rel[hh * (band + 1) + (q - k)]
+                            } else {
+                                -1e9
+                            };
                         }
                     }
                 }
                 Some(Tensor::from_vec(v, (1, h, t, t), cx.dev)?.to_dtype(cx.dt)?)
             }
         };
-        Ok(Attention { norm, qkv, proj, heads: h, bias })
+        Ok(Attention {
+            norm,
+            qkv,
+            proj,
+            heads: h,
+            bias,
+        })
     }
 
     fn fwd(&self, x: &Tensor) -> Result<Tensor> {
         let (b, t, d) = x.dims3()?;
         let (h, dh) = (self.heads, d / self.heads);
         let qkv = self.qkv.fwd(&self.norm.fwd(x)?)?;
-        let split = |i: usize| qkv.narrow(2, i * d, d)?.reshape((b, t, h, dh))?.transpose(1, 2)?.contiguous();
+        let split = |i: usize| {
+            qkv.narrow(2, i * d, d)?
+                .reshape((b, t, h, dh))?
+                .transpose(1, 2)?
+                .contiguous()
+        };
         let (q, k, v) = (split(0)?, split(1)?, split(2)?);
         let mut att = (q.matmul(&k.t()?)? / (dh as f64).sqrt())?;
         if let Some(bias) = &self.bias {
@@ -213,7 +251,11 @@ impl ConvModule {
         let d = x.dim(2)?;
         let y = self.pw1.fwd(&self.norm.fwd(x)?)?;
         let y = (y.narrow(2, 0, d)? * candle_nn::ops::sigmoid(&y.narrow(2, d, d)?)?)?;
-        let (l, r) = if self.causal { (self.k - 1, 0) } else { ((self.k - 1) / 2, self.k / 2) };
+        let (l, r) = if self.causal {
+            (self.k - 1, 0)
+        } else {
+            ((self.k - 1) / 2, self.k / 2)
+        };
         // depthwise conv: weight [d, k] applied to each channel's window
         let w = self.dw.weight()?;
         let mut y = windows(&y, self.k, l, r)?.broadcast_mul(&w)?.sum(3)?;
@@ -259,7 +301,9 @@ struct CondNorm {
 
 impl CondNorm {
     fn fwd(&self, x: &Tensor, c: &Tensor) -> Result<Tensor> {
-        normalize(x)?.broadcast_mul(&self.g.fwd(c)?.unsqueeze(1)?)?.broadcast_add(&self.b.fwd(c)?.unsqueeze(1)?)
+        normalize(x)?
+            .broadcast_mul(&self.g.fwd(c)?.unsqueeze(1)?)?
+            .broadcast_add(&self.b.fwd(c)?.unsqueeze(1)?)
     }
 }
 
@@ -288,15 +332,25 @@ impl Model {
         Ok(Model {
             s,
             c1: Lora::new(cx, d, o * k, true)?,
-            n1: CondNorm { g: Lora::new(cx, d, o, true)?, b: Lora::new(cx, d, o, true)? },
+            n1: CondNorm {
+                g: Lora::new(cx, d, o, true)?,
+                b: Lora::new(cx, d, o, true)?,
+            },
             c2: Lora::new(cx, d, d * k, true)?,
-            n2: CondNorm { g: Lora::new(cx, d, o, true)?, b: Lora::new(cx, d, o, true)? },
+            n2: CondNorm {
+                g: Lora::new(cx, d, o, true)?,
+                b: Lora::new(cx, d, o, true)?,
+            },
             id_out: Lora::new(cx, s.emb, d, true)?,
             inp: Lora::new(cx, d, o, true)?,
-            style: (0..s.style_layers).map(|_| Conformer::new(cx, &s, None, false)).collect::<Result<_>>()?,
+            style: (0..s.style_layers)
+                .map(|_| Conformer::new(cx, &s, None, false))
+                .collect::<Result<_>>()?,
             style_out: Lora::new(cx, s.emb, d, true)?,
             cond: Lora::new(cx, d, 2 * s.emb, true)?,
-            decoder: (0..s.decoder_layers).map(|_| Conformer::new(cx, &s, band, true)).collect::<Result<_>>()?,
+            decoder: (0..s.decoder_layers)
+                .map(|_| Conformer::new(cx, &s, band, true))
+                .collect::<Result<_>>()?,
             head: Lora::new(cx, o, d, true)?,
         })
     }
@@ -307,7 +361,9 @@ impl Model {
         let (l, r) = (k / 2, k / 2);
         // identity encoder
         let c = reference.mean(1)?;
-        let x = self.c1.fwd(&windows(reference, k, l, r)?.flatten_from(2)?)?;
+        let x = self
+            .c1
+            .fwd(&windows(reference, k, l, r)?.flatten_from(2)?)?;
         let x = self.n1.fwd(&x, &c)?.relu()?;
         let x = self.c2.fwd(&windows(&x, k, l, r)?.flatten_from(2)?)?;
         let x = self.n2.fwd(&x, &c)?.relu()?;
@@ -336,18 +392,35 @@ struct Batch {
 }
 
 fn setup(s: Shape, dt: DType, dev: &Device, rand_b: bool) -> Result<(Model, Vec<Var>, Batch)> {
-    let mut cx = Ctx { rng: Rng::new(0), dt, dev, vars: vec![], rand_b };
+    let mut cx = Ctx {
+        rng: Rng::new(0),
+        dt,
+        dev,
+        vars: vec![],
+        rand_b,
+    };
     let model = Model::new(&mut cx, s)?;
     let reference = (cx.tensor(&[1, s.ref_frames, s.n_out], 0.5)? + 0.5)?;
     let audio = cx.tensor(&[s.batch, s.crop, s.width], 1.5)?;
     let target = (cx.tensor(&[s.batch, s.crop, s.n_out], 0.5)? + 0.5)?;
-    Ok((model, cx.vars, Batch { reference, audio, target }))
+    Ok((
+        model,
+        cx.vars,
+        Batch {
+            reference,
+            audio,
+            target,
+        },
+    ))
 }
 
 fn gradcheck() -> Result<()> {
     let dev = Device::Cpu;
     let (model, vars, x) = setup(Shape::tiny(), DType::F64, &dev, true)?;
-    let loss_of = |m: &Model| -> Result<f64> { m.loss(&x.reference, &x.audio, &x.target)?.to_scalar::<f64>() };
+    let loss_of = |m: &Model| -> Result<f64> {
+        m.loss(&x.reference, &x.audio, &x.target)?
+            .to_scalar::<f64>()
+    };
     let grads = model.loss(&x.reference, &x.audio, &x.target)?.backward()?;
     let mut rng = Rng::new(7);
     let (mut checked, mut max_abs, mut max_rel) = (0, 0f64, 0f64);
@@ -356,7 +429,10 @@ fn gradcheck() -> Result<()> {
         if vi % 3 != 0 {
             continue;
         }
-        let g = grads.get(var.as_tensor()).map(|g| g.flatten_all()?.to_vec1::<f64>()).transpose()?;
+        let g = grads
+            .get(var.as_tensor())
+            .map(|g| g.flatten_all()?.to_vec1::<f64>())
+            .transpose()?;
         let orig = var.as_tensor().flatten_all()?.to_vec1::<f64>()?;
         let j = (rng.next_u64() % orig.len() as u64) as usize;
         let mut fd = [0f64; 2];
@@ -386,7 +462,14 @@ fn main() -> Result<()> {
     let dev = Device::Cpu;
     let (model, vars, x) = setup(Shape::full(), DType::F32, &dev, false)?;
     let trainable = vars.iter().map(|v| v.elem_count()).sum();
-    let mut opt = AdamW::new(vars, ParamsAdamW { lr: LR, weight_decay: 0.0, ..Default::default() })?;
+    let mut opt = AdamW::new(
+        vars,
+        ParamsAdamW {
+            lr: LR,
+            weight_decay: 0.0,
+            ..Default::default()
+        },
+    )?;
     let mut losses = vec![];
     let ms = time_steps(opts.warmup, opts.steps, || -> Result<()> {
         let loss = model.loss(&x.reference, &x.audio, &x.target)?;
@@ -394,6 +477,12 @@ fn main() -> Result<()> {
         losses.push(loss.to_scalar::<f32>()? as f64);
         Ok(())
     })?;
-    report_timing("candle", &ms, trainable, losses[0], losses[losses.len() - 1]);
+    report_timing(
+        "candle",
+        &ms,
+        trainable,
+        losses[0],
+        losses[losses.len() - 1],
+    );
     Ok(())
 }

@@ -5,7 +5,10 @@
 //! that only the Python package `onnxruntime-training` generates; see README.md.
 
 fn main() {
-    let path = std::env::args().nth(1).or_else(|| std::env::var("ORT_DYLIB_PATH").ok()).unwrap_or_default();
+    let path = std::env::args()
+        .nth(1)
+        .or_else(|| std::env::var("ORT_DYLIB_PATH").ok())
+        .unwrap_or_default();
     let (loaded, training, error) = match ort::init_from(&path) {
         Err(e) => (false, false, e.to_string()),
         Ok(builder) => match builder.build() {
