@@ -11,6 +11,7 @@ pub mod config;
 pub mod container;
 pub mod error;
 pub mod frame;
+pub mod gltf;
 pub mod latency;
 pub mod live;
 pub mod model;

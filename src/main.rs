@@ -67,8 +67,8 @@ struct RenderArgs {
     /// Input WAV (8/16/24/32-bit int or 32-bit float, any rate and channel count).
     speech: PathBuf,
     /// Output: .jsonl or .csv (LiveLink Face layout).
-    #[arg(short, long)]
-    output: PathBuf,
+    #[arg(short, long, required_unless_present = "gltf")]
+    output: Option<PathBuf>,
     /// No progress bar.
     #[arg(long)]
     quiet: bool,
@@ -84,6 +84,10 @@ struct RenderArgs {
     /// Avatar file (.amav).
     #[arg(long)]
     avatar: Option<PathBuf>,
+    /// Also write a glTF 2.0 take (.glb: the head, its 52 ARKit morph targets, the weights and head rotation
+    /// animated) and the input audio beside it (take.glb -> take.wav).
+    #[arg(long)]
+    gltf: Option<PathBuf>,
     /// Run the models in the live pipeline's 40 ms windows (bit-identical to `live`) instead of 5 s
     /// batches (equal up to float rounding, many times faster).
     #[arg(long)]
@@ -313,6 +317,7 @@ fn run(cli: Cli) -> Result<()> {
 
 fn render(cfg: &Config, a: &RenderArgs) -> Result<()> {
     let images = a.png_dir.is_some() || a.video.is_some();
+    let keep_faces = images || a.gltf.is_some();
     // Checked before the render, not after it.
     let size = images.then(|| parse_size(&a.size)).transpose()?;
     let mut bar: Option<indicatif::ProgressBar> = None;
@@ -320,8 +325,8 @@ fn render(cfg: &Config, a: &RenderArgs) -> Result<()> {
         cfg,
         &RenderRequest {
             speech: &a.speech,
-            output: &a.output,
-            keep_faces: images,
+            output: a.output.as_deref(),
+            keep_faces,
             stream_windows: a.stream_windows,
         },
         |done, total| {
@@ -349,13 +354,28 @@ fn render(cfg: &Config, a: &RenderArgs) -> Result<()> {
         r.channels,
         r.render_seconds,
         r.audio_seconds / r.render_seconds.max(1e-9),
-        a.output.display()
+        a.output
+            .as_deref()
+            .or(a.gltf.as_deref())
+            .unwrap_or(Path::new("-"))
+            .display()
     );
     if r.non_finite_outputs > 0 {
         eprintln!(
             "warning: the expression model produced {} non-finite values (replaced by 0)",
             r.non_finite_outputs
         );
+    }
+    if let Some(glb) = &a.gltf {
+        let avatar = a.avatar.clone().unwrap_or_else(Avatar::default_path);
+        let avatar = Avatar::load(&avatar).with_context(|| format!("loading {}", avatar.display()))?;
+        let take = adamesh::gltf::Take {
+            faces: &r.faces,
+            fps: adamesh::frame::FPS,
+            duration: r.audio_seconds,
+        };
+        let audio = adamesh::gltf::write_take(&avatar, &take, glb, &a.speech)?;
+        eprintln!("wrote {} (audio: {})", glb.display(), audio.display());
     }
     if let Some((w, h)) = size {
         let avatar = a.avatar.clone().unwrap_or_else(Avatar::default_path);

@@ -42,7 +42,7 @@ fn render_peak(wav: &std::path::Path, out: &std::path::Path) -> usize {
         &cfg,
         &RenderRequest {
             speech: wav,
-            output: out,
+            output: Some(out),
             keep_faces: false,
             stream_windows: false,
         },

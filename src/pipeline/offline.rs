@@ -6,7 +6,7 @@ use crate::audio::wav;
 use crate::config::Config;
 use crate::error::{AudioError, Error};
 use crate::frame::{FaceState, OutputFrame, FPS};
-use crate::sink::open_file_sink;
+use crate::sink::{open_file_sink, FrameSink};
 use std::path::Path;
 use std::time::Instant;
 
@@ -74,13 +74,25 @@ pub fn to_output(f: &PipelineFrame) -> OutputFrame {
     }
 }
 
+/// The file sink for `path`, its folder created.
+fn open_output(path: &Path) -> Result<Box<dyn FrameSink + Send>, Error> {
+    if let Some(dir) = path.parent().filter(|d| !d.as_os_str().is_empty()) {
+        std::fs::create_dir_all(dir).map_err(|source| Error::Write {
+            path: dir.to_path_buf(),
+            source,
+        })?;
+    }
+    Ok(open_file_sink(path, FPS)?)
+}
+
 /// What [`render_file`] renders.
 #[derive(Debug, Clone, Copy)]
 pub struct RenderRequest<'a> {
     /// Input WAV (any rate and channel count).
     pub speech: &'a Path,
-    /// Output animation file (.jsonl or .csv); its folder is created.
-    pub output: &'a Path,
+    /// Output animation file (.jsonl or .csv); its folder is created. None: no file (keep the faces instead,
+    /// e.g. for a glTF take).
+    pub output: Option<&'a Path>,
     /// Keep every face in [`Rendered::faces`] (for video or PNG output).
     pub keep_faces: bool,
     /// Run the models in the live pipeline's windows (bit-identical to live) instead of batches.
@@ -133,20 +145,17 @@ pub fn render_file(
         PipelineMode::Offline
     };
     let (mut pipeline, profile) = Pipeline::from_config(cfg, sample_rate, mode)?;
-    if let Some(dir) = req.output.parent().filter(|d| !d.as_os_str().is_empty()) {
-        std::fs::create_dir_all(dir).map_err(|source| Error::Write {
-            path: dir.to_path_buf(),
-            source,
-        })?;
-    }
-    let mut sink = open_file_sink(req.output, FPS)?;
+    let mut sink = req.output.map(open_output).transpose()?;
     let t = Instant::now();
     let mut faces = Vec::new();
     let mut renderer = BlockRenderer::new(|f: &OutputFrame| {
         if req.keep_faces {
             faces.push(f.face);
         }
-        sink.write(f).map_err(Error::from)
+        match sink.as_mut() {
+            Some(s) => s.write(f).map_err(Error::from),
+            None => Ok(()),
+        }
     });
     let mut done = 0u64;
     while !mono.is_empty() {
@@ -158,7 +167,9 @@ pub fn render_file(
         wav.read_mono(block, &mut scratch, &mut mono)?;
     }
     let frames = renderer.finish(&mut pipeline)?;
-    sink.finish()?;
+    if let Some(s) = sink.as_mut() {
+        s.finish()?;
+    }
     let report = wav.report();
     Ok(Rendered {
         frames,
