@@ -1,4 +1,4 @@
-//! The avatar head as glTF: one mesh (a primitive per material, sharing the vertex accessors), its 52 ARKit
+//! The avatar head as glTF: one mesh (a primitive per material, each with its own vertices), its 52 ARKit
 //! morph targets (sparse POSITION and NORMAL deltas, named in the mesh's `extras.targetNames`), and a node
 //! hierarchy with a head node at the neck pivot.
 //!
@@ -41,53 +41,27 @@ pub struct HeadNodes {
 
 /// Adds the head (materials, mesh with its morph targets, nodes and the default scene) to `root`.
 pub fn add_head(root: &mut json::Root, buf: &mut BufferBuilder, avatar: &Avatar) -> HeadNodes {
-    let nv = avatar.vertex_count();
-    let positions: Vec<f32> = avatar
-        .positions
-        .iter()
-        .flat_map(|p| (*p * MM_TO_M).to_array())
-        .collect();
-    let normals: Vec<f32> = avatar.normals.iter().flat_map(|n| n.to_array()).collect();
-    let colours: Vec<f32> = look::vertex_colours(avatar).into_iter().flatten().collect();
-    let mut attributes = BTreeMap::new();
-    let semantic = json::mesh::Semantic::Positions;
-    let pos = buf.floats(root, &positions, Elem::Vec3, Some(Target::ArrayBuffer), Some("positions"));
-    attributes.insert(Checked::Valid(semantic), pos);
-    let nrm = buf.floats(root, &normals, Elem::Vec3, Some(Target::ArrayBuffer), Some("normals"));
-    attributes.insert(Checked::Valid(json::mesh::Semantic::Normals), nrm);
-    let col = buf.floats(root, &colours, Elem::Vec3, Some(Target::ArrayBuffer), Some("colours"));
-    attributes.insert(Checked::Valid(json::mesh::Semantic::Colors(0)), col);
-
-    let targets = morph_targets(root, buf, avatar, nv);
+    let colours = look::vertex_colours(avatar);
+    let deltas = shape_deltas(avatar);
     let mut primitives = Vec::new();
     for m in materials_in(avatar) {
-        let indices: Vec<u32> = avatar
+        let triangles: Vec<[u32; 3]> = avatar
             .triangles
             .iter()
             .zip(&avatar.triangle_part)
             .filter(|(_, &tp)| avatar.parts[tp as usize].material == m)
-            .flat_map(|(t, _)| *t)
+            .map(|(t, _)| *t)
             .collect();
-        if indices.is_empty() {
+        if triangles.is_empty() {
             continue;
         }
-        let material = root.push(material(m));
-        let indices = buf.indices(root, &indices);
-        primitives.push(json::mesh::Primitive {
-            attributes: attributes.clone(),
-            extensions: None,
-            extras: None,
-            indices: Some(indices),
-            material: Some(material),
-            mode: Checked::Valid(json::mesh::Mode::Triangles),
-            targets: Some(targets.clone()),
-        });
+        primitives.push(primitive(root, buf, avatar, &colours, &deltas, m, &triangles));
     }
     let names: Vec<&str> = arkit::NAMES.to_vec();
     let mesh = root.push(json::Mesh {
         extensions: None,
         extras: raw(&serde_json::json!({ "targetNames": names })),
-        name: Some("head".into()),
+        name: Some("face".into()),
         primitives,
         weights: Some(vec![0.0; arkit::COUNT]),
     });
@@ -146,50 +120,115 @@ fn material(m: Material) -> json::Material {
     }
 }
 
-/// The 52 targets: each shape's sparse position deltas (metres) and the change it makes to the vertex normals
-/// (the viewer recomputes normals after blending; here they are blended too).
-fn morph_targets(
+/// One material's primitive: its own vertices (those its triangles use, in file order), their attributes
+/// and their part of the 52 morph targets.
+fn primitive(
     root: &mut json::Root,
     buf: &mut BufferBuilder,
     avatar: &Avatar,
-    nv: usize,
-) -> Vec<json::mesh::MorphTarget> {
+    colours: &[[f32; 3]],
+    deltas: &[ShapeDeltas],
+    m: Material,
+    triangles: &[[u32; 3]],
+) -> json::mesh::Primitive {
+    let mut verts: Vec<u32> = triangles.iter().flatten().copied().collect();
+    verts.sort_unstable();
+    verts.dedup();
+    // Old vertex index -> index in this primitive (increasing with the old index, so sparse indices stay sorted).
+    let mut local = vec![u32::MAX; avatar.vertex_count()];
+    for (i, &v) in verts.iter().enumerate() {
+        local[v as usize] = i as u32;
+    }
+    let gather = |f: &dyn Fn(usize) -> [f32; 3]| -> Vec<f32> {
+        verts.iter().flat_map(|&v| f(v as usize)).collect()
+    };
+    let positions = gather(&|v| (avatar.positions[v] * MM_TO_M).to_array());
+    let normals = gather(&|v| avatar.normals[v].to_array());
+    let colours = gather(&|v| colours[v]);
+    let vertex_view = Some(Target::ArrayBuffer);
+    let mut attributes = BTreeMap::new();
+    let pos = buf.floats(root, &positions, Elem::Vec3, vertex_view, None);
+    attributes.insert(Checked::Valid(json::mesh::Semantic::Positions), pos);
+    let nrm = buf.floats(root, &normals, Elem::Vec3, vertex_view, None);
+    attributes.insert(Checked::Valid(json::mesh::Semantic::Normals), nrm);
+    let col = buf.floats(root, &colours, Elem::Vec3, vertex_view, None);
+    attributes.insert(Checked::Valid(json::mesh::Semantic::Colors(0)), col);
+    let n = verts.len();
+    let mut sparse = |pairs: &[(u32, [f32; 3])]| {
+        let (vs, ds): (Vec<u32>, Vec<[f32; 3]>) = pairs
+            .iter()
+            .filter(|(v, _)| local[*v as usize] != u32::MAX)
+            .map(|(v, d)| (local[*v as usize], *d))
+            .unzip();
+        buf.sparse_vec3(root, n, &vs, &ds, None)
+    };
+    let targets = deltas
+        .iter()
+        .map(|d| json::mesh::MorphTarget {
+            positions: Some(sparse(&d.positions)),
+            normals: Some(sparse(&d.normals)),
+            tangents: None,
+        })
+        .collect();
+    let indices: Vec<u32> = triangles
+        .iter()
+        .flatten()
+        .map(|&v| local[v as usize])
+        .collect();
+    let indices = buf.indices(root, &indices);
+    let material = root.push(material(m));
+    json::mesh::Primitive {
+        attributes,
+        extensions: None,
+        extras: None,
+        indices: Some(indices),
+        material: Some(material),
+        mode: Checked::Valid(json::mesh::Mode::Triangles),
+        targets: Some(targets),
+    }
+}
+
+/// One blendshape's sparse deltas, by vertex (sorted, unique).
+struct ShapeDeltas {
+    /// Position deltas, metres.
+    positions: Vec<(u32, [f32; 3])>,
+    /// The change the shape makes to the vertex normals (the viewer recomputes normals after blending; here
+    /// they are blended too).
+    normals: Vec<(u32, [f32; 3])>,
+}
+
+fn shape_deltas(avatar: &Avatar) -> Vec<ShapeDeltas> {
+    let nv = avatar.vertex_count();
     let mut base = vec![Vec3::ZERO; nv];
     compute_normals(avatar, &avatar.positions, &mut base);
     let mut moved = avatar.positions.clone();
     let mut shaped = vec![Vec3::ZERO; nv];
-    let mut out = Vec::with_capacity(arkit::COUNT);
-    for (shape, name) in avatar.shapes.iter().zip(arkit::NAMES) {
-        let mut pairs: Vec<(u32, [f32; 3])> = shape
-            .vertices
-            .iter()
-            .zip(&shape.deltas)
-            .map(|(&v, d)| (v, (*d * MM_TO_M).to_array()))
-            .collect();
-        pairs.sort_by_key(|p| p.0);
-        pairs.dedup_by_key(|p| p.0);
-        let (vs, ds): (Vec<u32>, Vec<[f32; 3]>) = pairs.into_iter().unzip();
-        let positions = buf.sparse_vec3(root, nv, &vs, &ds, Some(name));
-
-        moved.copy_from_slice(&avatar.positions);
-        for (&v, d) in shape.vertices.iter().zip(&shape.deltas) {
-            moved[v as usize] += *d;
-        }
-        compute_normals(avatar, &moved, &mut shaped);
-        let (nvs, nds): (Vec<u32>, Vec<[f32; 3]>) = (0..nv)
-            .filter_map(|i| {
-                let d = shaped[i] - base[i];
-                (d.abs().max_element() > MIN_NORMAL_DELTA).then_some((i as u32, d.to_array()))
-            })
-            .unzip();
-        let normals = buf.sparse_vec3(root, nv, &nvs, &nds, None);
-        out.push(json::mesh::MorphTarget {
-            positions: Some(positions),
-            normals: Some(normals),
-            tangents: None,
-        });
-    }
-    out
+    avatar
+        .shapes
+        .iter()
+        .map(|shape| {
+            let mut positions: Vec<(u32, [f32; 3])> = shape
+                .vertices
+                .iter()
+                .zip(&shape.deltas)
+                .map(|(&v, d)| (v, (*d * MM_TO_M).to_array()))
+                .collect();
+            positions.sort_by_key(|p| p.0);
+            positions.dedup_by_key(|p| p.0);
+            moved.copy_from_slice(&avatar.positions);
+            for (&v, d) in shape.vertices.iter().zip(&shape.deltas) {
+                moved[v as usize] += *d;
+            }
+            compute_normals(avatar, &moved, &mut shaped);
+            let normals = (0..nv)
+                .filter_map(|i| {
+                    let d = shaped[i] - base[i];
+                    (d.abs().max_element() > MIN_NORMAL_DELTA).then_some((i as u32, d.to_array()))
+                })
+                .collect();
+            ShapeDeltas { positions, normals }
+        })
+        .collect()
 }
 
 /// `value` as glTF extras.

@@ -5,6 +5,13 @@ import json
 import sys
 
 import bpy
+import numpy
+
+# Debian 12's Blender 3.4 importer uses `numpy.bool`, which Debian 12's NumPy 1.24 no longer has (removed
+# after its deprecation in 1.20; the importer fails with AttributeError). Restore the alias to the builtin,
+# as NumPy < 1.24 defined it.
+if "bool" not in numpy.__dict__:
+    numpy.bool = bool
 
 argv = sys.argv[sys.argv.index("--") + 1 :] if "--" in sys.argv else []
 if not argv:

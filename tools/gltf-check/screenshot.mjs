@@ -21,6 +21,7 @@ const threeRoot = path.join(here, "node_modules", "three");
 const server = http.createServer(async (req, res) => {
   const url = decodeURIComponent(new URL(req.url, "http://x").pathname);
   let file = null;
+  if (url === "/favicon.ico") return res.writeHead(204).end();
   if (url === "/") file = path.join(here, "page.html");
   else if (url === "/take.glb") file = glb;
   else if (url.startsWith("/three/")) {
