@@ -368,7 +368,8 @@ fn render(cfg: &Config, a: &RenderArgs) -> Result<()> {
     }
     if let Some(glb) = &a.gltf {
         let avatar = a.avatar.clone().unwrap_or_else(Avatar::default_path);
-        let avatar = Avatar::load(&avatar).with_context(|| format!("loading {}", avatar.display()))?;
+        let avatar =
+            Avatar::load(&avatar).with_context(|| format!("loading {}", avatar.display()))?;
         let take = adamesh::gltf::Take {
             faces: &r.faces,
             fps: adamesh::frame::FPS,

@@ -258,7 +258,10 @@ mod tests {
     fn container_is_aligned_and_sized() {
         let g = container(b"{\"a\":1}", &[1, 2, 3, 4, 5]);
         assert_eq!(&g[..4], b"glTF");
-        assert_eq!(u32::from_le_bytes([g[8], g[9], g[10], g[11]]) as usize, g.len());
+        assert_eq!(
+            u32::from_le_bytes([g[8], g[9], g[10], g[11]]) as usize,
+            g.len()
+        );
         let jlen = u32::from_le_bytes([g[12], g[13], g[14], g[15]]) as usize;
         assert_eq!(jlen % 4, 0);
         assert_eq!(&g[20..20 + jlen], b"{\"a\":1} ");
@@ -272,10 +275,22 @@ mod tests {
     fn sparse_bounds_include_the_zeros() {
         let mut root = json::Root::default();
         let mut b = BufferBuilder::new();
-        let a = b.sparse_vec3(&mut root, 10, &[2, 5], &[[1.0, 2.0, 3.0], [2.0, -1.0, 4.0]], None);
+        let a = b.sparse_vec3(
+            &mut root,
+            10,
+            &[2, 5],
+            &[[1.0, 2.0, 3.0], [2.0, -1.0, 4.0]],
+            None,
+        );
         let acc = &root.accessors[a.value()];
-        assert_eq!(acc.min.as_ref().map(|v| v.to_string()), Some("[0.0,-1.0,0.0]".into()));
-        assert_eq!(acc.max.as_ref().map(|v| v.to_string()), Some("[2.0,2.0,4.0]".into()));
+        assert_eq!(
+            acc.min.as_ref().map(|v| v.to_string()),
+            Some("[0.0,-1.0,0.0]".into())
+        );
+        assert_eq!(
+            acc.max.as_ref().map(|v| v.to_string()),
+            Some("[2.0,2.0,4.0]".into())
+        );
         assert_eq!(b.bin.len(), 8 + 24);
     }
 }

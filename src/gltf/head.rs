@@ -55,7 +55,9 @@ pub fn add_head(root: &mut json::Root, buf: &mut BufferBuilder, avatar: &Avatar)
         if triangles.is_empty() {
             continue;
         }
-        primitives.push(primitive(root, buf, avatar, &colours, &deltas, m, &triangles));
+        primitives.push(primitive(
+            root, buf, avatar, &colours, &deltas, m, &triangles,
+        ));
     }
     let names: Vec<&str> = arkit::NAMES.to_vec();
     let mesh = root.push(json::Mesh {

@@ -109,9 +109,7 @@ pub fn write_take(
     speech: &Path,
 ) -> Result<PathBuf, GltfError> {
     let audio = audio_path(path);
-    let name = audio
-        .file_name()
-        .map(|n| n.to_string_lossy().into_owned());
+    let name = audio.file_name().map(|n| n.to_string_lossy().into_owned());
     let bytes = take_glb(avatar, take, name.as_deref())?;
     if let Some(dir) = path.parent().filter(|d| !d.as_os_str().is_empty()) {
         std::fs::create_dir_all(dir).map_err(|source| SafeIoError::Write {
