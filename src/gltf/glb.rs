@@ -219,7 +219,7 @@ fn bounds(values: &[f32], width: usize) -> (Vec<f32>, Vec<f32>) {
 
 /// Pads `v` to a multiple of 4 bytes with `byte`.
 fn pad(v: &mut Vec<u8>, byte: u8) {
-    while v.len() % 4 != 0 {
+    while !v.len().is_multiple_of(4) {
         v.push(byte);
     }
 }
