@@ -100,6 +100,27 @@ fn the_khronos_validator_finds_no_errors_and_no_warnings() {
     assert_eq!(r["info"]["materialCount"], 7);
 }
 
+#[test]
+fn the_head_alone_is_valid_too() {
+    // What a browser client loads before any take (issue 15): the head with its morph targets, no animation.
+    let avatar = adamesh::viewer::Avatar::load(adamesh::viewer::Avatar::default_path()).unwrap();
+    let path = root().join("out/gltf-test/head.glb");
+    std::fs::create_dir_all(path.parent().unwrap()).unwrap();
+    adamesh::safe_io::write_atomic(&path, &adamesh::gltf::head_glb(&avatar).unwrap()).unwrap();
+    let o = run(
+        Command::new("node")
+            .arg(tools().join("validate.mjs"))
+            .arg(&path),
+        "node tools/gltf-check/validate.mjs (gltf-validator)",
+    );
+    let r: serde_json::Value = serde_json::from_slice(&o.stdout).unwrap();
+    let issues = &r["issues"];
+    assert_eq!(issues["numErrors"], 0, "{}", issues["messages"]);
+    assert_eq!(issues["numWarnings"], 0, "{}", issues["messages"]);
+    assert_eq!(r["info"]["animationCount"], 0);
+    assert_eq!(r["info"]["hasMorphTargets"], true);
+}
+
 /// Blender's output line with our script's JSON.
 fn blender_report(glb: &Path) -> serde_json::Value {
     let o = run(
