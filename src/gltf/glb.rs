@@ -66,7 +66,7 @@ impl BufferBuilder {
     }
 
     /// A float accessor over `values` (`elem`-wide elements) in a new view, with the per-component min and max
-    /// (`bounds`: required for positions and animation inputs, harmless elsewhere).
+    /// (required for positions and animation inputs, allowed everywhere).
     pub fn floats(
         &mut self,
         root: &mut json::Root,

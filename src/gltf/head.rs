@@ -13,6 +13,7 @@
 
 use super::glb::{BufferBuilder, Elem};
 use super::look;
+use super::GltfError;
 use crate::arkit;
 use crate::viewer::avatar::{Avatar, Material};
 use crate::viewer::blend::compute_normals;
@@ -39,8 +40,16 @@ pub struct HeadNodes {
     pub face: Index<json::Node>,
 }
 
-/// Adds the head (materials, mesh with its morph targets, nodes and the default scene) to `root`.
-pub fn add_head(root: &mut json::Root, buf: &mut BufferBuilder, avatar: &Avatar) -> HeadNodes {
+/// Adds the head (materials, mesh with its morph targets, nodes and the default scene) to `root`. An avatar
+/// without triangles has no glTF mesh: [`GltfError::NoTriangles`].
+pub fn add_head(
+    root: &mut json::Root,
+    buf: &mut BufferBuilder,
+    avatar: &Avatar,
+) -> Result<HeadNodes, GltfError> {
+    if avatar.triangles.is_empty() {
+        return Err(GltfError::NoTriangles);
+    }
     let colours = look::vertex_colours(avatar);
     let deltas = shape_deltas(avatar);
     let mut primitives = Vec::new();
@@ -92,11 +101,11 @@ pub fn add_head(root: &mut json::Root, buf: &mut BufferBuilder, avatar: &Avatar)
         nodes: vec![top],
     });
     root.scene = Some(scene);
-    HeadNodes {
+    Ok(HeadNodes {
         root: top,
         head,
         face,
-    }
+    })
 }
 
 /// The materials the avatar's parts use, in the viewer's order.

@@ -30,6 +30,8 @@ pub enum GltfError {
     TooLarge(usize),
     #[error("a take needs at least one frame")]
     NoFrames,
+    #[error("the avatar has no triangles")]
+    NoTriangles,
     #[error(transparent)]
     Io(#[from] SafeIoError),
 }
@@ -73,7 +75,7 @@ fn finish(mut root: json::Root, buf: glb::BufferBuilder) -> Result<Vec<u8>, Gltf
 pub fn head_glb(avatar: &Avatar) -> Result<Vec<u8>, GltfError> {
     let mut root = document();
     let mut buf = glb::BufferBuilder::new();
-    head::add_head(&mut root, &mut buf, avatar);
+    head::add_head(&mut root, &mut buf, avatar)?;
     finish(root, buf)
 }
 
@@ -90,7 +92,7 @@ pub fn take_glb(avatar: &Avatar, take: &Take, audio: Option<&str>) -> Result<Vec
         "duration": take.duration,
     }));
     let mut buf = glb::BufferBuilder::new();
-    let nodes = head::add_head(&mut root, &mut buf, avatar);
+    let nodes = head::add_head(&mut root, &mut buf, avatar)?;
     take::add_take(&mut root, &mut buf, &nodes, take);
     finish(root, buf)
 }
@@ -189,6 +191,12 @@ mod tests {
         assert!((input["max"][0].as_f64().unwrap() - 0.41).abs() < 1e-6);
         let w = &j["accessors"][a["samplers"][0]["output"].as_u64().unwrap() as usize];
         assert_eq!(w["count"], 11 * arkit::COUNT);
-        assert!(take_glb(&av, &Take { faces: &[], ..take }, None).is_err());
+        assert!(matches!(
+            take_glb(&av, &Take { faces: &[], ..take }, None),
+            Err(GltfError::NoFrames)
+        ));
+        let mut bare = av.clone();
+        bare.triangles.clear();
+        assert!(matches!(head_glb(&bare), Err(GltfError::NoTriangles)));
     }
 }
