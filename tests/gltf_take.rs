@@ -152,7 +152,14 @@ fn blender_imports_52_shape_keys_and_an_action_as_long_as_the_take() {
     let mut expected = vec!["Basis"];
     expected.extend(arkit::NAMES);
     assert_eq!(meshes[0]["shape_keys"], serde_json::json!(expected));
-    assert_eq!(meshes[0]["parent"], "head");
+    // Skinned to the neck and head joints: the mesh is under the armature Blender made of them.
+    let armature = r["objects"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .find(|o| o["type"] == "ARMATURE")
+        .unwrap_or_else(|| panic!("no armature: {r}"));
+    assert_eq!(meshes[0]["parent"], armature["name"]);
     let actions = r["actions"].as_array().unwrap();
     let frames = t.duration * FPS;
     let find = |root: &str| {
@@ -161,11 +168,14 @@ fn blender_imports_52_shape_keys_and_an_action_as_long_as_the_take() {
             .find(|a| a["id_root"] == root)
             .unwrap_or_else(|| panic!("no {root} action: {r}"))
     };
-    // The shape keys' action (52 weight curves) and the head's rotation, both as long as the audio.
+    // The shape keys' action (52 weight curves) and the head bone's rotation, both as long as the audio.
     let (keys, head) = (find("KEY"), find("OBJECT"));
     assert_eq!(keys["fcurves"], arkit::COUNT);
     assert_eq!(keys["name"], meshes[0]["shape_key_action"]);
-    assert_eq!(head["paths"], serde_json::json!(["rotation_quaternion"]));
+    assert_eq!(
+        head["paths"],
+        serde_json::json!(["pose.bones[\"head\"].rotation_quaternion"])
+    );
     for a in [keys, head] {
         let range = &a["frame_range"];
         let (start, end) = (range[0].as_f64().unwrap(), range[1].as_f64().unwrap());

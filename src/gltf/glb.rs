@@ -18,6 +18,7 @@ pub enum Elem {
     Scalar,
     Vec3,
     Vec4,
+    Mat4,
 }
 
 impl Elem {
@@ -26,6 +27,7 @@ impl Elem {
             Elem::Scalar => 1,
             Elem::Vec3 => 3,
             Elem::Vec4 => 4,
+            Elem::Mat4 => 16,
         }
     }
 
@@ -34,6 +36,7 @@ impl Elem {
             Elem::Scalar => Type::Scalar,
             Elem::Vec3 => Type::Vec3,
             Elem::Vec4 => Type::Vec4,
+            Elem::Mat4 => Type::Mat4,
         }
     }
 }
@@ -84,6 +87,19 @@ impl BufferBuilder {
             elem,
             Some((min, max)),
             name,
+        ))
+    }
+
+    /// An unsigned-byte VEC4 accessor (vertex joints).
+    pub fn joints(&mut self, root: &mut json::Root, values: &[[u8; 4]]) -> Index<json::Accessor> {
+        let view = self.view(root, values.as_flattened(), Some(Target::ArrayBuffer));
+        root.push(accessor(
+            Some(view),
+            values.len(),
+            ComponentType::U8,
+            Elem::Vec4,
+            None,
+            None,
         ))
     }
 

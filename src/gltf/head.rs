@@ -1,15 +1,17 @@
 //! The avatar head as glTF: one mesh (a primitive per material, each with its own vertices), its 52 ARKit
-//! morph targets (sparse POSITION and NORMAL deltas, named in the mesh's `extras.targetNames`), and a node
-//! hierarchy with a head node at the neck pivot.
+//! morph targets (sparse POSITION and NORMAL deltas, named in the mesh's `extras.targetNames`), and a
+//! two-joint skin: a `neck` joint at the neck pivot and a `head` joint under it, whose rotation is the head pose.
 //!
 //! Coordinate frame: the avatar file is in millimetres with +y up, +z out of the face and +x the character's
 //! left, right-handed. glTF is right-handed with +Y up and the front of an asset facing +Z, in metres, so the
 //! axes map one to one and only the unit changes: every position and delta is multiplied by 0.001. The head
 //! pose's quaternion ([`crate::frame::HeadPose::to_quat`], the one the viewer applies in model space) is
-//! therefore the head node's rotation as it is.
+//! therefore the head joint's rotation as it is (the joint sits at the pivot).
 //!
 //! The viewer blends the head rotation per vertex (`head_weight`: less of it towards the bottom of the neck);
-//! here the whole mesh turns rigidly with the head node about the pivot.
+//! here each vertex is skinned to the head joint by its head weight and to the (still) neck joint by the rest,
+//! which is the same blend of the rotation about the pivot up to the interpolation (linear blend skinning
+//! mixes the rotated and unrotated positions; the viewer rotates by the weighted angle).
 
 use super::glb::{BufferBuilder, Elem};
 use super::look;
@@ -32,11 +34,11 @@ const MIN_NORMAL_DELTA: f32 = 1e-4;
 /// The nodes [`add_head`] made.
 #[derive(Debug, Clone, Copy)]
 pub struct HeadNodes {
-    /// The scene's root node ("avatar").
-    pub root: Index<json::Node>,
-    /// The head node ("head"): at the neck pivot, the head pose is its rotation.
+    /// The neck joint ("neck", a root node at the neck pivot; it does not move).
+    pub neck: Index<json::Node>,
+    /// The head joint ("head", the neck's child at the same place): the head pose is its rotation.
     pub head: Index<json::Node>,
-    /// The mesh node ("face", a child of the head): the ARKit weights are its morph weights.
+    /// The skinned mesh node ("face", a root node): the ARKit weights are its morph weights.
     pub face: Index<json::Node>,
 }
 
@@ -77,35 +79,42 @@ pub fn add_head(
         weights: Some(vec![0.0; arkit::COUNT]),
     });
     let pivot = avatar.pivot * MM_TO_M;
-    let face = root.push(json::Node {
-        mesh: Some(mesh),
-        name: Some("face".into()),
-        translation: Some((-pivot).to_array()),
+    let head = root.push(json::Node {
+        name: Some("head".into()),
         ..Default::default()
     });
-    let head = root.push(json::Node {
-        children: Some(vec![face]),
-        name: Some("head".into()),
+    let neck = root.push(json::Node {
+        children: Some(vec![head]),
+        name: Some("neck".into()),
         translation: Some(pivot.to_array()),
         ..Default::default()
     });
-    let top = root.push(json::Node {
-        children: Some(vec![head]),
-        name: Some("avatar".into()),
+    // Both joints sit at the pivot in the bind pose: their inverse bind matrix moves the pivot to the origin.
+    let inverse_bind = glam::Mat4::from_translation(-pivot).to_cols_array();
+    let matrices: Vec<f32> = [inverse_bind, inverse_bind].concat();
+    let inverse_bind_matrices = buf.floats(root, &matrices, Elem::Mat4, None, None);
+    let skin = root.push(json::Skin {
+        extensions: None,
+        extras: None,
+        inverse_bind_matrices: Some(inverse_bind_matrices),
+        joints: vec![neck, head],
+        name: Some("neck_head".into()),
+        skeleton: Some(neck),
+    });
+    let face = root.push(json::Node {
+        mesh: Some(mesh),
+        name: Some("face".into()),
+        skin: Some(skin),
         ..Default::default()
     });
     let scene = root.push(json::Scene {
         extensions: None,
         extras: None,
         name: Some("adamesh".into()),
-        nodes: vec![top],
+        nodes: vec![neck, face],
     });
     root.scene = Some(scene);
-    Ok(HeadNodes {
-        root: top,
-        head,
-        face,
-    })
+    Ok(HeadNodes { neck, head, face })
 }
 
 /// The materials the avatar's parts use, in the viewer's order.
@@ -164,6 +173,18 @@ fn primitive(
     attributes.insert(Checked::Valid(json::mesh::Semantic::Normals), nrm);
     let col = buf.floats(root, &colours, Elem::Vec3, vertex_view, None);
     attributes.insert(Checked::Valid(json::mesh::Semantic::Colors(0)), col);
+    // Joint 1 (head) by the head weight, joint 0 (neck) by the rest.
+    let joints = buf.joints(root, &vec![[1, 0, 0, 0]; verts.len()]);
+    attributes.insert(Checked::Valid(json::mesh::Semantic::Joints(0)), joints);
+    let weights: Vec<f32> = verts
+        .iter()
+        .flat_map(|&v| {
+            let w = avatar.head_weight[v as usize].clamp(0.0, 1.0);
+            [w, 1.0 - w, 0.0, 0.0]
+        })
+        .collect();
+    let weights = buf.floats(root, &weights, Elem::Vec4, vertex_view, None);
+    attributes.insert(Checked::Valid(json::mesh::Semantic::Weights(0)), weights);
     let n = verts.len();
     let mut sparse = |pairs: &[(u32, [f32; 3])]| {
         let (vs, ds): (Vec<u32>, Vec<[f32; 3]>) = pairs

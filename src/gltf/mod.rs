@@ -71,7 +71,7 @@ fn finish(mut root: json::Root, buf: glb::BufferBuilder) -> Result<Vec<u8>, Gltf
     Ok(out)
 }
 
-/// The avatar head alone (mesh, 52 named morph targets, materials, head node; no animation) as GLB bytes.
+/// The avatar head alone (mesh, 52 named morph targets, materials, neck and head joints; no animation) as GLB bytes.
 pub fn head_glb(avatar: &Avatar) -> Result<Vec<u8>, GltfError> {
     let mut root = document();
     let mut buf = glb::BufferBuilder::new();
@@ -165,6 +165,13 @@ mod tests {
             assert_eq!(p["targets"].as_array().unwrap().len(), arkit::COUNT);
         }
         assert!(j.get("animations").is_none());
+        // Skinned to the neck and head joints, the neck a root node at the pivot (metres).
+        let skin = &j["skins"][0];
+        assert_eq!(skin["joints"].as_array().unwrap().len(), 2);
+        let neck = &j["nodes"][skin["joints"][0].as_u64().unwrap() as usize];
+        assert_eq!(neck["name"], "neck");
+        let y = neck["translation"][1].as_f64().unwrap();
+        assert!((y - f64::from(av.pivot.y) * 1e-3).abs() < 1e-6);
         // Metres: the head is a few tens of centimetres tall.
         let pos = &j["accessors"][0];
         let h = pos["max"][1].as_f64().unwrap() - pos["min"][1].as_f64().unwrap();

@@ -1,4 +1,4 @@
-//! A take's animation: the 52 morph weights of the face node and the head node's rotation, one LINEAR
+//! A take's animation: the 52 morph weights of the face node and the head joint's rotation, one LINEAR
 //! keyframe per frame (times in seconds), with a last keyframe at the end of the audio so that the animation
 //! lasts as long as the take.
 
