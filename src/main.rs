@@ -320,6 +320,13 @@ fn render(cfg: &Config, a: &RenderArgs) -> Result<()> {
     let keep_faces = images || a.gltf.is_some();
     // Checked before the render, not after it.
     let size = images.then(|| parse_size(&a.size)).transpose()?;
+    let gltf_avatar = match &a.gltf {
+        Some(_) => {
+            let p = a.avatar.clone().unwrap_or_else(Avatar::default_path);
+            Some(Avatar::load(&p).with_context(|| format!("loading {}", p.display()))?)
+        }
+        None => None,
+    };
     let mut bar: Option<indicatif::ProgressBar> = None;
     let r = render_file(
         cfg,
@@ -366,16 +373,13 @@ fn render(cfg: &Config, a: &RenderArgs) -> Result<()> {
             r.non_finite_outputs
         );
     }
-    if let Some(glb) = &a.gltf {
-        let avatar = a.avatar.clone().unwrap_or_else(Avatar::default_path);
-        let avatar =
-            Avatar::load(&avatar).with_context(|| format!("loading {}", avatar.display()))?;
+    if let (Some(glb), Some(avatar)) = (&a.gltf, &gltf_avatar) {
         let take = adamesh::gltf::Take {
             faces: &r.faces,
             fps: adamesh::frame::FPS,
             duration: r.audio_seconds,
         };
-        let audio = adamesh::gltf::write_take(&avatar, &take, glb, &a.speech)?;
+        let audio = adamesh::gltf::write_take(avatar, &take, glb, &a.speech)?;
         eprintln!("wrote {} (audio: {})", glb.display(), audio.display());
     }
     if let Some((w, h)) = size {

@@ -93,7 +93,7 @@ pub struct RenderRequest<'a> {
     /// Output animation file (.jsonl or .csv); its folder is created. None: no file (keep the faces instead,
     /// e.g. for a glTF take).
     pub output: Option<&'a Path>,
-    /// Keep every face in [`Rendered::faces`] (for video or PNG output).
+    /// Keep every face in [`Rendered::faces`] (for video or PNG output, or a glTF take).
     pub keep_faces: bool,
     /// Run the models in the live pipeline's windows (bit-identical to live) instead of batches.
     pub stream_windows: bool,
