@@ -289,15 +289,25 @@ def sealed_mask(track: torch.Tensor) -> torch.Tensor:
 
 def adapt(base: ExpressionAdapter, clips, mode="molora", ranks=molora.DEFAULT_RANKS, rank=8, steps=200,
           lr=None, crop=48, batch=8, seed=0, time_limit_s=110.0, log=print, lip_weight=1.0, bilabial_weight=20.0,
-          skip=()):
+          skip=(), init_a=None, crop_starts=None, dropout=True, step_log=None):
     """Alg. 1 step 2: trains only the low-rank branches (or every weight: mode=full) on the reference clips
     [(features [2T, D], track [T, 52]), ...]. The style and identity references are the whole reference track.
     lip_weight > 0: the lip term of expression_loss on the frames where the reference track seals the lips
-    (sealed_mask), so adaptation keeps the p/b/m closure. Returns (model with branches, reference track, report)."""
+    (sealed_mask), so adaptation keeps the p/b/m closure. Returns (model with branches, reference track, report).
+
+    Deterministic replay (the Rust adapter's golden test, golden.py; the defaults change nothing): `init_a`
+    {layer: [A0, A1, ..]} sets the branches' initial A; `crop_starts` [[start per batch item] per step] replaces
+    the random crops (one clip only); `dropout=False` runs the steps without dropout; `step_log` (a list) gets
+    each step's loss parts plus `loss`, the total."""
     torch.manual_seed(seed)
     rng = np.random.default_rng(seed)
     model = base
     params = molora.setup_adaptation(model, mode, ranks=ranks, rank=rank, skip=skip)
+    if init_a is not None:
+        with torch.no_grad():
+            for name, m in molora.adaptable_layers(model):
+                for i, a in enumerate(init_a.get(name, [])):
+                    m.lora_A[i].copy_(torch.from_numpy(np.asarray(a, np.float32)))
     lr = lr if lr is not None else (1e-4 if mode == "full" else 2e-3)
     opt = torch.optim.Adam(params, lr=lr)
     ref = np.concatenate([c[1] for c in clips])
@@ -306,14 +316,17 @@ def adapt(base: ExpressionAdapter, clips, mode="molora", ranks=molora.DEFAULT_RA
     n_train = sum(p.numel() for p in params)
     log(f"adapt ({mode}): {n_train} trainable parameters, reference {len(ref)} frames ({len(ref) / 25:.1f} s)")
     t0 = time.time()
-    model.train()
+    model.train(dropout)
     losses = []
     step = 0
     for step in range(1, steps + 1):
         fs, ys = [], []
-        for _ in range(batch):
-            f, y = clips[int(rng.integers(len(clips)))]
-            s = int(rng.integers(0, len(y) - crop + 1))
+        for k in range(batch):
+            if crop_starts is not None:
+                (f, y), s = clips[0], int(crop_starts[step - 1][k])
+            else:
+                f, y = clips[int(rng.integers(len(clips)))]
+                s = int(rng.integers(0, len(y) - crop + 1))
             fs.append(f[2 * s: 2 * (s + crop)]); ys.append(y[s: s + crop])
         f, y = torch.from_numpy(np.stack(fs)), torch.from_numpy(np.stack(ys))
         r = ref_t.expand(batch, -1, -1)
@@ -323,6 +336,8 @@ def adapt(base: ExpressionAdapter, clips, mode="molora", ranks=molora.DEFAULT_RA
         loss.backward()
         opt.step()
         losses.append(parts["l1"])
+        if step_log is not None:
+            step_log.append(dict(parts, loss=loss.item()))
         if step % 25 == 0:
             log(f"adapt step {step}/{steps} l1 {np.mean(losses[-25:]):.4f} {time.time() - t0:.1f} s")
         if time.time() - t0 > time_limit_s:
