@@ -116,6 +116,9 @@ pub enum ThreadFailure {
 pub enum Error {
     #[error(transparent)]
     Audio(#[from] AudioError),
+    /// The expression adaptation of `adamesh profile create` ([`crate::adapt`]).
+    #[error(transparent)]
+    Adapt(#[from] crate::adapt::AdaptError),
     #[error(transparent)]
     Model(#[from] ModelError),
     #[error(transparent)]

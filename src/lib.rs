@@ -4,6 +4,7 @@
 //! [`pipeline::Pipeline`] (resample, speech encoder, expression) -> bounded channel of
 //! [`frame::AnimationFrame`]s -> [`scheduler::FrameScheduler`] -> [`sink`]s.
 
+pub mod adapt;
 pub mod arkit;
 pub mod audio;
 pub mod clock;
