@@ -156,9 +156,9 @@ struct LiveArgs {
 enum ProfileCommand {
     /// Print what a profile holds (and check its checksums).
     Show { file: PathBuf },
-    /// Make a profile from ~10 s of reference speech and its face track: the pose style is retrieved here
-    /// (semantic-aware pose style matrix, nearest stored style by L1); the expression adaptation comes from
-    /// the toolkit (`python -m adamesh_train.expression adapt ... --out me.expr.profile`) via --expression.
+    /// Make a profile from ~10 s of reference speech and its face track: the expression adaptation (MoLoRA on
+    /// the bundled expression weights, about a minute on 2 cores) and the pose style (semantic-aware pose style
+    /// matrix, nearest stored style by L1). --expression takes the adaptation from a toolkit profile instead.
     Create {
         /// Reference speech (WAV, any rate/channels).
         #[arg(long)]
@@ -166,9 +166,19 @@ enum ProfileCommand {
         /// Its face track: LiveLink Face CSV or the project's JSONL (head pose is what matters here).
         #[arg(long)]
         track: PathBuf,
-        /// The toolkit's expression profile for the same person, stored together with the pose style.
+        /// The toolkit's expression profile for the same person, stored together with the pose style
+        /// (instead of adapting here).
         #[arg(long)]
         expression: Option<PathBuf>,
+        /// Pre-trained expression weights to adapt (default: expression.weights.amdb in the models folder).
+        #[arg(long, conflicts_with = "expression")]
+        weights: Option<PathBuf>,
+        /// Adaptation steps (the toolkit's default).
+        #[arg(long, default_value_t = 60, value_parser = clap::value_parser!(u32).range(1..=2000))]
+        steps: u32,
+        /// Seed of the adaptation's crops, initial branches and dropout.
+        #[arg(long, default_value_t = 0)]
+        seed: u64,
         /// Profile name (default: the output file's stem).
         #[arg(long)]
         name: Option<String>,
@@ -295,6 +305,9 @@ fn run(cli: Cli) -> Result<()> {
                     audio,
                     track,
                     expression,
+                    weights,
+                    steps,
+                    seed,
                     name,
                     output,
                 },
@@ -304,6 +317,12 @@ fn run(cli: Cli) -> Result<()> {
                 audio: &audio,
                 track: &track,
                 expression: expression.as_deref(),
+                adapt: &adamesh::adapt::train::AdaptOptions {
+                    steps: steps as usize,
+                    seed,
+                    ..Default::default()
+                },
+                weights: weights.as_deref(),
                 name: name.as_deref(),
                 output: &output,
             },
@@ -512,7 +531,24 @@ fn live_in_window(
 
 fn profile_create(cfg: &Config, req: &CreateRequest) -> Result<()> {
     let t = Instant::now();
-    let created = adamesh::profile::create::create(cfg, req)?;
+    // Ctrl-C stops the adaptation after its step; the profile is then not written (nor a temporary file left).
+    let stop = Arc::new(AtomicBool::new(false));
+    let s2 = stop.clone();
+    ctrlc::set_handler(move || s2.store(true, Ordering::SeqCst))
+        .context("installing the Ctrl-C handler")?;
+    let bar = indicatif::ProgressBar::new(req.adapt.steps as u64).with_style(
+        indicatif::ProgressStyle::with_template(
+            "adapting {bar:30} step {pos}/{len} {msg} [{elapsed_precise}]",
+        )?,
+    );
+    let mut on_step = |r: &adamesh::adapt::train::StepReport| {
+        bar.set_position(r.step as u64);
+        bar.set_message(format!("loss {:.4} (l1 {:.4})", r.parts.loss, r.parts.l1));
+        !stop.load(Ordering::SeqCst)
+    };
+    let created = adamesh::profile::create::create(cfg, req, &mut on_step);
+    bar.finish_and_clear();
+    let created = created?;
     if let Some(w) = &created.audio_warning {
         eprintln!("warning: {w}");
     }

@@ -1,5 +1,6 @@
-//! Personal profiles: the expression adaptation made by the toolkit (`python -m adamesh_train.expression
-//! adapt`) and the pose style retrieved for the person (`adamesh profile create`), in one checksummed
+//! Personal profiles: the expression adaptation (made by `adamesh profile create` ([`crate::adapt`]) or by the
+//! toolkit, `python -m adamesh_train.expression adapt`) and the pose style retrieved for the person (`adamesh
+//! profile create`), in one checksummed
 //! [`Container`] file. Loading a profile never executes code.
 //!
 //! Tensors (all optional unless marked):
@@ -264,6 +265,22 @@ impl Profile {
         Ok(())
     }
 
+    /// Who made the expression adaptation: `adaptation.made_by` of the Rust adapter (`adamesh profile create`),
+    /// else the toolkit (its profiles carry an `adaptation` report without `made_by`). None without one.
+    pub fn expression_made_by(&self) -> Option<String> {
+        if !self.has_expression() {
+            return None;
+        }
+        let a = self.container.meta.get("adaptation");
+        Some(
+            match a.and_then(|a| a.get("made_by")).and_then(|v| v.as_str()) {
+                Some(by) => format!("{by}, `adamesh profile create`"),
+                None if a.is_some() => "the toolkit (`python -m adamesh_train.expression adapt`)".into(),
+                None => "unknown (no adaptation report)".into(),
+            },
+        )
+    }
+
     /// A human-readable summary (`adamesh profile show`).
     pub fn describe(&self) -> String {
         let c = &self.container;
@@ -296,6 +313,9 @@ impl Profile {
                 "identity + style offsets (base model weights)".to_string()
             }
         ));
+        if let Some(by) = self.expression_made_by() {
+            s.push_str(&format!("  expression made by: {by}\n"));
+        }
         match self.pose_style() {
             Ok(Some(p)) => s.push_str(&format!(
                 "  pose: database entry {} (embedding width {}, reference observed {} of 512 clusters)\n",
