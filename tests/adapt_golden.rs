@@ -5,11 +5,12 @@
 //! ONNX's output on a probe. The Rust adapter replays the same run.
 //!
 //! Tolerances: both sides compute in f32 with different summation orders (candle's gemm vs PyTorch's), so each
-//! step's loss differs by float rounding (~1e-6 relative), and Adam turns a rounding-sized gradient difference
-//! into an update difference of the same relative size; over 12 steps the measured worst loss difference is
-//! well under 1e-4 relative and the merged weights under 1e-5 absolute. The bounds below (loss 1e-4 relative,
-//! weights 1e-4 absolute, outputs 1e-4 absolute) keep a margin of about 10 over the measurement while still
-//! failing on any real mismatch (one wrong operation changes the first losses by percents).
+//! step's loss differs by float rounding, and Adam turns a rounding-sized gradient difference into an update
+//! difference of the same relative size. Measured (12 steps): losses within 2.6e-6 relative, merged weights
+//! within 1.5e-5 absolute, identity/style within 1.5e-6, the merged ONNX's and the candle forward's outputs
+//! within 1.5e-6 of the toolkit's merged export. The bounds (loss 1e-4 relative, weights, vectors and outputs
+//! 1e-4 absolute) leave a margin of 7 to 40 over that while still failing on any real mismatch (one wrong
+//! operation changes the first losses by percents).
 
 use adamesh::adapt::model::{BaseWeights, Net, N_OUT};
 use adamesh::adapt::molora;
