@@ -113,7 +113,10 @@ impl BaseWeights {
                 return Err(weights_err(path, format!("tensor {name} is not f32")));
             };
             if v.len() > MAX_TENSOR_ELEMENTS || t.shape.iter().product::<usize>() != v.len() {
-                return Err(weights_err(path, format!("tensor {name} has shape {:?}", t.shape)));
+                return Err(weights_err(
+                    path,
+                    format!("tensor {name} has shape {:?}", t.shape),
+                ));
             }
             if let Some(x) = v.iter().find(|x| !x.is_finite()) {
                 return Err(weights_err(path, format!("tensor {name} holds {x}")));
@@ -151,7 +154,10 @@ impl BaseWeights {
             ("head.weight".into(), vec![N_OUT, d]),
             ("identity_encoder.c1.weight".into(), vec![d, N_OUT, k]),
             ("identity_encoder.c2.weight".into(), vec![d, d, k]),
-            ("identity_encoder.out.weight".into(), vec![c.identity_dim, d]),
+            (
+                "identity_encoder.out.weight".into(),
+                vec![c.identity_dim, d],
+            ),
             ("style_encoder.inp.weight".into(), vec![d, N_OUT]),
             ("style_encoder.out.weight".into(), vec![c.style_dim, d]),
             ("identity_ref".into(), vec![c.identity_dim]),
@@ -200,15 +206,13 @@ impl Dropout {
             return Ok(x.clone());
         }
         let keep = 1.0 / (1.0 - self.p);
-        let n = x.elem_count();
-        let mask: Vec<f32> = (0..n)
-            .map(|_| {
-                if self.rng.random::<f32>() < self.p {
-                    0.0
-                } else {
-                    keep
-                }
-            })
+        // Bulk random words (the generator's block function, not a call per element): u < p * 2^32 drops.
+        let mut words = vec![0u32; x.elem_count()];
+        self.rng.fill(words.as_mut_slice());
+        let cut = (f64::from(self.p) * 4_294_967_296.0) as u64;
+        let mask: Vec<f32> = words
+            .iter()
+            .map(|&u| if u64::from(u) < cut { 0.0 } else { keep })
             .collect();
         Ok(x.mul(&Tensor::from_vec(mask, x.shape(), x.device())?)?)
     }
@@ -274,7 +278,10 @@ impl Net<'_> {
     }
 
     fn feed_forward(&mut self, x: &Tensor, p: &str) -> R<Tensor> {
-        let y = self.linear(&self.layer_norm(x, &format!("{p}.norm"))?, &format!("{p}.l1"))?;
+        let y = self.linear(
+            &self.layer_norm(x, &format!("{p}.norm"))?,
+            &format!("{p}.l1"),
+        )?;
         let y = self.drop(y.silu()?)?;
         let y = self.linear(&y, &format!("{p}.l2"))?;
         self.drop(y)
@@ -346,7 +353,9 @@ impl Net<'_> {
             .broadcast_as(y.shape())?
             .contiguous()?;
         for j in 0..k {
-            acc = (acc + yp.narrow(1, j, t)?.broadcast_mul(&w.narrow(1, j, 1)?.reshape(d)?)?)?;
+            acc = (acc
+                + yp.narrow(1, j, t)?
+                    .broadcast_mul(&w.narrow(1, j, 1)?.reshape(d)?)?)?;
         }
         let y = self.layer_norm(&acc, &format!("{p}.norm2"))?.silu()?;
         let y = self.linear(&y, &format!("{p}.pw2"))?;

@@ -74,9 +74,13 @@ impl Branches {
                     .map(|_| rng.random_range(-bound..bound))
                     .collect(),
             };
-            out.a
-                .push(Var::from_tensor(&Tensor::from_vec(a, (r, n), &Device::Cpu)?)?);
-            out.b.push(Var::zeros((m, r), candle_core::DType::F32, &Device::Cpu)?);
+            out.a.push(Var::from_tensor(&Tensor::from_vec(
+                a,
+                (r, n),
+                &Device::Cpu,
+            )?)?);
+            out.b
+                .push(Var::zeros((m, r), candle_core::DType::F32, &Device::Cpu)?);
             out.ranks.push(r);
         }
         Ok(out)
@@ -120,10 +124,7 @@ impl Branches {
     }
 
     /// The profile's tensors of this layer (`{layer}.lora.A{i}`, `B{i}`, `gate`), as the toolkit's `lora_tensors`.
-    pub fn tensors(
-        &self,
-        layer: &str,
-    ) -> Result<Vec<(String, Vec<usize>, Vec<f32>)>, AdaptError> {
+    pub fn tensors(&self, layer: &str) -> Result<Vec<(String, Vec<usize>, Vec<f32>)>, AdaptError> {
         let mut out = Vec::new();
         for (i, (a, b)) in self.a.iter().zip(&self.b).enumerate() {
             out.push((

@@ -47,7 +47,10 @@ fn layout(model: &ModelProto) -> HashMap<String, Slot> {
             continue;
         };
         if let Some(&i) = n.input.get(1).and_then(|x| index.get(x.as_str())) {
-            out.insert(format!("{}.weight", path.replace('/', ".")), Slot::Transposed(i));
+            out.insert(
+                format!("{}.weight", path.replace('/', ".")),
+                Slot::Transposed(i),
+            );
         }
     }
     out
@@ -83,7 +86,9 @@ pub fn merge_onnx(
             Slot::Direct(i) => (i, v.clone()),
             Slot::Transposed(i) => {
                 let [m, n] = shape[..] else {
-                    return Err(AdaptError::Onnx(format!("{name}: shape {shape:?} is not 2-D")));
+                    return Err(AdaptError::Onnx(format!(
+                        "{name}: shape {shape:?} is not 2-D"
+                    )));
                 };
                 let mut t = vec![0f32; m * n];
                 for r in 0..m {
@@ -189,7 +194,9 @@ pub fn check_base(base: &[u8], weights: &super::model::BaseWeights) -> Result<()
         return Err(AdaptError::Onnx(format!("no initializer for {missing}")));
     }
     if checked == 0 {
-        return Err(AdaptError::Onnx("no weight of the graph found in the weights".into()));
+        return Err(AdaptError::Onnx(
+            "no weight of the graph found in the weights".into(),
+        ));
     }
     Ok(())
 }

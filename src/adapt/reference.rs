@@ -114,7 +114,9 @@ mod tests {
     fn silence_is_refused_and_speech_passes() {
         let e = check_not_silent(&vec![0.0; 16000]).unwrap_err().to_string();
         assert!(e.contains("silence"), "{e}");
-        let e = check_not_silent(&vec![1e-4; 16000]).unwrap_err().to_string();
+        let e = check_not_silent(&vec![1e-4; 16000])
+            .unwrap_err()
+            .to_string();
         assert!(e.contains("silence"), "{e}");
         let tone: Vec<f32> = (0..16000).map(|i| 0.1 * (i as f32 * 0.1).sin()).collect();
         check_not_silent(&tone).unwrap();
@@ -132,7 +134,10 @@ mod tests {
         let f = vec![0.0; 2 * 250 * 4];
         // 10 s of audio, 8 s of track: 2 s apart.
         let e = align(&f, 4, 10.0, &track(200)).err().unwrap().to_string();
-        assert!(e.contains("2.00 s longer") && e.contains("audio is 10.00 s"), "{e}");
+        assert!(
+            e.contains("2.00 s longer") && e.contains("audio is 10.00 s"),
+            "{e}"
+        );
         let e = align(&f, 4, 8.0, &track(250)).err().unwrap().to_string();
         assert!(e.contains("the track is 2.00 s longer"), "{e}");
         // 10 s of audio, 9.6 s of track: trimmed to the track.

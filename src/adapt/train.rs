@@ -105,13 +105,7 @@ pub struct Adapted {
 impl Adapted {
     /// The toolkit's report keys (`adapt()`'s `report`), plus `made_by`.
     pub fn report(&self, opts: &AdaptOptions, reference_frames: usize) -> serde_json::Value {
-        let last: Vec<f32> = self
-            .parts
-            .iter()
-            .rev()
-            .take(25)
-            .map(|p| p.l1)
-            .collect();
+        let last: Vec<f32> = self.parts.iter().rev().take(25).map(|p| p.l1).collect();
         let final_l1 = last.iter().sum::<f32>() / last.len().max(1) as f32;
         serde_json::json!({
             "mode": "molora",
@@ -174,10 +168,7 @@ pub fn adapt(
                 "injected initial A lacks layer {layer}"
             )));
         }
-        branches.insert(
-            layer,
-            Branches::new(&shape, &opts.ranks, a, &mut rng)?,
-        );
+        branches.insert(layer, Branches::new(&shape, &opts.ranks, a, &mut rng)?);
     }
     let vars: Vec<Var> = branches.values().flat_map(Branches::vars).collect();
     let trainable_parameters = vars.iter().map(|v| v.elem_count()).sum();
@@ -237,48 +228,61 @@ pub fn adapt(
         }
         let target = Tensor::from_vec(target, (opts.batch, crop, N_OUT), &Device::Cpu)?;
         let mask = Tensor::from_vec(mask, (opts.batch, crop), &Device::Cpu)?;
-        let h = {
-            let mut rows = Vec::with_capacity(starts.len());
-            for &s in &starts {
-                let f = feats.narrow(1, 2 * s, 2 * crop)?;
-                let h = match (&mut dropout, audio_cache.get(&s)) {
-                    (None, Some(h)) => h.clone(),
-                    (None, None) => {
+        let h = match &mut dropout {
+            // Train mode: the 8 crops in one batch, fresh masks each step.
+            Some(dr) => {
+                let crops = starts
+                    .iter()
+                    .map(|&s| feats.narrow(1, 2 * s, 2 * crop))
+                    .collect::<Result<Vec<_>, _>>()?;
+                Net {
+                    cfg,
+                    w: &base.tensors,
+                    dropout: Some(dr),
+                }
+                .audio(&Tensor::cat(&crops, 0)?)?
+            }
+            // No dropout: the speech path's output of a crop depends on its start only.
+            None => {
+                let mut rows = Vec::with_capacity(starts.len());
+                for &s in &starts {
+                    if !audio_cache.contains_key(&s) {
                         let h = Net {
                             cfg,
                             w: &base.tensors,
                             dropout: None,
                         }
-                        .audio(&f)?;
-                        audio_cache.insert(s, h.clone());
-                        h
+                        .audio(&feats.narrow(1, 2 * s, 2 * crop)?)?;
+                        audio_cache.insert(s, h);
                     }
-                    (Some(dr), _) => Net {
-                        cfg,
-                        w: &base.tensors,
-                        dropout: Some(dr),
+                    if let Some(h) = audio_cache.get(&s) {
+                        rows.push(h.clone());
                     }
-                    .audio(&f)?,
-                };
-                rows.push(h);
+                }
+                Tensor::cat(&rows, 0)?
             }
-            Tensor::cat(&rows, 0)?.detach()
-        };
+        }
+        .detach();
         let mut net = Net {
             cfg,
             w: &weights,
             dropout: dropout.as_mut(),
         };
-        let identity = net.identity(&track)?.broadcast_as((opts.batch, cfg.identity_dim))?;
+        let identity = net
+            .identity(&track)?
+            .broadcast_as((opts.batch, cfg.identity_dim))?;
         let style = if net.dropout.is_some() {
-            let tr = track.broadcast_as((opts.batch, frames, N_OUT))?.contiguous()?;
+            let tr = track
+                .broadcast_as((opts.batch, frames, N_OUT))?
+                .contiguous()?;
             net.style(&tr)?
         } else {
             net.style(&track)?
                 .broadcast_as((opts.batch, cfg.style_dim))?
         };
         let pred = net.decode_audio(&h, &identity.contiguous()?, &style.contiguous()?)?;
-        let (loss, p) = expression_loss(&pred, &target, &mask, opts.lip_weight, opts.bilabial_weight)?;
+        let (loss, p) =
+            expression_loss(&pred, &target, &mask, opts.lip_weight, opts.bilabial_weight)?;
         if !p.loss.is_finite() {
             return Err(AdaptError::Diverged { step, loss: p.loss });
         }
@@ -322,10 +326,13 @@ pub fn reference_vectors(
     };
     let track = track_tensor(reference)?;
     let zero = |name: &str| -> Result<Tensor, AdaptError> {
-        base.tensors.get(name).cloned().ok_or_else(|| AdaptError::Weights {
-            path: "expression weights".into(),
-            reason: format!("no tensor {name}"),
-        })
+        base.tensors
+            .get(name)
+            .cloned()
+            .ok_or_else(|| AdaptError::Weights {
+                path: "expression weights".into(),
+                reason: format!("no tensor {name}"),
+            })
     };
     let i = (net.identity(&track)?.squeeze(0)? - zero("identity_ref")?)?;
     let s = (net.style(&track)?.squeeze(0)? - zero("style_ref")?)?;
