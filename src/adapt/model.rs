@@ -63,11 +63,14 @@ impl Default for ModelConfig {
     }
 }
 
+/// Named host tensors: name -> (shape, row-major values).
+pub type HostTensors = BTreeMap<String, (Vec<usize>, Vec<f32>)>;
+
 /// The pre-trained weights (`save_weights` of the toolkit), as host data and as candle tensors.
 pub struct BaseWeights {
     pub cfg: ModelConfig,
     /// name -> (shape, values), sorted by name.
-    pub host: BTreeMap<String, (Vec<usize>, Vec<f32>)>,
+    pub host: HostTensors,
     pub tensors: BTreeMap<String, Tensor>,
     /// The toolkit's `weights_sha256`: sha256 over the sorted names and their little-endian f32 values.
     pub sha256: String,
@@ -102,7 +105,7 @@ impl BaseWeights {
             .transpose()
             .map_err(|e| weights_err(path, format!("config: {e}")))?
             .ok_or_else(|| weights_err(path, "no `config` meta"))?;
-        if cfg.heads == 0 || cfg.width % cfg.heads != 0 || cfg.conv_kernel == 0 {
+        if cfg.heads == 0 || !cfg.width.is_multiple_of(cfg.heads) || cfg.conv_kernel == 0 {
             return Err(weights_err(path, format!("unusable config {cfg:?}")));
         }
         let mut host = BTreeMap::new();

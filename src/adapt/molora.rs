@@ -3,7 +3,7 @@
 //! gates g (ones); W = W0 + sum_i g_i (alpha / r_i) B_i A_i, viewed as W0's shape (a conv weight [m, c, k] is the
 //! linear map of its [c * k] sliding window). Ranks are capped at min(m, n), as the toolkit does.
 
-use super::model::BaseWeights;
+use super::model::{BaseWeights, HostTensors};
 use super::AdaptError;
 use candle_core::{Device, Tensor, Var};
 use rand::rngs::StdRng;
@@ -16,6 +16,9 @@ pub const DEFAULT_RANKS: [usize; 4] = [4, 8, 16, 32];
 pub const ALPHA: f64 = 8.0;
 /// Module name prefixes that get no branches: the speech path (`molora.AUDIO_PATH`).
 pub const AUDIO_PATH: [&str; 2] = ["down", "audio."];
+
+/// A profile tensor: name, shape, values.
+pub type NamedTensor = (String, Vec<usize>, Vec<f32>);
 
 /// The branches of one layer.
 pub struct Branches {
@@ -124,7 +127,7 @@ impl Branches {
     }
 
     /// The profile's tensors of this layer (`{layer}.lora.A{i}`, `B{i}`, `gate`), as the toolkit's `lora_tensors`.
-    pub fn tensors(&self, layer: &str) -> Result<Vec<(String, Vec<usize>, Vec<f32>)>, AdaptError> {
+    pub fn tensors(&self, layer: &str) -> Result<Vec<NamedTensor>, AdaptError> {
         let mut out = Vec::new();
         for (i, (a, b)) in self.a.iter().zip(&self.b).enumerate() {
             out.push((
@@ -167,7 +170,7 @@ pub fn effective(
 pub fn merged(
     base: &BaseWeights,
     branches: &BTreeMap<String, Branches>,
-) -> Result<BTreeMap<String, (Vec<usize>, Vec<f32>)>, AdaptError> {
+) -> Result<HostTensors, AdaptError> {
     let mut out = BTreeMap::new();
     for (layer, br) in branches {
         let k = format!("{layer}.weight");

@@ -8,7 +8,7 @@
 
 use super::AdaptError;
 use onnx_protobuf::{Message, ModelProto, StringStringEntryProto, TensorProto};
-use std::collections::{BTreeMap, HashMap};
+use std::collections::HashMap;
 
 /// ONNX TensorProto data type FLOAT.
 const ONNX_FLOAT: i32 = 1;
@@ -70,7 +70,7 @@ fn floats(t: &TensorProto) -> Result<usize, AdaptError> {
 /// `meta` set in its metadata (replacing equal keys).
 pub fn merge_onnx(
     base: &[u8],
-    merged: &BTreeMap<String, (Vec<usize>, Vec<f32>)>,
+    merged: &super::model::HostTensors,
     meta: &[(String, String)],
 ) -> Result<Vec<u8>, AdaptError> {
     let mut model = ModelProto::parse_from_bytes(base)

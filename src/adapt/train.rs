@@ -228,41 +228,45 @@ pub fn adapt(
         }
         let target = Tensor::from_vec(target, (opts.batch, crop, N_OUT), &Device::Cpu)?;
         let mask = Tensor::from_vec(mask, (opts.batch, crop), &Device::Cpu)?;
-        let h = match &mut dropout {
-            // Train mode: the 8 crops in one batch, fresh masks each step.
-            Some(dr) => {
-                let crops = starts
-                    .iter()
-                    .map(|&s| feats.narrow(1, 2 * s, 2 * crop))
-                    .collect::<Result<Vec<_>, _>>()?;
-                Net {
-                    cfg,
-                    w: &base.tensors,
-                    dropout: Some(dr),
-                }
-                .audio(&Tensor::cat(&crops, 0)?)?
-            }
-            // No dropout: the speech path's output of a crop depends on its start only.
-            None => {
-                let mut rows = Vec::with_capacity(starts.len());
-                for &s in &starts {
-                    if !audio_cache.contains_key(&s) {
-                        let h = Net {
-                            cfg,
-                            w: &base.tensors,
-                            dropout: None,
-                        }
-                        .audio(&feats.narrow(1, 2 * s, 2 * crop)?)?;
-                        audio_cache.insert(s, h);
+        let h =
+            match &mut dropout {
+                // Train mode: the 8 crops in one batch, fresh masks each step.
+                Some(dr) => {
+                    let crops = starts
+                        .iter()
+                        .map(|&s| feats.narrow(1, 2 * s, 2 * crop))
+                        .collect::<Result<Vec<_>, _>>()?;
+                    Net {
+                        cfg,
+                        w: &base.tensors,
+                        dropout: Some(dr),
                     }
-                    if let Some(h) = audio_cache.get(&s) {
-                        rows.push(h.clone());
-                    }
+                    .audio(&Tensor::cat(&crops, 0)?)?
                 }
-                Tensor::cat(&rows, 0)?
+                // No dropout: the speech path's output of a crop depends on its start only.
+                None => {
+                    let mut rows = Vec::with_capacity(starts.len());
+                    for &s in &starts {
+                        let h =
+                            match audio_cache.entry(s) {
+                                std::collections::btree_map::Entry::Occupied(e) => e.get().clone(),
+                                std::collections::btree_map::Entry::Vacant(e) => e
+                                    .insert(
+                                        Net {
+                                            cfg,
+                                            w: &base.tensors,
+                                            dropout: None,
+                                        }
+                                        .audio(&feats.narrow(1, 2 * s, 2 * crop)?)?,
+                                    )
+                                    .clone(),
+                            };
+                        rows.push(h);
+                    }
+                    Tensor::cat(&rows, 0)?
+                }
             }
-        }
-        .detach();
+            .detach();
         let mut net = Net {
             cfg,
             w: &weights,
