@@ -72,7 +72,13 @@ fn creates_an_adapted_profile_the_runtime_uses() {
     assert!(err.contains("adapted here (MoLoRA, 2 steps"), "{err}");
     let p = adamesh::profile::Profile::read(&out).unwrap();
     let c = &p.container;
-    for t in ["identity", "style", "style_sequence", "expression_model", "pose_style"] {
+    for t in [
+        "identity",
+        "style",
+        "style_sequence",
+        "expression_model",
+        "pose_style",
+    ] {
         assert!(c.has(t), "no {t}");
     }
     assert!(c.has("decoder.0.ff1.l1.lora.A3") && c.has("head.lora.gate"));
@@ -80,7 +86,12 @@ fn creates_an_adapted_profile_the_runtime_uses() {
     let a = c.meta.get("adaptation").unwrap();
     assert_eq!(a["steps"], 2);
     assert!(a["made_by"].as_str().unwrap().contains("Rust"));
-    for k in ["base_weights_sha256", "base_model_sha256", "encoder_sha256", "expression_model_sha256"] {
+    for k in [
+        "base_weights_sha256",
+        "base_model_sha256",
+        "encoder_sha256",
+        "expression_model_sha256",
+    ] {
         assert!(c.meta_str(k).is_some_and(|s| s.len() == 64), "{k}");
     }
     let show = Command::new(env!("CARGO_BIN_EXE_adamesh"))
@@ -132,17 +143,45 @@ fn refused(audio: &[f32], track: &str, want: &[&str]) {
 fn bad_references_are_refused_naming_the_problem() {
     let audio = example_audio();
     // Under 3 s.
-    refused(&audio[..16000 * 2], &csv_rows(50, |_, _| ()), &["2.00 s long", "at least 3 s"]);
+    refused(
+        &audio[..16000 * 2],
+        &csv_rows(50, |_, _| ()),
+        &["2.00 s long", "at least 3 s"],
+    );
     // Audio and track of different lengths: by how much.
-    refused(&audio, &csv_rows(200, |_, _| ()), &["audio is 10.00 s", "2.00 s longer"]);
+    refused(
+        &audio,
+        &csv_rows(200, |_, _| ()),
+        &["audio is 10.00 s", "2.00 s longer"],
+    );
     // Silence only.
-    refused(&vec![0.0; 160_000], &csv_rows(250, |_, _| ()), &["silence only"]);
+    refused(
+        &vec![0.0; 160_000],
+        &csv_rows(250, |_, _| ()),
+        &["silence only"],
+    );
     // A track without the face columns.
     let no_face = csv_rows(250, |_, _| ()).replacen("JawOpen", "Jaw_Open", 1);
     refused(&audio, &no_face, &["lacks", "JawOpen"]);
     // NaN and out-of-range weights.
-    refused(&audio, &csv_rows(250, |i, c| if i == 7 { c[20] = "NaN".into() }), &["MouthClose"]);
-    refused(&audio, &csv_rows(250, |i, c| if i == 9 { c[20] = "7.5".into() }), &["7.5"]);
+    refused(
+        &audio,
+        &csv_rows(250, |i, c| {
+            if i == 7 {
+                c[20] = "NaN".into()
+            }
+        }),
+        &["MouthClose"],
+    );
+    refused(
+        &audio,
+        &csv_rows(250, |i, c| {
+            if i == 9 {
+                c[20] = "7.5".into()
+            }
+        }),
+        &["7.5"],
+    );
 }
 
 #[test]
@@ -158,4 +197,72 @@ fn a_small_length_mismatch_is_trimmed() {
     assert!(err.contains("trimmed to 9.60 s"), "{err}");
     let p = adamesh::profile::Profile::read(&out).unwrap();
     assert_eq!(p.container.f32("style_sequence").unwrap().0, [240, 52]);
+}
+
+#[test]
+fn ctrl_c_during_the_adaptation_writes_nothing() {
+    let work = tempfile::tempdir().unwrap();
+    let outdir = work.path().join("out");
+    std::fs::create_dir(&outdir).unwrap();
+    let child = Command::new(env!("CARGO_BIN_EXE_adamesh"))
+        .arg("--models")
+        .arg(bundled_models_dir())
+        .args(["profile", "create", "--audio"])
+        .arg(example("example.ref.wav"))
+        .arg("--track")
+        .arg(example("example.ref.csv"))
+        .arg("-o")
+        .arg(outdir.join("me.profile"))
+        .stderr(std::process::Stdio::piped())
+        .spawn()
+        .unwrap();
+    std::thread::sleep(std::time::Duration::from_millis(1500));
+    // SAFETY: kill(2) on our own child's pid.
+    assert_eq!(unsafe { libc::kill(child.id() as i32, libc::SIGINT) }, 0);
+    let out = child.wait_with_output().unwrap();
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert!(!out.status.success(), "{err}");
+    assert!(err.contains("interrupted"), "{err}");
+    assert_eq!(std::fs::read_dir(&outdir).unwrap().count(), 0, "{err}");
+}
+
+#[test]
+fn a_track_at_another_frame_rate_is_resampled() {
+    // The example's 250 frames written as a 50 fps JSONL (each frame twice): resampled to the same 250 frames.
+    let text = std::fs::read_to_string(example("example.ref.csv")).unwrap();
+    let mut j = format!(
+        "{{\"format\":\"adamesh-animation\",\"version\":1,\"fps\":50.0,\"blendshape_names\":[{}],\
+         \"head_units\":\"degrees\"}}\n",
+        adamesh::arkit::NAMES
+            .iter()
+            .map(|n| format!("\"{n}\""))
+            .collect::<Vec<_>>()
+            .join(",")
+    );
+    let mut k = 0;
+    for l in text.lines().skip(1) {
+        let cells: Vec<&str> = l.split(',').collect();
+        let w = cells[2..54].join(",");
+        for _ in 0..2 {
+            j.push_str(&format!(
+                "{{\"frame\":{k},\"time\":{},\"blendshapes\":[{w}]}}\n",
+                k as f64 / 50.0
+            ));
+            k += 1;
+        }
+    }
+    let work = tempfile::tempdir().unwrap();
+    let track = work.path().join("ref.jsonl");
+    std::fs::write(&track, j).unwrap();
+    let out = work.path().join("me.profile");
+    let run = create(&example("example.ref.wav"), &track, &out, &["--steps", "1"]);
+    assert!(
+        run.status.success(),
+        "{}",
+        String::from_utf8_lossy(&run.stderr)
+    );
+    let p = adamesh::profile::Profile::read(&out).unwrap();
+    assert_eq!(p.container.f32("style_sequence").unwrap().0[1], 52);
+    let frames = p.container.f32("style_sequence").unwrap().0[0];
+    assert!((249..=250).contains(&frames), "{frames}");
 }

@@ -77,3 +77,39 @@ pub fn expression_loss(
     };
     Ok((loss, parts))
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn lip_closing_channels_are_the_toolkits_names() {
+        let names = [
+            "mouthClose",
+            "mouthPressLeft",
+            "mouthPressRight",
+            "mouthRollLower",
+            "mouthRollUpper",
+        ];
+        for (&i, n) in LIP_CLOSING.iter().zip(names) {
+            assert_eq!(crate::arkit::index_of(n), Some(i as usize), "{n}");
+        }
+    }
+
+    #[test]
+    fn sealed_frames_need_a_closed_gap_and_a_pressed_mouth() {
+        let frame = |jaw: f32, close: f32| {
+            let mut f = [0.0f32; N_OUT];
+            f[JAW_OPEN] = jaw;
+            f[MOUTH_CLOSE] = close;
+            f
+        };
+        let t: Vec<f32> = [
+            frame(0.21, 0.2),  // sealed
+            frame(0.3, 0.2),   // open
+            frame(0.01, 0.01), // rest face, not pressed
+        ]
+        .concat();
+        assert_eq!(sealed_mask(&t), [true, false, false]);
+    }
+}
