@@ -275,7 +275,9 @@ impl Profile {
         Some(
             match a.and_then(|a| a.get("made_by")).and_then(|v| v.as_str()) {
                 Some(by) => format!("{by}, `adamesh profile create`"),
-                None if a.is_some() => "the toolkit (`python -m adamesh_train.expression adapt`)".into(),
+                None if a.is_some() => {
+                    "the toolkit (`python -m adamesh_train.expression adapt`)".into()
+                }
                 None => "unknown (no adaptation report)".into(),
             },
         )

@@ -153,14 +153,12 @@ fn replays_the_toolkit_adaptation() {
         &[("profile".to_string(), "golden".to_string())],
     )
     .unwrap();
-    let mut m = OnnxModel::load_bytes(
-        &fixture("merged.onnx"),
-        &bytes,
-        Some(Role::Expression),
-        1,
-    )
-    .unwrap();
-    assert_eq!(m.info.metadata.get("profile").map(String::as_str), Some("golden"));
+    let mut m =
+        OnnxModel::load_bytes(&fixture("merged.onnx"), &bytes, Some(Role::Expression), 1).unwrap();
+    assert_eq!(
+        m.info.metadata.get("profile").map(String::as_str),
+        Some("golden")
+    );
     let (pshape, probe) = g.c.f32("probe_features").unwrap();
     let (_, want) = g.c.f32("probe_blendshapes").unwrap();
     let (oshape, out) = m

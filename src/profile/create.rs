@@ -8,11 +8,11 @@ use crate::adapt::model::BaseWeights;
 use crate::adapt::train::{adapt, reference_vectors, AdaptOptions, StepReport};
 use crate::adapt::{onnx_merge, reference as adapt_ref};
 use crate::audio::{resample::resample_all, wav, MODEL_RATE};
-use crate::container::{Container, Tensor};
-use crate::model::{names, OnnxModel};
 use crate::config::Config;
 use crate::container::ContainerError;
+use crate::container::{Container, Tensor};
 use crate::error::Error;
+use crate::model::{names, OnnxModel};
 use crate::model::{Manifest, Role};
 use crate::pose::reference::{retrieve_pose_style, Retrieval};
 use crate::safe_io::AtomicFile;
@@ -46,7 +46,11 @@ pub enum ExpressionSource {
     /// Taken from a toolkit profile (`--expression`).
     Toolkit,
     /// Adapted here: steps run, seconds, the last step's loss.
-    Adapted { steps: usize, seconds: f64, loss: f32 },
+    Adapted {
+        steps: usize,
+        seconds: f64,
+        loss: f32,
+    },
 }
 
 impl ExpressionSource {
@@ -58,7 +62,9 @@ impl ExpressionSource {
                 steps,
                 seconds,
                 loss,
-            } => format!("adapted here (MoLoRA, {steps} steps in {seconds:.1} s, last loss {loss:.4})"),
+            } => format!(
+                "adapted here (MoLoRA, {steps} steps in {seconds:.1} s, last loss {loss:.4})"
+            ),
         }
     }
 }
@@ -186,16 +192,27 @@ struct Prepared {
 /// Checks the reference (not silence, audio and track of one recording, at least 3 s), runs the speech encoder
 /// over the whole clip (as the toolkit's encoder wrapper does) and loads the weights, checked against the
 /// manifest's expression ONNX.
-fn prepare(cfg: &Config, weights: &Path, audio16k: &[f32], track: &Track) -> Result<Prepared, Error> {
+fn prepare(
+    cfg: &Config,
+    weights: &Path,
+    audio16k: &[f32],
+    track: &Track,
+) -> Result<Prepared, Error> {
     adapt_ref::check_not_silent(audio16k)?;
     let audio_s = audio16k.len() as f64 / f64::from(MODEL_RATE);
     // The lengths first (cheap, and a clear message before any model runs).
     adapt_ref::check_lengths(audio_s, track.len() as f64 / crate::track::FPS)?;
     let manifest = Manifest::load(&cfg.models.dir)?;
     let enc_path = manifest.verified_path(Role::SpeechEncoder)?;
-    let mut encoder = OnnxModel::load(&enc_path, Some(Role::SpeechEncoder), cfg.runtime.intra_threads)?;
+    let mut encoder = OnnxModel::load(
+        &enc_path,
+        Some(Role::SpeechEncoder),
+        cfg.runtime.intra_threads,
+    )?;
     if audio16k.len() < encoder.info.receptive_field {
-        return Err(Error::Reference("reference audio is shorter than one encoder frame".into()));
+        return Err(Error::Reference(
+            "reference audio is shorter than one encoder frame".into(),
+        ));
     }
     let (_, feats) = encoder.run(
         &[(names::INPUT_VALUES, &[1, audio16k.len()], audio16k)],
@@ -217,7 +234,12 @@ fn prepare(cfg: &Config, weights: &Path, audio16k: &[f32], track: &Track) -> Res
         ))
     })?;
     let base_model = OnnxModel::load_bytes(&onnx_path, &base_onnx, Some(Role::Expression), 1)?;
-    let sha = |role: Role| manifest.entry(role).map(|e| e.sha256.clone()).unwrap_or_default();
+    let sha = |role: Role| {
+        manifest
+            .entry(role)
+            .map(|e| e.sha256.clone())
+            .unwrap_or_default()
+    };
     Ok(Prepared {
         base,
         reference,
@@ -255,10 +277,11 @@ fn adapt_expression(
         ("base_model_sha256".to_string(), base_onnx_sha256.clone()),
     ];
     let model = onnx_merge::merge_onnx(&base_onnx, &merged, &model_meta)?;
-    let model_sha: String = sha2::Digest::finalize(<sha2::Sha256 as sha2::Digest>::new_with_prefix(&model))
-        .iter()
-        .map(|b| format!("{b:02x}"))
-        .collect();
+    let model_sha: String =
+        sha2::Digest::finalize(<sha2::Sha256 as sha2::Digest>::new_with_prefix(&model))
+            .iter()
+            .map(|b| format!("{b:02x}"))
+            .collect();
     let frames = reference.frames();
     let report = adapted.report(opts, frames);
     let mut meta = serde_json::Map::new();
@@ -283,7 +306,10 @@ fn adapt_expression(
     c.insert("style", Tensor::f32(vec![style.len()], style));
     c.insert(
         "style_sequence",
-        Tensor::f32(vec![frames, crate::adapt::model::N_OUT], reference.track.clone()),
+        Tensor::f32(
+            vec![frames, crate::adapt::model::N_OUT],
+            reference.track.clone(),
+        ),
     );
     c.insert("expression_model", Tensor::u8(model));
     for (layer, br) in &adapted.branches {
