@@ -222,9 +222,8 @@ fn prepare(
     let (reference, trim_note) = adapt_ref::align(&feats, d, audio_s, track)?;
     let base = BaseWeights::load(weights)?;
     let onnx_path = manifest.verified_path(Role::Expression)?;
-    let base_onnx = std::fs::read(&onnx_path).map_err(|source| Error::Write {
-        path: onnx_path.clone(),
-        source,
+    let base_onnx = std::fs::read(&onnx_path).map_err(|e| {
+        crate::adapt::AdaptError::Onnx(format!("reading {}: {e}", onnx_path.display()))
     })?;
     onnx_merge::check_base(&base_onnx, &base).map_err(|e| {
         Error::Reference(format!(
