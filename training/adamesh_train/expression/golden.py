@@ -25,6 +25,7 @@ import torch
 from ..arkit import INDEX as ARKIT_INDEX
 from ..common import ort_session
 from . import molora
+from .export import export_onnx
 from .model import ExpressionAdapter, ExpressionConfig
 from .personalize import merged_model_bytes, reference_vectors
 from .profile import write_profile
@@ -65,7 +66,6 @@ def make(out: Path, seed: int = 0) -> dict:
     out.mkdir(parents=True, exist_ok=True)
     base = fixture_model(seed)
     save_weights(out / "model.weights.amdb", base, 0, {"fixture": "random weights (golden test)"})
-    from .export import export_onnx
     export_onnx(copy.deepcopy(base), out / "model.onnx", "fixture")
     feats, track = fixture_reference(seed)
     rng = np.random.default_rng(seed + 1)
