@@ -11,16 +11,8 @@ use adamesh::frame::{FaceState, HeadPose, OutputFrame};
 use adamesh::sink::livelink::{LiveLinkFaceSink, UNREAL_ORDER};
 use adamesh::sink::FrameSink;
 use common::*;
+use interop::receiver;
 use serde_json::json;
-use std::net::UdpSocket;
-use std::time::Duration;
-
-fn receiver() -> (UdpSocket, String) {
-    let rx = UdpSocket::bind("127.0.0.1:0").unwrap();
-    rx.set_read_timeout(Some(Duration::from_secs(20))).unwrap();
-    let addr = rx.local_addr().unwrap().to_string();
-    (rx, addr)
-}
 
 /// What Unreal should read for a frame: every weight under its Unreal name, the head angles in degrees / 180.
 fn expected(f: &OutputFrame) -> serde_json::Value {

@@ -11,16 +11,8 @@ use adamesh::frame::{FaceState, HeadPose, OutputFrame};
 use adamesh::sink::vmc::{BlendshapeNames, VmcOptions, VmcSink};
 use adamesh::sink::FrameSink;
 use common::*;
+use interop::receiver;
 use serde_json::json;
-use std::net::UdpSocket;
-use std::time::Duration;
-
-fn receiver() -> (UdpSocket, String) {
-    let rx = UdpSocket::bind("127.0.0.1:0").unwrap();
-    rx.set_read_timeout(Some(Duration::from_secs(20))).unwrap();
-    let addr = rx.local_addr().unwrap().to_string();
-    (rx, addr)
-}
 
 /// Sends one frame per pose through a sink with `options` and returns every datagram as received.
 fn send_poses(options: VmcOptions, poses: &[(&str, f32)]) -> Vec<String> {

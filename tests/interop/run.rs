@@ -4,10 +4,20 @@
 //! Included by several test crates (`#[path]`), each using part of it.
 #![allow(dead_code)]
 
+use std::net::UdpSocket;
 use std::path::{Path, PathBuf};
+use std::time::Duration;
 
 fn root() -> PathBuf {
     PathBuf::from(env!("CARGO_MANIFEST_DIR"))
+}
+
+/// A local UDP socket for a sender under test to send to (20 s read timeout), and its address.
+pub fn receiver() -> (UdpSocket, String) {
+    let rx = UdpSocket::bind("127.0.0.1:0").unwrap();
+    rx.set_read_timeout(Some(Duration::from_secs(20))).unwrap();
+    let addr = rx.local_addr().unwrap().to_string();
+    (rx, addr)
 }
 
 /// Hex of a byte string (the captures are JSON).
