@@ -11,5 +11,6 @@ echo "== cargo clippy"
 cargo clippy --locked --all-targets -- -D warnings
 echo "== cargo test"
 cargo test --locked --all-targets
+echo "== disk used by target/: $(du -sh target 2>/dev/null | cut -f1)"
 echo "== pytest training/tests"
 .venv/bin/python -m pytest -q training/tests
