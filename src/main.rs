@@ -208,6 +208,9 @@ enum ProfileCommand {
         /// Adaptation steps (the toolkit's default).
         #[arg(long, default_value_t = 60, value_parser = clap::value_parser!(u32).range(1..=2000))]
         steps: u32,
+        /// Seconds of adaptation steps at most (the toolkit's `--time-limit`): the step that passes it is the last.
+        #[arg(long, default_value_t = 60.0, value_parser = parse_time_limit)]
+        time_limit: f64,
         /// Seed of the adaptation's crops, initial branches and dropout.
         #[arg(long, default_value_t = 0)]
         seed: u64,
@@ -217,6 +220,14 @@ enum ProfileCommand {
         #[arg(short, long)]
         output: PathBuf,
     },
+}
+
+/// `profile create --time-limit`: finite, positive seconds.
+fn parse_time_limit(s: &str) -> Result<f64, String> {
+    match s.parse::<f64>() {
+        Ok(v) if v.is_finite() && v > 0.0 => Ok(v),
+        _ => Err(format!("{s:?} is not a positive number of seconds")),
+    }
 }
 
 /// `--vmc-blendshapes`.
@@ -371,6 +382,7 @@ fn run(cli: Cli) -> Result<()> {
                     expression,
                     weights,
                     steps,
+                    time_limit,
                     seed,
                     name,
                     output,
@@ -384,6 +396,7 @@ fn run(cli: Cli) -> Result<()> {
                 adapt: &adamesh::adapt::train::AdaptOptions {
                     steps: steps as usize,
                     seed,
+                    time_limit_s: time_limit,
                     ..Default::default()
                 },
                 weights: weights.as_deref(),

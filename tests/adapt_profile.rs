@@ -1,8 +1,12 @@
 //! `adamesh profile create --audio --track -o` with the Rust adaptation (src/adapt/) on the shipped models: the
 //! profile holds the toolkit's tensors and meta plus `adaptation.made_by`, the runtime renders with it, `profile
-//! show` says who made it, and bad references are refused with a message naming the problem, writing nothing.
+//! show` says who made it, the toolkit takes it (tests/interop/toolkit_profile_check.py: its own merge predicts
+//! what the embedded ONNX predicts), and bad references are refused with a message naming the problem, writing
+//! nothing.
 
 mod common;
+#[path = "interop/run.rs"]
+mod interop;
 
 use common::{bundled_models_dir, write_wav};
 use std::path::{Path, PathBuf};
@@ -101,6 +105,16 @@ fn creates_an_adapted_profile_the_runtime_uses() {
         .unwrap();
     let show = String::from_utf8_lossy(&show.stdout);
     assert!(show.contains("expression made by: adamesh"), "{show}");
+    // The toolkit takes it: same base weights, its own merge of the MoLoRA tensors predicts what the embedded
+    // merged ONNX predicts.
+    let models = bundled_models_dir();
+    let tk = interop::run(
+        "toolkit_profile_check.py",
+        &[out.as_os_str(), models.as_os_str()],
+    );
+    assert!(tk["lora_tensors"].as_u64().unwrap() > 100, "{tk}");
+    assert!(tk["made_by"].as_str().unwrap().contains("Rust"), "{tk}");
+    assert!(tk["max_abs_diff"].as_f64().unwrap() < 1e-4, "{tk}");
     // The runtime binds it (its merged expression model loads) and renders with it.
     let speech = work.path().join("s.wav");
     write_wav(&speech, spec(), &example_audio()[..32000]);
