@@ -81,10 +81,18 @@ def _run(cmd: list[str], log_path: Path) -> float:
 
 
 def make_profiles(ref: dict, out_dir: Path, seed: int, adamesh: Path, models: Path, steps: int,
-                  time_limit: float) -> dict:
-    """Both implementations' profiles of one reference and seed; returns their paths and wall seconds."""
+                  time_limit: float, reuse: bool = False) -> dict:
+    """Both implementations' profiles of one reference and seed; returns their paths and wall seconds. With
+    `reuse`, profiles an earlier run made with the same settings (`made-s{seed}.json` beside them) are kept."""
     tk = out_dir / f"toolkit-s{seed}.profile"
     rs = out_dir / f"rust-s{seed}.profile"
+    record = out_dir / f"made-s{seed}.json"
+    settings = {"steps": steps, "time_limit": time_limit, "reference_s": ref["seconds"]}
+    if reuse and record.exists() and tk.exists() and rs.exists():
+        old = json.loads(record.read_text())
+        if old.get("settings") == settings:
+            return {"toolkit": tk, "rust": rs, "toolkit_wall_s": old["toolkit_wall_s"],
+                    "rust_wall_s": old["rust_wall_s"]}
     t_tk = _run([sys.executable, "-m", "adamesh_train.expression", "adapt", "--audio", str(ref["wav"]),
                  "--track", str(ref["track"]), "--out", str(tk), "--seed", str(seed), "--steps", str(steps),
                  "--time-limit", str(time_limit), "--encoder", str(models / "speech_encoder.onnx"),
@@ -93,6 +101,7 @@ def make_profiles(ref: dict, out_dir: Path, seed: int, adamesh: Path, models: Pa
     t_rs = _run([str(adamesh), "--models", str(models), "--profile", "none", "profile", "create",
                  "--audio", str(ref["wav"]), "--track", str(ref["track"]), "-o", str(rs), "--seed", str(seed),
                  "--steps", str(steps), "--time-limit", str(time_limit)], out_dir / f"rust-s{seed}.log")
+    record.write_text(json.dumps({"settings": settings, "toolkit_wall_s": t_tk, "rust_wall_s": t_rs}))
     return {"toolkit": tk, "rust": rs, "toolkit_wall_s": t_tk, "rust_wall_s": t_rs}
 
 
@@ -101,7 +110,8 @@ def _short(r: dict) -> dict:
 
 
 def compare(corpus: Path, features: Path, models: Path, adamesh: Path, personas: list[str], seeds: list[int],
-            work: Path, json_out: Path | None, steps: int = 60, time_limit: float = 600.0) -> dict:
+            work: Path, json_out: Path | None, steps: int = 60, time_limit: float = 600.0,
+            reuse: bool = False) -> dict:
     torch_threads(1)
     enc = D.Encoder(models / "speech_encoder.onnx")
     bil, vow = D.phone_sets(corpus)
@@ -117,7 +127,7 @@ def compare(corpus: Path, features: Path, models: Path, adamesh: Path, personas:
                                                 mesh)),
                "runs": {}}
         for s in seeds:
-            made = make_profiles(ref, work / p, s, adamesh, models, steps, time_limit)
+            made = make_profiles(ref, work / p, s, adamesh, models, steps, time_limit, reuse)
             run = {"toolkit_wall_s": round(made["toolkit_wall_s"], 1), "rust_wall_s": round(made["rust_wall_s"], 1)}
             for who in ("toolkit", "rust"):
                 run[who] = _short(all_metrics(onnx_predictions(f"profile:{made[who]}", test), test, bil, vow, mesh))
@@ -165,10 +175,12 @@ def main(argv=None) -> int:
     ap.add_argument("--time-limit", type=float, default=600.0)
     ap.add_argument("--work", type=Path, default=Path("data/parity"))
     ap.add_argument("--json", type=Path, default=None)
+    ap.add_argument("--reuse", action="store_true",
+                    help="keep profiles an earlier run made with the same settings (e.g. when adding seeds)")
     ap.add_argument("--markdown", action="store_true", help="print the table for models/expression.md")
     a = ap.parse_args(argv)
     res = compare(a.corpus, a.features, a.models, a.adamesh, [p for p in a.personas.split(",") if p],
-                  [int(s) for s in a.seeds.split(",") if s], a.work, a.json, a.steps, a.time_limit)
+                  [int(s) for s in a.seeds.split(",") if s], a.work, a.json, a.steps, a.time_limit, a.reuse)
     if a.markdown:
         print(markdown(res))
     return 0
