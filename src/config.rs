@@ -57,6 +57,9 @@ pub struct AudioConfig {
     pub ring_seconds: f32,
     /// Audio waiting beyond this is dropped (oldest first) so latency cannot grow, milliseconds.
     pub max_backlog_ms: u32,
+    /// Capture block (device period) to ask for, milliseconds (the device may round it); also the block of a
+    /// paced file (`live --wav`). A frame's newest sample waits up to one block: smaller is less latency.
+    pub block_ms: u32,
 }
 
 #[derive(Debug, Clone, PartialEq, serde::Deserialize, serde::Serialize)]
@@ -117,6 +120,7 @@ impl Default for AudioConfig {
             device: None,
             ring_seconds: 2.0,
             max_backlog_ms: 400,
+            block_ms: crate::audio::capture::DEFAULT_BLOCK_MS,
         }
     }
 }
@@ -197,6 +201,12 @@ impl Config {
             return Err(invalid(
                 "audio.ring_seconds",
                 format!("{} is outside 0.1..=30", a.ring_seconds),
+            ));
+        }
+        if !(1..=50).contains(&a.block_ms) {
+            return Err(invalid(
+                "audio.block_ms",
+                format!("{} ms is outside 1..=50", a.block_ms),
             ));
         }
         if a.max_backlog_ms < 50 {

@@ -136,6 +136,9 @@ pub enum Error {
     Track(#[from] crate::track::TrackError),
     #[error(transparent)]
     Style(#[from] crate::pose::style::StyleError),
+    /// `adamesh bench` could not write its report or plots.
+    #[error(transparent)]
+    Bench(#[from] crate::bench::BenchError),
     /// A runtime thread could not start, panicked or ended too early.
     #[error("thread {name}")]
     Thread {

@@ -7,6 +7,7 @@
 pub mod adapt;
 pub mod arkit;
 pub mod audio;
+pub mod bench;
 pub mod clock;
 pub mod config;
 pub mod container;

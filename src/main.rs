@@ -36,6 +36,9 @@ struct Cli {
     /// Encoder lookahead in ms, multiple of 20, at most 1000 (overrides stream.lookahead_ms).
     #[arg(long, global = true, value_parser = clap::value_parser!(u32).range(0..=MAX_LOOKAHEAD_MS))]
     lookahead_ms: Option<u32>,
+    /// Capture block (device period) to ask for in ms, 1..=50 (overrides audio.block_ms).
+    #[arg(long, global = true, value_parser = clap::value_parser!(u32).range(1..=50))]
+    block_ms: Option<u32>,
     /// More log output (-v info, -vv debug).
     #[arg(short, long, global = true, action = clap::ArgAction::Count)]
     verbose: u8,
@@ -55,11 +58,36 @@ enum Command {
     Doctor,
     /// List and validate the models in models/manifest.toml.
     Models,
+    /// Measure latency on this machine (microphone or a paced WAV file) and what the design buys; writes a JSON
+    /// report and PNG plots.
+    Bench(BenchArgs),
     /// Personal profiles: inspect them.
     Profile {
         #[command(subcommand)]
         action: ProfileCommand,
     },
+}
+
+#[derive(Args)]
+struct BenchArgs {
+    /// Input device (substring of its name); default: the system's default input.
+    #[arg(long)]
+    device: Option<String>,
+    /// Play this WAV file in real time instead of a microphone.
+    #[arg(long, conflicts_with = "device")]
+    wav: Option<PathBuf>,
+    /// Seconds of live measurement (default: 20 from a microphone, the whole file from --wav).
+    #[arg(long, value_parser = clap::value_parser!(u64).range(1..=3600))]
+    seconds: Option<u64>,
+    /// Folder for bench.json and the plots.
+    #[arg(long, short, default_value = "out/bench-user")]
+    out: PathBuf,
+    /// Speech for the design comparisons (streaming, KV cache, int8).
+    #[arg(long, default_value = "assets/demo/demo.wav")]
+    design_wav: PathBuf,
+    /// Runs per design comparison.
+    #[arg(long, default_value_t = 100, value_parser = clap::value_parser!(u64).range(5..=10000))]
+    hops: u64,
 }
 
 #[derive(Args)]
@@ -143,6 +171,10 @@ struct LiveArgs {
     /// Write the run's measurements as JSON here at the end.
     #[arg(long)]
     report: Option<PathBuf>,
+    /// Also record the run every N seconds (latency, late/held frames, worker CPU, memory) into the report's
+    /// `intervals` list.
+    #[arg(long, requires = "report", value_parser = clap::value_parser!(u64).range(1..=3600))]
+    interval_seconds: Option<u64>,
     /// Also send every played-out frame over the VMC protocol (OSC/UDP) to HOST[:PORT] (default port 39540:
     /// VSeeFace, VNyan, VMagicMirror as a face-tracking "assistant"; 39539 for a Marionette such as EVMC4U).
     #[arg(long)]
@@ -310,6 +342,9 @@ fn load_config(cli: &Cli) -> Result<Config> {
     if let Some(p) = &cli.profile {
         cfg.models.profile = p.clone();
     }
+    if let Some(b) = cli.block_ms {
+        cfg.audio.block_ms = b;
+    }
     if let Some(l) = cli.lookahead_ms {
         cfg.stream.lookahead_ms = l;
     }
@@ -321,6 +356,12 @@ fn main() {
     // First, while this is the only thread (it sets an environment variable).
     skip_hopeless_wayland_probe();
     let cli = Cli::parse();
+    // Still the only thread: the live window's CPU rasterizer (lavapipe) reads this when its device is made.
+    if matches!(&cli.command, Command::Live(a) if !a.headless)
+        && std::env::var_os("LP_NUM_THREADS").is_none()
+    {
+        std::env::set_var("LP_NUM_THREADS", LIVE_WINDOW_LP_THREADS);
+    }
     let level = match cli.verbose {
         0 => "warn",
         1 => "info",
@@ -355,6 +396,7 @@ fn run(cli: Cli) -> Result<()> {
         Command::Devices => devices(),
         Command::Render(args) => render(&cfg, &args),
         Command::Live(args) => live(&cfg, &args),
+        Command::Bench(args) => bench(&cfg, &args),
         Command::Doctor => doctor(&cfg),
         Command::Models => models(&cfg),
         Command::Profile {
@@ -549,6 +591,9 @@ fn live(cfg: &Config, a: &LiveArgs) -> Result<()> {
         stats: a.stats || cfg.runtime.stats,
         profile_cycle: a.cycle_profiles.clone(),
         profile_period: Some(a.cycle_seconds),
+        intervals: a
+            .interval_seconds
+            .map(|n| adamesh::live::intervals::IntervalLog::new(Duration::from_secs(n))),
     };
     let r = if a.headless {
         run_live(cfg, source, sinks, &opts)?
@@ -556,13 +601,52 @@ fn live(cfg: &Config, a: &LiveArgs) -> Result<()> {
         live_in_window(cfg, a, source, sinks, &opts)?
     };
     eprintln!("{}", r.summary());
+    eprintln!("{}", r.stages.summary());
     if let Some(out) = &out {
         eprintln!("wrote {}", out.display());
     }
     if let Some(p) = &a.report {
-        std::fs::write(p, serde_json::to_string_pretty(&r)?)
+        let mut json = serde_json::to_value(r)?;
+        if let (Some(log), Some(obj)) = (&opts.intervals, json.as_object_mut()) {
+            obj.insert("intervals".into(), serde_json::to_value(log.rows())?);
+        }
+        std::fs::write(p, serde_json::to_string_pretty(&json)?)
             .with_context(|| format!("writing {}", p.display()))?;
     }
+    Ok(())
+}
+
+fn bench(cfg: &Config, a: &BenchArgs) -> Result<()> {
+    let source = match &a.wav {
+        Some(w) => LiveSource::PacedWav(w.clone()),
+        None => LiveSource::Microphone {
+            device: a.device.clone(),
+            request: capture::CaptureRequest::default(),
+        },
+    };
+    let seconds = a.seconds.or(a.wav.is_none().then_some(20));
+    let stop = Arc::new(AtomicBool::new(false));
+    let s2 = stop.clone();
+    ctrlc::set_handler(move || s2.store(true, Ordering::SeqCst))
+        .context("installing the Ctrl-C handler")?;
+    eprintln!(
+        "bench: live measurement {} then the design comparisons (the machine's load shows in every figure: \
+         run it idle)",
+        seconds.map_or("until the file ends".to_string(), |s| format!("for {s} s"))
+    );
+    let opts = adamesh::bench::BenchOptions {
+        duration: seconds.map(Duration::from_secs),
+        out_dir: a.out.clone(),
+        design_speech: a.design_wav.clone(),
+        design: adamesh::bench::design::DesignOptions {
+            hops: a.hops as usize,
+            ..Default::default()
+        },
+        stop,
+    };
+    let r = adamesh::bench::run_bench(cfg, source, &opts)?;
+    println!("{}", r.summary());
+    println!("in {}", a.out.display());
     Ok(())
 }
 
@@ -597,6 +681,13 @@ fn live_source(a: &LiveArgs) -> Result<LiveSource> {
 
 /// The window owns the main thread; the live loop runs beside it. Closing the window stops the run; the run
 /// ending (file or stdin source, --duration) closes the window.
+/// The live window's render thread's niceness (and its CPU rasterizer threads'): the inference goes first.
+const LIVE_WINDOW_NICE: i32 = 10;
+
+/// lavapipe's rasterizer threads for the live window when LP_NUM_THREADS is unset: one, so that on two cores
+/// the window never takes both from the inference.
+const LIVE_WINDOW_LP_THREADS: &str = "1";
+
 fn live_in_window(
     cfg: &Config,
     a: &LiveArgs,
@@ -621,6 +712,11 @@ fn live_in_window(
             mode,
             hud: a.hud,
             stats: Some(cell),
+            // The window must never starve the inference on a CPU rasterizer: draw only new faces (checked
+            // 50 times a second), on a thread that yields the CPU.
+            redraw_on_change: true,
+            max_fps: 50.0,
+            nice: LIVE_WINDOW_NICE,
             ..Default::default()
         };
         window::run(avatar, wopts, window::latest_from(rx), move |handle| {
@@ -632,8 +728,15 @@ fn live_in_window(
     })?;
     let stats = shown.context("the avatar window")?;
     eprintln!(
-        "window: {} frames presented, {} skipped",
-        stats.frames, stats.skipped
+        "window: {} frames presented, {} skipped; first presented {} after the window started",
+        stats.frames,
+        stats.skipped,
+        stats
+            .first_present_ms
+            .map_or("never".to_string(), |ms| format!(
+                "{:.2} s",
+                ms as f64 / 1e3
+            ))
     );
     Ok(report)
 }

@@ -83,6 +83,31 @@ pub fn normal() {
     }
 }
 
+/// Sets the calling thread's niceness (Linux; threads it creates afterwards inherit it): a render thread that
+/// must yield the CPU to the inference. Raising the niceness needs no privilege.
+pub fn set_thread_nice(nice: i32) -> Result<(), std::io::Error> {
+    #[cfg(target_os = "linux")]
+    {
+        // SAFETY: gettid has no preconditions; setpriority on our own thread id only changes its niceness.
+        let r = unsafe {
+            let tid = libc::syscall(libc::SYS_gettid) as libc::id_t;
+            libc::setpriority(libc::PRIO_PROCESS, tid, nice)
+        };
+        if r != 0 {
+            return Err(std::io::Error::last_os_error());
+        }
+        Ok(())
+    }
+    #[cfg(not(target_os = "linux"))]
+    {
+        let _ = nice;
+        Err(std::io::Error::new(
+            std::io::ErrorKind::Unsupported,
+            "thread niceness is only set on Linux",
+        ))
+    }
+}
+
 #[cfg(test)]
 mod tests {
     #[test]
@@ -105,5 +130,23 @@ mod tests {
         })
         .join()
         .unwrap();
+    }
+
+    #[test]
+    #[cfg(target_os = "linux")]
+    fn a_thread_can_raise_its_own_niceness() {
+        std::thread::spawn(|| {
+            super::set_thread_nice(5).expect("raising niceness needs no privilege");
+            // SAFETY: as in set_thread_nice.
+            let now = unsafe {
+                libc::getpriority(
+                    libc::PRIO_PROCESS,
+                    libc::syscall(libc::SYS_gettid) as libc::id_t,
+                )
+            };
+            assert!(now >= 5, "niceness {now}");
+        })
+        .join()
+        .expect("joins");
     }
 }

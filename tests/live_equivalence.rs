@@ -46,6 +46,7 @@ fn live_paced_playback_equals_offline_render() {
         stats: false,
         profile_cycle: Vec::new(),
         profile_period: None,
+        intervals: None,
     };
     let report = run_live(&cfg, LiveSource::PacedAudio(audio), sinks, &opts).unwrap();
     let live = got.lock().unwrap().clone();

@@ -326,6 +326,55 @@ fn style_matrix_and_retrieval_match_the_toolkit() {
     assert!(idx_matrix < db.len());
 }
 
+/// The live worker's split step (frames first, pose work after) gives exactly the frames of the one-call step,
+/// heads included, at any pop size; and the pose frames were ready before their expression frames (the deferred
+/// part never had to run early in steady state).
+#[test]
+fn deferred_pose_gives_the_same_frames_as_the_whole_step() {
+    use adamesh::pipeline::{Models, Pipeline, PipelineFrame};
+    let dir = models_with_fixture_pose();
+    let (mono, rate) = demo_mono();
+    let mono = &mono[..rate as usize * 4];
+    let cfg = adamesh::config::Config::default();
+    let build = || {
+        Pipeline::new(
+            Models::load(dir.path(), 1).expect("models"),
+            rate,
+            &cfg.stream,
+        )
+        .expect("pipeline")
+    };
+    let mut whole = build();
+    let mut split = build();
+    assert!(whole.has_pose());
+    for pop in [rate as usize / 50, rate as usize / 200, 4000] {
+        whole.reset();
+        split.reset();
+        let early = split.early_pose_runs();
+        let (mut a, mut b) = (Vec::<PipelineFrame>::new(), Vec::<PipelineFrame>::new());
+        for chunk in mono.chunks(pop) {
+            whole.step(chunk, &mut a).expect("step");
+            split.step_critical(chunk, &mut b).expect("critical part");
+            split.run_deferred().expect("deferred part");
+        }
+        whole.finish(&mut a).expect("finish");
+        split.finish(&mut b).expect("finish");
+        assert!(a.len() > 50, "{} frames", a.len());
+        assert_eq!(a, b, "pop of {pop} samples");
+        if pop <= rate as usize / 50 {
+            assert_eq!(
+                split.early_pose_runs(),
+                early,
+                "the pose ran on the critical path"
+            );
+        }
+        assert!(
+            b.windows(2).any(|w| w[0].face.head != w[1].face.head),
+            "the head never moves"
+        );
+    }
+}
+
 #[test]
 fn full_stack_with_pose_moves_the_head_and_batching_keeps_the_frames() {
     let dir = models_with_fixture_pose();

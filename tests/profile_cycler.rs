@@ -47,6 +47,7 @@ fn run_live_joins_the_profile_cycler_before_returning() {
         stats: false,
         profile_cycle: vec![merged],
         profile_period: Some(Duration::from_millis(1)),
+        intervals: None,
     };
     let cycler = "adamesh-profile"; // "adamesh-profiles" cut to the kernel's 15 bytes
     run_live(

@@ -227,6 +227,7 @@ fn live_profile_cycling_switches_without_losing_frames() {
         stats: false,
         profile_cycle: vec![other],
         profile_period: Some(std::time::Duration::from_millis(700)),
+        intervals: None,
     };
     let audio = DecodedAudio {
         sample_rate: rate,

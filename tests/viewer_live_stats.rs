@@ -46,6 +46,7 @@ fn live_loop_publishes_stats_for_the_hud() {
         stats: false,
         profile_cycle: Vec::new(),
         profile_period: None,
+        intervals: None,
     };
     let report = run_live_with_stats(
         &cfg,

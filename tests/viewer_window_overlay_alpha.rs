@@ -52,6 +52,7 @@ fn overlay_window_hands_transparent_pixels_to_the_surface() {
         hud: true,
         stats: None,
         allow_capture: true,
+        ..Default::default()
     };
     let (cap_tx, cap_rx) = std::sync::mpsc::channel();
     let result = window::run(

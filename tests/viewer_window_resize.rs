@@ -63,6 +63,7 @@ fn window_survives_resizes_hiding_and_hud_toggles() {
         hud: true,
         stats: None,
         allow_capture: true,
+        ..Default::default()
     };
     let sizes = [
         (640, 480),

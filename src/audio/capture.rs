@@ -180,6 +180,9 @@ pub mod health {
     pub const OTHER_ERROR: u8 = 2;
 }
 
+/// The capture block (device period) asked for by default, milliseconds (`audio.block_ms`).
+pub const DEFAULT_BLOCK_MS: u32 = 5;
+
 /// An open, playing capture stream and the worker's end of its ring.
 pub struct Capture {
     _stream: cpal::Stream,
@@ -195,11 +198,24 @@ pub struct Capture {
 
 impl Capture {
     /// Opens `name` (or the default input) at the requested (or its default) configuration, with a ring of
-    /// `ring_seconds`.
+    /// `ring_seconds`, asking for [`DEFAULT_BLOCK_MS`] blocks.
     pub fn open(
         name: Option<&str>,
         req: CaptureRequest,
         ring_seconds: f32,
+        clock: MonotonicClock,
+    ) -> Result<Capture, AudioError> {
+        Self::open_with_blocks(name, req, ring_seconds, DEFAULT_BLOCK_MS, clock)
+    }
+
+    /// [`Capture::open`], asking the device for callbacks of `block_ms` milliseconds (clamped to the range the
+    /// device reports; devices that report none keep their own period): the device period is latency too, the
+    /// newest sample of a frame waits for the end of its block.
+    pub fn open_with_blocks(
+        name: Option<&str>,
+        req: CaptureRequest,
+        ring_seconds: f32,
+        block_ms: u32,
         clock: MonotonicClock,
     ) -> Result<Capture, AudioError> {
         let device = find_device(name)?;
@@ -220,9 +236,9 @@ impl Capture {
         let counters = consumer.counters().clone();
         let health = Arc::new(AtomicU8::new(health::OK));
         let mut config = supported.config();
-        // Ask for ~10 ms callbacks where the device says it can: the device's buffering is latency too.
+        // Ask for `block_ms` callbacks where the device says it can: the device's buffering is latency too.
         if let cpal::SupportedBufferSize::Range { min, max } = *supported.buffer_size() {
-            let want = (sample_rate / 100).clamp(min.max(1), max.max(1));
+            let want = (sample_rate * block_ms.max(1) / 1000).clamp(min.max(1), max.max(1));
             config.buffer_size = cpal::BufferSize::Fixed(want);
         }
         let format = supported.sample_format();
@@ -285,6 +301,7 @@ where
     f32: FromSample<T>,
 {
     let channels = config.channels as usize;
+    let counters = producer.counters().clone();
     device.build_input_stream::<T, _, _>(
         config,
         move |data: &[T], _info: &cpal::InputCallbackInfo| {
@@ -296,6 +313,9 @@ where
         },
         move |err: cpal::Error| {
             // Not the data callback, but kept as light: classify and store.
+            if matches!(err.kind(), cpal::ErrorKind::Xrun) {
+                counters.xruns.fetch_add(1, Ordering::Relaxed);
+            }
             let code = match err.kind() {
                 cpal::ErrorKind::DeviceNotAvailable
                 | cpal::ErrorKind::HostUnavailable

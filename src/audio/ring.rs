@@ -27,6 +27,8 @@ pub struct CaptureCounters {
     /// would overflow the resampler's FFT).
     pub clipped: AtomicU64,
     pub marks_dropped: AtomicU64,
+    /// Overruns the device reported (cpal's `Xrun` errors; the stream went on after them).
+    pub xruns: AtomicU64,
 }
 
 /// A time mark: the callback that delivered stream positions `start..end` ran when the clock read `time`.
@@ -219,6 +221,15 @@ impl CaptureConsumer {
         Some(mark.time - (mark.end as f64 - 1.0 - pos as f64) / rate)
     }
 
+    /// When the callback that delivered stream position `pos` ran (seconds); None if its mark is not known.
+    pub fn callback_time(&mut self, pos: u64) -> Option<f64> {
+        self.collect_marks();
+        self.known
+            .iter()
+            .find(|m| m.start <= pos && pos < m.end)
+            .map(|m| m.time)
+    }
+
     /// Forgets marks that only cover positions before `pos`.
     pub fn forget_before(&mut self, pos: u64) {
         while self.known.len() >= 2 && self.known[0].end <= pos {
@@ -310,6 +321,17 @@ mod tests {
         assert!((c.capture_time(209, 1000).unwrap() - 0.21).abs() < 1e-9);
         c.forget_before(150);
         assert_eq!(c.capture_time(199, 1000), Some(0.20));
+    }
+
+    #[test]
+    fn callback_time_is_the_delivering_blocks_and_none_past_the_marks() {
+        let (mut p, mut c) = capture_ring(1000, 16);
+        p.push_interleaved(&[0.0f32; 100], 1, 0.10, |s| s);
+        p.push_interleaved(&[0.0f32; 100], 1, 0.20, |s| s);
+        assert_eq!(c.callback_time(0), Some(0.10));
+        assert_eq!(c.callback_time(99), Some(0.10));
+        assert_eq!(c.callback_time(100), Some(0.20));
+        assert_eq!(c.callback_time(200), None);
     }
 
     #[test]

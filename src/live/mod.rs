@@ -12,11 +12,13 @@
 //! The file and stdin sources push into the same ring from a feeder thread, so everything after the ring is the
 //! microphone path.
 
+pub mod intervals;
 mod playout;
 pub mod profile_cycler;
 pub mod report;
 pub mod sink_writer;
 pub mod sources;
+pub mod stages;
 pub mod supervisor;
 pub mod worker;
 
@@ -73,6 +75,8 @@ pub struct LiveOptions {
     /// binding happen on a helper thread, never on the inference thread).
     pub profile_cycle: Vec<std::path::PathBuf>,
     pub profile_period: Option<Duration>,
+    /// Record the run per period (latency, CPU share, memory over time) into this log.
+    pub intervals: Option<intervals::IntervalLog>,
 }
 
 /// Ring capacity in marks (capture time stamps) for the file and stdin sources.
@@ -129,6 +133,11 @@ pub fn run_live_with_stats(
         first_frame: None,
         first_audio: None,
         publisher: stats.map(StatsPublisher::new),
+        source_rate: opened.rate,
+        intervals: opts
+            .intervals
+            .clone()
+            .map(|log| intervals::Intervals::new(log, 0.0)),
     };
     let result = live.run(cfg, opts, &worker, &writer);
     let report = live.report(&worker, &writer);
@@ -174,6 +183,7 @@ fn open_source(
                 device: device.or_else(|| cfg.audio.device.clone()),
                 request,
                 ring_seconds,
+                block_ms: cfg.audio.block_ms,
             },
             clock,
             Reopened {
@@ -190,6 +200,7 @@ fn open_source(
                 PacedInput::Decoded(audio),
                 p,
                 clock,
+                cfg.audio.block_ms,
                 done.clone(),
                 stop.clone(),
             )?;
@@ -203,7 +214,8 @@ fn open_source(
             let rate = wav.sample_rate();
             let (p, c) = feeder_ring(rate);
             let input = PacedInput::Wav(wav, path);
-            sources::spawn_paced_file(input, p, clock, done.clone(), stop.clone())?;
+            let block = cfg.audio.block_ms;
+            sources::spawn_paced_file(input, p, clock, block, done.clone(), stop.clone())?;
             (c, rate)
         }
         LiveSource::Stdin {

@@ -1,6 +1,7 @@
 //! The live loop: the frame scheduler on the calling thread, playing the worker's frames out to the sink writer at
 //! the output rate, measuring the run and publishing its snapshots.
 
+use super::intervals::Intervals;
 use super::report::{LiveReport, ReportInputs, StatsPublisher};
 use super::sink_writer::SinkWriter;
 use super::sources::SourceCounters;
@@ -33,6 +34,10 @@ pub(super) struct LiveLoop {
     pub(super) first_frame: Option<f64>,
     pub(super) first_audio: Option<f64>,
     pub(super) publisher: Option<StatsPublisher>,
+    /// The source's sample rate (Hz).
+    pub(super) source_rate: u32,
+    /// The run over time, when asked for.
+    pub(super) intervals: Option<Intervals>,
 }
 
 impl LiveLoop {
@@ -64,20 +69,38 @@ impl LiveLoop {
             if let Some(p) = printer.as_mut() {
                 p.maybe_print(&self.sched, worker, &self.source);
             }
+            self.close_interval(worker, false);
             self.wait_for_next_slot(if rt { SPIN_RT } else { SPIN });
         }
         if rt {
             crate::rt::normal();
         }
+        self.close_interval(worker, true);
         Ok(())
     }
 
     /// One pass: collects the worker's frames, emits the due slot, publishes a snapshot if due. True when the
     /// worker finished and every frame has been played out.
-    fn tick(&mut self, worker: &WorkerHandle, writer: &SinkWriter) -> bool {
+    /// Closes the interval log's period if it is over (or, with `force`, the last one).
+    fn close_interval(&mut self, worker: &WorkerHandle, force: bool) {
+        if let Some(iv) = self.intervals.as_mut() {
+            let now = self.started.elapsed().as_secs_f64();
+            let busy = worker.counters.busy_ns.load(Ordering::Relaxed);
+            iv.maybe_close(now, force, &self.sched.counters, busy);
+        }
+    }
+
+    fn receive(&mut self, worker: &WorkerHandle) {
         while let Ok(f) = worker.frames.try_recv() {
+            if let Some(iv) = self.intervals.as_mut() {
+                iv.record(&f);
+            }
             self.sched.push(f);
         }
+    }
+
+    fn tick(&mut self, worker: &WorkerHandle, writer: &SinkWriter) -> bool {
+        self.receive(worker);
         if self.first_audio.is_none() && self.source.started() {
             self.first_audio = Some(self.started.elapsed().as_secs_f64());
         }
@@ -93,9 +116,7 @@ impl LiveLoop {
             self.publisher = Some(p);
         }
         if worker.is_finished() {
-            while let Ok(f) = worker.frames.try_recv() {
-                self.sched.push(f);
-            }
+            self.receive(worker);
             return self.sched.queued() == 0;
         }
         false
@@ -130,6 +151,7 @@ impl LiveLoop {
             wall_seconds: self.started.elapsed().as_secs_f64(),
             first_frame_seconds: self.first_frame,
             first_audio_seconds: self.first_audio,
+            source_rate: self.source_rate,
         })
     }
 }
@@ -175,5 +197,6 @@ impl StatsPrinter {
             full + backlog,
             share * 100.0
         );
+        eprintln!("stats: {}", worker.counters.stages.latest().summary());
     }
 }

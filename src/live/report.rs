@@ -3,6 +3,7 @@
 //! through a [`LiveStatsCell`] filled by a [`StatsPublisher`] on the live loop's thread.
 
 use super::sources::SourceCounters;
+use super::stages::StageReport;
 use super::worker::WorkerCounters;
 use crate::scheduler::FrameScheduler;
 use parking_lot::Mutex;
@@ -73,6 +74,14 @@ pub struct LiveReport {
     /// Gaps in the source's time after which frames were renumbered to follow the audio clock (a paused
     /// writer, a stalled device; see `crate::timeline`).
     pub gap_resyncs: u64,
+    /// Mean capture block (device period or feeder block) over the run, ms; None before the first block.
+    pub block_period_ms: Option<f64>,
+    /// Capture blocks delivered.
+    pub capture_blocks: u64,
+    /// Overruns the capture device reported (the stream went on).
+    pub xruns: u64,
+    /// Where the time goes: per pipeline stage and per part of the compute latency (see `live::stages`).
+    pub stages: StageReport,
 }
 
 /// Everything a [`LiveReport`] is made of, borrowed from the live loop.
@@ -88,6 +97,8 @@ pub struct ReportInputs<'a> {
     pub wall_seconds: f64,
     pub first_frame_seconds: Option<f64>,
     pub first_audio_seconds: Option<f64>,
+    /// The source's sample rate (Hz).
+    pub source_rate: u32,
 }
 
 impl LiveReport {
@@ -100,6 +111,7 @@ impl LiveReport {
         let worker_dropped = w.frames_dropped.load(Ordering::Relaxed);
         let busy = w.busy_ns.load(Ordering::Relaxed) as f64 * 1e-9;
         let (audio_dropped_full, audio_dropped_backlog) = i.source.dropped();
+        let (capture_blocks, samples_in, xruns) = i.source.blocks();
         LiveReport {
             frames_shown: s.counters.emitted,
             held: s.counters.held,
@@ -136,6 +148,12 @@ impl LiveReport {
             worker_recoveries: w.recoveries.load(Ordering::Relaxed),
             backlog_resyncs: w.backlog_resyncs.load(Ordering::Relaxed),
             gap_resyncs: w.gap_resyncs.load(Ordering::Relaxed),
+            block_period_ms: (capture_blocks > 0 && i.source_rate > 0).then(|| {
+                samples_in as f64 / capture_blocks as f64 / f64::from(i.source_rate) * 1e3
+            }),
+            capture_blocks,
+            xruns,
+            stages: w.stages.latest(),
         }
     }
 
@@ -268,6 +286,7 @@ mod tests {
                 wall_seconds: 1.0,
                 first_frame_seconds: None,
                 first_audio_seconds: None,
+                source_rate: 16_000,
             })
         };
         let mut published = 0;
@@ -321,6 +340,9 @@ mod tests {
             "worker_recoveries",
             "backlog_resyncs",
             "gap_resyncs",
+            "block_period_ms",
+            "xruns",
+            "stages",
         ] {
             assert!(j.get(field).is_some(), "{field} missing from {j}");
         }

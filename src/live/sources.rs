@@ -46,6 +46,16 @@ impl SourceCounters {
         self.current().callbacks.load(Ordering::Relaxed) > 0
     }
 
+    /// Capture blocks delivered, samples in them, and device overruns (xruns) reported.
+    pub fn blocks(&self) -> (u64, u64, u64) {
+        let c = self.current();
+        (
+            c.callbacks.load(Ordering::Relaxed),
+            c.samples_in.load(Ordering::Relaxed),
+            c.xruns.load(Ordering::Relaxed),
+        )
+    }
+
     /// Audio dropped because the ring was full, and by the backlog policy.
     pub fn dropped(&self) -> (u64, u64) {
         let c = self.current();
@@ -122,6 +132,7 @@ pub fn spawn_paced_file(
     input: PacedInput,
     mut producer: CaptureProducer,
     clock: MonotonicClock,
+    block_ms: u32,
     done: Arc<AtomicBool>,
     stop: Arc<AtomicBool>,
 ) -> Result<(), Error> {
@@ -130,7 +141,7 @@ pub fn spawn_paced_file(
         .spawn(move || {
             let ch = input.channels();
             let rate = input.sample_rate();
-            let block_frames = (rate as usize / 100).max(1);
+            let block_frames = (rate as usize * block_ms.max(1) as usize / 1000).max(1);
             let mut reader = PacedReader { input, pos: 0 };
             let mut block = Vec::with_capacity(block_frames * ch);
             let start = Instant::now();

@@ -26,6 +26,8 @@ pub struct MicRequest {
     pub request: CaptureRequest,
     /// Capture ring capacity in seconds.
     pub ring_seconds: f32,
+    /// The capture block asked of the device, milliseconds (`audio.block_ms`).
+    pub block_ms: u32,
 }
 
 /// Where the supervisor hands a reopened device: its ring to the worker, its counters to the live loop.
@@ -50,6 +52,7 @@ pub fn spawn_mic_supervisor(
         device,
         request,
         ring_seconds: ring_secs,
+        block_ms,
     } = mic;
     let Reopened {
         swap,
@@ -61,7 +64,13 @@ pub fn spawn_mic_supervisor(
         .name(THREAD.into())
         .spawn(move || {
             let open = || -> Result<(Capture, CaptureConsumer), AudioError> {
-                let mut c = Capture::open(device.as_deref(), request, ring_secs, clock)?;
+                let mut c = Capture::open_with_blocks(
+                    device.as_deref(),
+                    request,
+                    ring_secs,
+                    block_ms,
+                    clock,
+                )?;
                 let cons = std::mem::replace(&mut c.consumer, capture_ring(1, 2).1);
                 Ok((c, cons))
             };

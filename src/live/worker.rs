@@ -1,6 +1,12 @@
 //! The inference worker thread: pops audio from the capture ring, runs the [`Pipeline`], stamps each frame with
 //! the capture time of the newest sample it depends on, and sends it on a bounded channel.
 //!
+//! Critical path: each step runs [`Pipeline::step_critical`] (resample, encoder, expression), sends the frames,
+//! and only then [`Pipeline::run_deferred`] (Pose GPT and the VQ decoder for later frames, whose audio came
+//! earlier), so the pose never delays a frame. The step's parts are timed per stage
+//! ([`crate::pipeline::timing`]) and per frame (block wait, pickup, critical step) into the worker's own
+//! histograms ([`super::stages`]), published every [`STAGE_PUBLISH`] as plain quantiles.
+//!
 //! Overflow policy: audio waiting beyond `max_backlog` is dropped oldest-first before processing (see
 //! [`crate::audio::ring`]); a full frame channel drops the new frame and counts it (the scheduler side stalled).
 //!
@@ -17,11 +23,12 @@
 //! no longer matches the ring's positions, so the worker resets it the same way (`backlog_resyncs`): frames stay
 //! numbered and timed by the audio they show, and after the overload they are on time again.
 
+use super::stages::{StageCell, StageStats};
 use crate::audio::ring::CaptureConsumer;
 use crate::clock::Clock;
 use crate::error::{panic_message, Error};
 use crate::frame::{AnimationFrame, FPS};
-use crate::pipeline::{Pipeline, PipelineFrame, StreamingStage};
+use crate::pipeline::{timing, Pipeline, PipelineFrame, StreamingStage};
 use crate::timeline::{Observed, Timeline};
 use crossbeam_channel::{Receiver, TrySendError};
 use std::sync::atomic::{AtomicBool, AtomicU64, Ordering};
@@ -36,6 +43,10 @@ pub const MAX_CONSECUTIVE_FAILURES: u32 = 25;
 /// of `panic@N` / `error@N` (N = the 1-based pipeline step that fails that way), `panic@all`, or `stall@N:MS`
 /// (step N first sleeps MS milliseconds: an overloaded CPU). Unset in normal use; read once when the worker starts.
 pub const FAILPOINT_ENV: &str = "ADAMESH_FAILPOINT";
+
+/// How long the worker sleeps when the ring is empty before looking again: a new block waits for the worker
+/// up to this long (`pickup` in the stage report).
+const IDLE_POLL: Duration = Duration::from_millis(2);
 
 /// The worker thread's name.
 const THREAD: &str = "adamesh-inference";
@@ -56,6 +67,20 @@ pub struct WorkerCounters {
     /// Gaps in the source's time (audio late by more than a frame for 0.1 s: a paused writer, a stalled device)
     /// after which frames were renumbered to follow the audio clock (see [`crate::timeline`]).
     pub gap_resyncs: AtomicU64,
+    /// The per-stage breakdown, published by the worker about every [`STAGE_PUBLISH`].
+    pub stages: StageCell,
+}
+
+/// How often the worker publishes its [`StageReport`](super::stages::StageReport) (and at its end).
+pub const STAGE_PUBLISH: Duration = Duration::from_millis(100);
+
+/// A failed step's reason, from `catch_unwind`'s result.
+fn failure_of(r: std::thread::Result<Result<(), Error>>) -> Option<String> {
+    match r {
+        Ok(Ok(())) => None,
+        Ok(Err(e)) => Some(crate::error::chain(&e)),
+        Err(p) => Some(format!("panic: {}", panic_message(p.as_ref()))),
+    }
 }
 
 /// Injected failures ([`FAILPOINT_ENV`]).
@@ -204,23 +229,32 @@ pub fn spawn_worker<C: Clock + Clone + 'static>(
             let mut hop = frame_hop(rate);
             let mut steps = 0u64;
             let mut failures_in_a_row = 0u32;
+            let mut stats = StageStats::new();
+            let mut published = Instant::now();
+            // `step_start`: when the step that computed the frame started (clock time), for the breakdown.
             let send = |f: &PipelineFrame,
                         consumer: &mut CaptureConsumer,
                         timeline: &Timeline,
-                        index_offset: u64,
-                        position_offset: u64,
-                        hop: u64,
-                        rate: u32| {
+                        (index_offset, position_offset, hop, rate): (u64, u64, u64, u32),
+                        stats: &mut StageStats,
+                        step_start: Option<f64>| {
                 let audio_time = timeline.frame_time(f.index + position_offset / hop);
-                let capture_time = consumer
-                    .capture_time(f.newest_source_sample + position_offset, rate)
-                    .unwrap_or(audio_time);
+                let newest = f.newest_source_sample + position_offset;
+                let capture_time = consumer.capture_time(newest, rate).unwrap_or(audio_time);
                 let index = f.index + position_offset / hop + index_offset + timeline.frame_shift();
+                let ready_time = clock.now();
+                if let (Some(started), Some(callback)) = (step_start, consumer.callback_time(newest)) {
+                    stats.record_frame(
+                        callback - capture_time,
+                        started - callback,
+                        ready_time - started,
+                    );
+                }
                 let af = AnimationFrame {
                     index,
                     audio_time,
                     capture_time,
-                    ready_time: clock.now(),
+                    ready_time,
                     face: f.face.sanitized(),
                 };
                 c2.frames.fetch_add(1, Ordering::Relaxed);
@@ -234,7 +268,12 @@ pub fn spawn_worker<C: Clock + Clone + 'static>(
                 index + 1
             };
             loop {
+                if published.elapsed() >= STAGE_PUBLISH {
+                    c2.stages.publish(stats.report());
+                    published = Instant::now();
+                }
                 if s2.load(Ordering::SeqCst) {
+                    c2.stages.publish(stats.report());
                     return Ok(());
                 }
                 if let Ok(new) = swap_rx.try_recv() {
@@ -263,12 +302,14 @@ pub fn spawn_worker<C: Clock + Clone + 'static>(
                 if n == 0 {
                     if settings.source_done.load(Ordering::SeqCst) && consumer.backlog() == 0 {
                         pipeline.finish(&mut frames)?;
+                        let at = (index_offset, position_offset, hop, rate);
                         for f in frames.drain(..) {
-                            send(&f, &mut consumer, &timeline, index_offset, position_offset, hop, rate);
+                            send(&f, &mut consumer, &timeline, at, &mut stats, None);
                         }
+                        c2.stages.publish(stats.report());
                         return Ok(());
                     }
-                    std::thread::sleep(Duration::from_millis(2));
+                    std::thread::sleep(IDLE_POLL);
                     continue;
                 }
                 // The stream's time follows the audio clock: earlier-looking blocks refine the zero (callbacks
@@ -293,19 +334,35 @@ pub fn spawn_worker<C: Clock + Clone + 'static>(
                 }
                 steps += 1;
                 let t0 = Instant::now();
+                let step_start = clock.now();
+                let _ = timing::take();
                 let r = std::panic::catch_unwind(std::panic::AssertUnwindSafe(|| {
                     if let Some(fp) = &failpoints {
                         fp.hit(steps)?;
                     }
-                    pipeline.step(&buf[skip..n], &mut frames)
+                    pipeline.step_critical(&buf[skip..n], &mut frames)
                 }));
+                let mut failure = failure_of(r);
+                if failure.is_none() {
+                    // The frames go out first; the pose work for later frames runs after (off the critical
+                    // path). A deferred step that fails is a failed step like any other.
+                    let at = (index_offset, position_offset, hop, rate);
+                    for f in frames.drain(..) {
+                        next_index =
+                            send(&f, &mut consumer, &timeline, at, &mut stats, Some(step_start));
+                    }
+                    let td = Instant::now();
+                    let r = std::panic::catch_unwind(std::panic::AssertUnwindSafe(|| {
+                        pipeline.run_deferred()
+                    }));
+                    failure = failure_of(r);
+                    if pipeline.has_pose() {
+                        stats.record_deferred(td.elapsed().as_secs_f64());
+                    }
+                }
+                stats.record_step(&timing::take());
                 c2.busy_ns
                     .fetch_add(t0.elapsed().as_nanos() as u64, Ordering::Relaxed);
-                let failure = match r {
-                    Ok(Ok(())) => None,
-                    Ok(Err(e)) => Some(crate::error::chain(&e)),
-                    Err(p) => Some(format!("panic: {}", panic_message(p.as_ref()))),
-                };
                 if let Some(why) = failure {
                     c2.errors.fetch_add(1, Ordering::Relaxed);
                     failures_in_a_row += 1;
@@ -326,10 +383,6 @@ pub fn spawn_worker<C: Clock + Clone + 'static>(
                     continue;
                 }
                 failures_in_a_row = 0;
-                for f in frames.drain(..) {
-                    next_index =
-                        send(&f, &mut consumer, &timeline, index_offset, position_offset, hop, rate);
-                }
                 consumer.forget_before(start);
             }
         })

@@ -3,6 +3,7 @@
 use super::contract::{DType, ModelInfo, Role, TensorDecl};
 use super::runtime;
 use crate::error::ModelError;
+use crate::pipeline::timing;
 use ort::session::builder::GraphOptimizationLevel;
 use ort::session::Session;
 use ort::value::{TensorElementType, TensorRef, ValueType};
@@ -144,6 +145,7 @@ impl OnnxModel {
         inputs: &[Input<'_>],
         outputs: &[&str],
     ) -> Result<Vec<Output>, ModelError> {
+        let t0 = std::time::Instant::now();
         let mut values: Vec<(String, ort::session::SessionInputValue<'_>)> =
             Vec::with_capacity(inputs.len());
         for input in inputs {
@@ -161,10 +163,12 @@ impl OnnxModel {
             }
         }
         let path = self.path.clone();
+        let before_run = t0.elapsed();
         let outs = self.session.run(values).map_err(|e| ModelError::Run {
             path: path.clone(),
             reason: e.to_string(),
         })?;
+        let after_run = std::time::Instant::now();
         let mut result = Vec::with_capacity(outputs.len());
         for output in outputs {
             let v = outs.get(output).ok_or_else(|| ModelError::Run {
@@ -180,6 +184,11 @@ impl OnnxModel {
                 data.to_vec(),
             ));
         }
+        // What this call cost beyond the session's own run (tensor views in, copies out).
+        timing::add(
+            timing::Stage::OrtOverhead,
+            (before_run + after_run.elapsed()).as_nanos() as u64,
+        );
         Ok(result)
     }
 }

@@ -2,6 +2,7 @@
 //! lookahead, so that live chunks see exactly what offline rendering sees.
 
 use super::stage::{FeatureFrame, StageError, StreamingStage};
+use super::timing::{self, Stage};
 use super::window::{Span, StreamWindow, Window};
 use crate::error::Error;
 use crate::model::{names, OnnxModel};
@@ -74,10 +75,12 @@ impl EncoderStage {
         }
         let (f0, f1) = (sp.rows_done, upto);
         let seg = self.input.units(f0 * hop, (f1 - 1) * hop + rf);
-        let (shape, data) = sp.frontend.run(
-            &[(names::INPUT_VALUES, &[1, seg.len()], seg)],
-            names::FRAME_FEATURES,
-        )?;
+        let (shape, data) = timing::timed(Stage::EncoderFrontend, || {
+            sp.frontend.run(
+                &[(names::INPUT_VALUES, &[1, seg.len()], seg)],
+                names::FRAME_FEATURES,
+            )
+        })?;
         let n = (f1 - f0) as usize;
         if shape.get(1).copied() != Some(n) || data.len() != n * d {
             return Err(StageError::OutputShape {
@@ -109,10 +112,12 @@ impl EncoderStage {
         let b = (end_frame - sp.rows_start) as usize * d;
         let rows = &sp.rows[a..b];
         let t = (end_frame - w_frame) as usize;
-        let r = sp.context.run(
-            &[(names::FRAME_FEATURES, &[1, t, d], rows)],
-            names::LAST_HIDDEN_STATE,
-        )?;
+        let r = timing::timed(Stage::EncoderContext, || {
+            sp.context.run(
+                &[(names::FRAME_FEATURES, &[1, t, d], rows)],
+                names::LAST_HIDDEN_STATE,
+            )
+        })?;
         Ok(r)
     }
 
@@ -139,10 +144,13 @@ impl EncoderStage {
             self.context_window(span.window_first, end_frame)?
         } else {
             let window = self.input.values(&span);
-            self.model.run(
-                &[(names::INPUT_VALUES, &[1, window.len()], window)],
-                names::LAST_HIDDEN_STATE,
-            )?
+            let model = &mut self.model;
+            timing::timed(Stage::EncoderContext, || {
+                model.run(
+                    &[(names::INPUT_VALUES, &[1, window.len()], window)],
+                    names::LAST_HIDDEN_STATE,
+                )
+            })?
         };
         let (t, d) = (
             shape.get(1).copied().unwrap_or(0),

@@ -2,6 +2,7 @@
 //! lookahead (in output frames), matching how the model was trained.
 
 use super::stage::{ExpressionFrame, FeatureFrame, StageError, StreamingStage};
+use super::timing;
 use super::window::{Span, StreamWindow, Window};
 use crate::arkit;
 use crate::error::Error;
@@ -47,13 +48,16 @@ fn infer(
     dim: usize,
     need_out: usize,
 ) -> Result<Vec<f32>, Error> {
+    let t0 = std::time::Instant::now();
     let shape = [1usize, frames, dim];
     let cond_shapes: Vec<[usize; 2]> = conditioning.values().map(|v| [1usize, v.len()]).collect();
     let mut inputs: Vec<(&str, &[usize], &[f32])> = vec![(names::FEATURES, &shape, feats)];
     for ((k, v), s) in conditioning.iter().zip(&cond_shapes) {
         inputs.push((k.as_str(), s, v.as_slice()));
     }
-    let (oshape, data) = model.run(&inputs, names::BLENDSHAPES)?;
+    let run = model.run(&inputs, names::BLENDSHAPES);
+    timing::add_since(timing::Stage::Expression, t0);
+    let (oshape, data) = run?;
     if oshape.get(2).copied() != Some(arkit::COUNT)
         || oshape.get(1).copied().unwrap_or(0) < need_out
     {

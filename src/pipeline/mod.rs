@@ -7,6 +7,7 @@ pub mod encoder;
 pub mod expression;
 pub mod offline;
 pub mod stage;
+pub mod timing;
 pub mod window;
 
 use crate::audio::resample::StreamResampler;
@@ -214,6 +215,10 @@ pub struct Pipeline {
     pose: Option<crate::pose::PoseStage>,
     /// Decoded head poses not yet attached to an expression frame (the pose stage's output).
     poses: Vec<crate::pose::PoseFrame>,
+    /// The last step's audio and features are not through the pose stage yet ([`Pipeline::run_deferred`]).
+    pose_pending: bool,
+    /// Steps whose frames needed a pose not decoded yet, so the pose ran on the critical path.
+    pose_early: u64,
     default_pose_style: Vec<f32>,
     /// The last head pose attached to a frame (held if a pose frame is ever missing).
     last_head: crate::frame::HeadPose,
@@ -336,6 +341,8 @@ impl Pipeline {
             expression_sha256: models.expression_sha256.clone(),
             pose,
             poses: Vec::with_capacity(64),
+            pose_pending: false,
+            pose_early: 0,
             default_pose_style,
             last_head: Default::default(),
             profiles: crossbeam_channel::bounded(PROFILE_QUEUE),
@@ -501,6 +508,71 @@ impl Pipeline {
         Ok(())
     }
 
+    /// The part of a step a frame waits for: resample, encoder, expression; the frames in `out`. The pose stage's
+    /// work on this step's audio and features (the poses of later frames: token n's audio ends where its frames
+    /// start) is left pending for [`Pipeline::run_deferred`], which the caller runs after sending the frames, so
+    /// Pose GPT and the VQ decoder are off the critical path. The frames are the same as [`StreamingStage::step`]'s:
+    /// the next step runs a pending pose first, and a frame whose pose is not decoded yet (larger steps than one
+    /// token's lead) runs it before the frame is emitted.
+    pub fn step_critical(
+        &mut self,
+        input: &[f32],
+        out: &mut Vec<PipelineFrame>,
+    ) -> Result<(), Error> {
+        self.run_deferred()?;
+        while let Ok(switch) = self.profiles.1.try_recv() {
+            self.set_profile(switch);
+        }
+        self.samples_16k.clear();
+        // Every source already repairs its samples (WAV reader, capture ring), so this is one read-only pass;
+        // it keeps a library caller's NaN / inf / huge values from overflowing the resampler's FFT (which panics
+        // inside rubato), copying only input that needs repair.
+        let input = if input.iter().all(|v| v.abs() <= 1.0) {
+            input
+        } else {
+            self.clean.clear();
+            self.clean.extend_from_slice(input);
+            let (non_finite, clipped) = crate::audio::sanitize(&mut self.clean);
+            self.repaired_input += non_finite + clipped;
+            &self.clean
+        };
+        let (resampler, samples) = (&mut self.resampler, &mut self.samples_16k);
+        timing::timed(timing::Stage::Resample, || resampler.push(input, samples))?;
+        if self.samples_16k.is_empty() {
+            return Ok(());
+        }
+        self.feats.clear();
+        self.encoder.step(&self.samples_16k, &mut self.feats)?;
+        self.pose_pending = self.pose.is_some();
+        if !self.feats.is_empty() {
+            self.expression.step(&self.feats, &mut self.exprs)?;
+            let missing_pose = self
+                .exprs
+                .iter()
+                .any(|e| !self.poses.iter().any(|p| p.index == e.index));
+            if self.pose_pending && missing_pose {
+                self.pose_early += 1;
+                self.run_deferred()?;
+            }
+            self.drain_exprs(out);
+        }
+        Ok(())
+    }
+
+    /// Steps (since creation) whose frames needed a pose that was not decoded yet, so that the pose stage ran
+    /// before the frames were emitted (on the critical path): 0 in steady state with one-frame steps.
+    pub fn early_pose_runs(&self) -> u64 {
+        self.pose_early
+    }
+
+    /// Runs the pose stage on the last [`Pipeline::step_critical`]'s audio and features, if not done yet.
+    pub fn run_deferred(&mut self) -> Result<(), Error> {
+        if !std::mem::take(&mut self.pose_pending) {
+            return Ok(());
+        }
+        self.run_pose(None)
+    }
+
     fn drain_exprs(&mut self, out: &mut Vec<PipelineFrame>) {
         for e in self.exprs.drain(..) {
             let newest = (((e.newest_sample + 1) as u128 * self.source_rate as u128)
@@ -527,38 +599,14 @@ impl StreamingStage for Pipeline {
     type Input<'a> = [f32];
     type Output = PipelineFrame;
 
+    /// One step: [`Pipeline::step_critical`], then [`Pipeline::run_deferred`].
     fn step(&mut self, input: &[f32], out: &mut Vec<PipelineFrame>) -> Result<(), Error> {
-        while let Ok(switch) = self.profiles.1.try_recv() {
-            self.set_profile(switch);
-        }
-        self.samples_16k.clear();
-        // Every source already repairs its samples (WAV reader, capture ring), so this is one read-only pass;
-        // it keeps a library caller's NaN / inf / huge values from overflowing the resampler's FFT (which panics
-        // inside rubato), copying only input that needs repair.
-        let input = if input.iter().all(|v| v.abs() <= 1.0) {
-            input
-        } else {
-            self.clean.clear();
-            self.clean.extend_from_slice(input);
-            let (non_finite, clipped) = crate::audio::sanitize(&mut self.clean);
-            self.repaired_input += non_finite + clipped;
-            &self.clean
-        };
-        self.resampler.push(input, &mut self.samples_16k)?;
-        if self.samples_16k.is_empty() {
-            return Ok(());
-        }
-        self.feats.clear();
-        self.encoder.step(&self.samples_16k, &mut self.feats)?;
-        self.run_pose(None)?;
-        if !self.feats.is_empty() {
-            self.expression.step(&self.feats, &mut self.exprs)?;
-            self.drain_exprs(out);
-        }
-        Ok(())
+        self.step_critical(input, out)?;
+        self.run_deferred()
     }
 
     fn finish(&mut self, out: &mut Vec<PipelineFrame>) -> Result<(), Error> {
+        self.run_deferred()?;
         self.samples_16k.clear();
         self.resampler.finish(&mut self.samples_16k)?;
         self.feats.clear();
@@ -581,6 +629,7 @@ impl StreamingStage for Pipeline {
             p.reset();
         }
         self.poses.clear();
+        self.pose_pending = false;
         self.last_head = Default::default();
         self.samples_16k.clear();
         self.feats.clear();

@@ -15,6 +15,7 @@ use crate::model::contract::{PoseGptInfo, PoseVqDecoderInfo};
 use crate::model::onnx::Input;
 use crate::model::{names, OnnxModel};
 use crate::pipeline::stage::{FeatureFrame, StageError, StreamingStage};
+use crate::pipeline::timing::{self, Stage};
 use crate::pipeline::window::{Span, StreamWindow, Window};
 use std::collections::VecDeque;
 
@@ -293,7 +294,8 @@ impl PoseStage {
             self.info.max_context,
             self.info.head_dim,
         ];
-        let mut outs = self.gpt.run_typed(
+        let t_gpt = std::time::Instant::now();
+        let outs = self.gpt.run_typed(
             &[
                 Input::I64(names::CODE, &[1, 1], &code),
                 Input::I64(names::POSITION, &[1], &pos),
@@ -305,7 +307,9 @@ impl PoseStage {
                 Input::I64(names::PAST_LENGTH, &[1], &plen),
             ],
             &[names::LOGITS, names::PRESENT_KEY, names::PRESENT_VALUE],
-        )?;
+        );
+        timing::add_since(Stage::PoseGpt, t_gpt);
+        let mut outs = outs?;
         let (_, value) = outs.pop().unwrap_or_default();
         let (_, key) = outs.pop().unwrap_or_default();
         let (_, logits) = outs.pop().unwrap_or_default();
@@ -362,10 +366,13 @@ impl PoseStage {
         let w = self.info.token_frames;
         let codes = self.codes.make_contiguous();
         let n_codes = codes.len();
-        let mut outs = self.decoder.run_typed(
-            &[Input::I64(names::CODES, &[1, n_codes], codes)],
-            &[names::POSE],
-        )?;
+        let decoder = &mut self.decoder;
+        let mut outs = timing::timed(Stage::VqDecode, || {
+            decoder.run_typed(
+                &[Input::I64(names::CODES, &[1, n_codes], codes)],
+                &[names::POSE],
+            )
+        })?;
         let (shape, pose) = outs.pop().unwrap_or_default();
         if shape.get(1).copied() != Some(n_codes * w) || pose.len() != n_codes * w * 3 {
             return Err(StageError::OutputShape {
@@ -410,7 +417,10 @@ impl StreamingStage for PoseStage {
     /// token whose audio window is complete.
     fn step(&mut self, input: &PoseInput<'_>, out: &mut Vec<PoseFrame>) -> Result<(), Error> {
         let mel = &mut self.mel;
-        self.mels.push_with(|rows| mel.push(input.audio_16k, rows));
+        let mels = &mut self.mels;
+        timing::timed(Stage::PoseMel, || {
+            mels.push_with(|rows| mel.push(input.audio_16k, rows))
+        });
         self.push_features(input.features.iter().map(|f| f.values.as_slice()))?;
         self.run_ready(out)
     }

@@ -63,7 +63,18 @@ pub struct WindowOptions {
     /// Let [`WindowHandle::capture`] read presented frames back (adds copy-source usage to the surface
     /// where the adapter offers it).
     pub allow_capture: bool,
+    /// Draw only when the face changed (a new animation frame), the HUD's text is due ([`HUD_REDRAW`]), or a
+    /// resize, HUD toggle, visibility change or capture asks for it: a still face costs no rendering. Off: every
+    /// paced redraw draws.
+    pub redraw_on_change: bool,
+    /// Niceness (Linux: 0..=19, higher yields the CPU) given to the window's thread before the graphics
+    /// adapter is created, so a CPU rasterizer's worker threads (lavapipe), which inherit it, yield to the
+    /// inference too; 0 leaves it.
+    pub nice: i32,
 }
+
+/// With [`WindowOptions::redraw_on_change`] and the HUD shown, the longest time between draws (its text refresh).
+pub const HUD_REDRAW: f64 = 0.25;
 
 impl Default for WindowOptions {
     fn default() -> Self {
@@ -77,6 +88,8 @@ impl Default for WindowOptions {
             hud: false,
             stats: None,
             allow_capture: false,
+            redraw_on_change: false,
+            nice: 0,
         }
     }
 }
@@ -183,6 +196,8 @@ impl WindowHandle {
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
 pub struct WindowStats {
     pub frames: u64,
+    /// When the first frame was presented, milliseconds after [`run`] was called (the window's start-up).
+    pub first_present_ms: Option<u64>,
     /// Surface (re)configurations, the first one included.
     pub configures: u64,
     /// Frames skipped because the surface was lost, outdated, timed out, occluded or zero-sized.
@@ -273,6 +288,12 @@ struct App {
     hud_visible: Arc<AtomicBool>,
     t0: Instant,
     next_redraw: Instant,
+    /// The face last drawn, and when (seconds since `t0`), for [`WindowOptions::redraw_on_change`].
+    last_drawn: Option<(FaceState, f64)>,
+    /// A resize, command or first frame asks for a draw even if the face did not change.
+    force_draw: bool,
+    /// When [`run`] was called.
+    opened: Instant,
 }
 
 /// Opens the window and runs until it is closed. `on_start` gets a [`WindowHandle`] before the loop starts
@@ -283,6 +304,7 @@ pub fn run(
     source: FaceSource,
     on_start: impl FnOnce(WindowHandle),
 ) -> Result<WindowStats, WindowError> {
+    let opened = Instant::now();
     let mut builder = EventLoop::<Command>::with_user_event();
     #[cfg(any(target_os = "linux", target_os = "freebsd"))]
     {
@@ -291,6 +313,18 @@ pub fn run(
     }
     let event_loop = builder.build()?;
     event_loop.set_control_flow(ControlFlow::Poll);
+    if options.nice != 0 {
+        match crate::rt::set_thread_nice(options.nice) {
+            Ok(()) => log::info!(
+                "window: render thread at niceness {} (the inference goes first)",
+                options.nice
+            ),
+            Err(e) => log::warn!(
+                "window: cannot set the render thread's niceness to {}: {e}",
+                options.nice
+            ),
+        }
+    }
     let frames = Arc::new(AtomicU64::new(0));
     let hud_visible = Arc::new(AtomicBool::new(options.hud));
     on_start(WindowHandle {
@@ -309,6 +343,9 @@ pub fn run(
         hud_visible,
         t0: Instant::now(),
         next_redraw: Instant::now(),
+        last_drawn: None,
+        force_draw: true,
+        opened,
     };
     event_loop.run_app(&mut app)?;
     match app.error.take() {
@@ -458,14 +495,23 @@ impl App {
         let Some(g) = self.gfx.as_mut() else {
             return Ok(());
         };
+        let now = self.t0.elapsed().as_secs_f64();
+        let face = (self.source)(now);
+        if self.options.redraw_on_change && !self.force_draw && g.captures.is_empty() {
+            let hud_due =
+                g.hud.state.visible() && self.last_drawn.is_none_or(|(_, t)| now - t >= HUD_REDRAW);
+            if !hud_due && self.last_drawn.is_some_and(|(f, _)| f == face) {
+                return Ok(());
+            }
+        }
         let size = g.present.window.inner_size();
         let frame = match g.surface.acquire(&mut g.present, size.width, size.height)? {
             Next::Draw(f) => f,
             // Zero-sized: nothing to draw until the next resize (the paced redraws keep coming).
             Next::Skip(_) => return Ok(()),
         };
-        let now = self.t0.elapsed().as_secs_f64();
-        let face = (self.source)(now);
+        self.force_draw = false;
+        self.last_drawn = Some((face, now));
         let view = frame.texture.create_view(&Default::default());
         let (w, h) = (frame.texture.width(), frame.texture.height());
         let device = &g.present.device;
@@ -495,6 +541,9 @@ impl App {
             }
         }
         g.hud.state.frame_presented();
+        if self.stats.first_present_ms.is_none() {
+            self.stats.first_present_ms = Some(self.opened.elapsed().as_millis() as u64);
+        }
         self.stats.frames += 1;
         self.frames.store(self.stats.frames, Ordering::Relaxed);
         // The next redraw is requested by about_to_wait at the paced time.
@@ -703,6 +752,7 @@ impl ApplicationHandler<Command> for App {
             Command::ToggleHud => g.hud.state.toggle(),
             Command::Capture(reply) => g.captures.push(reply),
         }
+        self.force_draw = true;
         g.present.window.request_redraw();
         self.sync_stats();
     }
@@ -715,6 +765,7 @@ impl ApplicationHandler<Command> for App {
                     g.surface.resize(&mut g.present, size.width, size.height);
                     g.present.window.request_redraw();
                 }
+                self.force_draw = true;
                 self.sync_stats();
             }
             WindowEvent::KeyboardInput { event, .. }
@@ -724,6 +775,7 @@ impl ApplicationHandler<Command> for App {
                     g.hud.state.toggle();
                     g.present.window.request_redraw();
                 }
+                self.force_draw = true;
                 self.sync_stats();
             }
             WindowEvent::RedrawRequested => {
