@@ -29,6 +29,19 @@ pub struct CaptureCounters {
     pub marks_dropped: AtomicU64,
     /// Overruns the device reported (cpal's `Xrun` errors; the stream went on after them).
     pub xruns: AtomicU64,
+    /// The clock time (f64 bits) of the first block; [`NO_TIME`] before it.
+    pub first_block_time: AtomicU64,
+}
+
+/// `first_block_time` before the first block.
+pub const NO_TIME: u64 = u64::MAX;
+
+impl CaptureCounters {
+    /// The clock time of the first block (seconds), once one came.
+    pub fn first_block(&self) -> Option<f64> {
+        let bits = self.first_block_time.load(Ordering::Relaxed);
+        (bits != NO_TIME).then(|| f64::from_bits(bits))
+    }
 }
 
 /// A time mark: the callback that delivered stream positions `start..end` ran when the clock read `time`.
@@ -43,7 +56,10 @@ pub struct TimeMark {
 pub fn capture_ring(capacity: usize, marks: usize) -> (CaptureProducer, CaptureConsumer) {
     let (prod, cons) = HeapRb::<f32>::new(capacity.max(1)).split();
     let (mprod, mcons) = HeapRb::<TimeMark>::new(marks.max(2)).split();
-    let counters = Arc::new(CaptureCounters::default());
+    let counters = Arc::new(CaptureCounters {
+        first_block_time: AtomicU64::new(NO_TIME),
+        ..Default::default()
+    });
     (
         CaptureProducer {
             prod,
@@ -114,7 +130,11 @@ impl CaptureProducer {
         if n > 0 {
             self.push_mono(&scratch[..n]);
         }
-        self.counters.callbacks.fetch_add(1, Ordering::Relaxed);
+        if self.counters.callbacks.fetch_add(1, Ordering::Relaxed) == 0 {
+            self.counters
+                .first_block_time
+                .store(now.to_bits(), Ordering::Relaxed);
+        }
         if non_finite > 0 {
             self.counters
                 .non_finite
@@ -181,6 +201,14 @@ impl CaptureConsumer {
 
     pub fn capacity(&self) -> usize {
         self.capacity
+    }
+
+    /// Drops every sample waiting (audio captured before the worker was ready); returns how many. Not counted as
+    /// dropped: the run starts after them.
+    pub fn discard_waiting(&mut self) -> usize {
+        let skipped = self.cons.skip(self.cons.occupied_len());
+        self.read += skipped as u64;
+        skipped
     }
 
     /// Drops the oldest samples so that at most `max_backlog` wait; returns how many were dropped.
@@ -321,6 +349,18 @@ mod tests {
         assert!((c.capture_time(209, 1000).unwrap() - 0.21).abs() < 1e-9);
         c.forget_before(150);
         assert_eq!(c.capture_time(199, 1000), Some(0.20));
+    }
+
+    #[test]
+    fn first_block_time_and_discarding_what_waits() {
+        let (mut p, mut c) = capture_ring(1000, 16);
+        assert_eq!(c.counters().first_block(), None);
+        p.push_interleaved(&[0.0f32; 100], 1, 0.25, |s| s);
+        p.push_interleaved(&[0.0f32; 100], 1, 0.5, |s| s);
+        assert_eq!(c.counters().first_block(), Some(0.25));
+        assert_eq!(c.discard_waiting(), 200);
+        assert_eq!((c.position(), c.backlog()), (200, 0));
+        assert_eq!(c.counters().dropped_backlog.load(Ordering::Relaxed), 0);
     }
 
     #[test]

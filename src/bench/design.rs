@@ -73,7 +73,7 @@ pub struct PoseCacheCost {
     pub max_context: usize,
     /// One step with a full cache (what the runtime does per token).
     pub with_cache: Timing,
-    /// Per token without a cache: `max_context` steps (its whole context re-run).
+    /// Per token without a cache: `max_context` steps (its whole context re-run; the median of three passes).
     pub without_cache_per_token_ms: f64,
     /// Tokens per second (25 fps / frames per token): the share of a core each way.
     pub tokens_per_second: f64,
@@ -274,10 +274,17 @@ fn pose_cache_cost(
     for _ in 0..o.hops {
         with.push(step(full)?);
     }
-    let mut without = 0.0;
-    for past in 0..g.max_context as i64 {
-        without += step(past)?;
+    // Three passes over the whole context; the median pass (a loaded machine shows in one pass, not all).
+    let mut passes = Vec::with_capacity(3);
+    for _ in 0..3 {
+        let mut sum = 0.0;
+        for past in 0..g.max_context as i64 {
+            sum += step(past)?;
+        }
+        passes.push(sum);
     }
+    passes.sort_by(f64::total_cmp);
+    let without = passes[1];
     let with_cache = Timing::of(with);
     let tokens_per_second = crate::frame::FPS / g.token_frames.max(1) as f64;
     Ok(Some(PoseCacheCost {

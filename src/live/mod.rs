@@ -119,9 +119,11 @@ pub fn run_live_with_stats(
             max_backlog: (opened.rate as u64 * cfg.audio.max_backlog_ms as u64 / 1000) as usize,
             queue_frames: cfg.scheduler.queue_frames,
             source_done: opened.done.clone(),
+            discard_at_start: opened.discard_at_start,
         },
         opened.swap_rx,
     )?;
+    opened.go.store(true, Ordering::SeqCst);
     let mut live = LiveLoop {
         sched: FrameScheduler::new(scheduler_settings(cfg, algorithmic_latency)),
         clock,
@@ -159,6 +161,10 @@ struct OpenedSource {
     counters: SourceCounters,
     /// Set when a file or stdin source ended.
     done: Arc<AtomicBool>,
+    /// Set when the worker runs: a paced file starts playing then.
+    go: Arc<AtomicBool>,
+    /// The microphone: what it captured while the models loaded is dropped when the worker starts.
+    discard_at_start: bool,
     /// Reopened devices for the worker (microphone only).
     swap_rx: crossbeam_channel::Receiver<SourceSwap>,
     reopens: Arc<AtomicU64>,
@@ -172,6 +178,8 @@ fn open_source(
     stop: &Arc<AtomicBool>,
 ) -> Result<OpenedSource, Error> {
     let done = Arc::new(AtomicBool::new(false));
+    let go = Arc::new(AtomicBool::new(false));
+    let discard_at_start = matches!(source, LiveSource::Microphone { .. });
     let (swap_tx, swap_rx) = crossbeam_channel::bounded::<SourceSwap>(1);
     let reopened_counters = Arc::new(parking_lot::Mutex::new(None));
     let reopens = Arc::new(AtomicU64::new(0));
@@ -201,6 +209,7 @@ fn open_source(
                 p,
                 clock,
                 cfg.audio.block_ms,
+                go.clone(),
                 done.clone(),
                 stop.clone(),
             )?;
@@ -214,8 +223,8 @@ fn open_source(
             let rate = wav.sample_rate();
             let (p, c) = feeder_ring(rate);
             let input = PacedInput::Wav(wav, path);
-            let block = cfg.audio.block_ms;
-            sources::spawn_paced_file(input, p, clock, block, done.clone(), stop.clone())?;
+            let (block, go) = (cfg.audio.block_ms, go.clone());
+            sources::spawn_paced_file(input, p, clock, block, go, done.clone(), stop.clone())?;
             (c, rate)
         }
         LiveSource::Stdin {
@@ -233,6 +242,8 @@ fn open_source(
         counters: SourceCounters::new(consumer.counters().clone(), reopened_counters),
         consumer,
         rate,
+        go,
+        discard_at_start,
         done,
         swap_rx,
         reopens,

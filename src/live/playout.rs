@@ -102,7 +102,12 @@ impl LiveLoop {
     fn tick(&mut self, worker: &WorkerHandle, writer: &SinkWriter) -> bool {
         self.receive(worker);
         if self.first_audio.is_none() && self.source.started() {
-            self.first_audio = Some(self.started.elapsed().as_secs_f64());
+            // The first block's own time stamp (the clock starts with the run), which may precede the loop.
+            self.first_audio = Some(
+                self.source
+                    .first_block()
+                    .unwrap_or_else(|| self.started.elapsed().as_secs_f64()),
+            );
         }
         let now = self.clock.now();
         if let Some(out) = self.sched.tick(now) {

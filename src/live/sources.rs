@@ -46,6 +46,11 @@ impl SourceCounters {
         self.current().callbacks.load(Ordering::Relaxed) > 0
     }
 
+    /// The clock time of the source's first block (the first ring's), once one came.
+    pub fn first_block(&self) -> Option<f64> {
+        self.first.first_block()
+    }
+
     /// Capture blocks delivered, samples in them, and device overruns (xruns) reported.
     pub fn blocks(&self) -> (u64, u64, u64) {
         let c = self.current();
@@ -125,7 +130,8 @@ impl PacedReader {
     }
 }
 
-/// Plays `input` into the ring in 10 ms blocks, each when its last sample "has been captured"; sets `done` at
+/// Plays `input` into the ring in `block_ms` blocks, each when its last sample "has been captured", from when
+/// `go` is set (the pipeline is ready: a file's audio does not pile up while the models load); sets `done` at
 /// the end (or when `stop` is set). A streamed WAV's repairs are logged as a warning at its end; a decoding
 /// error ends the source and is logged.
 pub fn spawn_paced_file(
@@ -133,12 +139,16 @@ pub fn spawn_paced_file(
     mut producer: CaptureProducer,
     clock: MonotonicClock,
     block_ms: u32,
+    go: Arc<AtomicBool>,
     done: Arc<AtomicBool>,
     stop: Arc<AtomicBool>,
 ) -> Result<(), Error> {
     std::thread::Builder::new()
         .name(FILE_THREAD.into())
         .spawn(move || {
+            while !go.load(Ordering::SeqCst) && !stop.load(Ordering::Relaxed) {
+                std::thread::sleep(Duration::from_millis(1));
+            }
             let ch = input.channels();
             let rate = input.sample_rate();
             let block_frames = (rate as usize * block_ms.max(1) as usize / 1000).max(1);

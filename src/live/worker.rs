@@ -46,7 +46,7 @@ pub const FAILPOINT_ENV: &str = "ADAMESH_FAILPOINT";
 
 /// How long the worker sleeps when the ring is empty before looking again: a new block waits for the worker
 /// up to this long (`pickup` in the stage report).
-const IDLE_POLL: Duration = Duration::from_millis(2);
+const IDLE_POLL: Duration = Duration::from_millis(1);
 
 /// The worker thread's name.
 const THREAD: &str = "adamesh-inference";
@@ -194,6 +194,9 @@ pub struct WorkerSettings {
     pub queue_frames: usize,
     /// The source will end (file/stdin): flush the pipeline when `source_done` is set and the ring is empty.
     pub source_done: Arc<AtomicBool>,
+    /// Drop the audio already waiting when the worker starts (a microphone opened while the models loaded):
+    /// otherwise the first frames carry the loading time as latency, up to `max_backlog`, and come late.
+    pub discard_at_start: bool,
 }
 
 /// Starts the worker thread.
@@ -229,6 +232,16 @@ pub fn spawn_worker<C: Clock + Clone + 'static>(
             let mut hop = frame_hop(rate);
             let mut steps = 0u64;
             let mut failures_in_a_row = 0u32;
+            if settings.discard_at_start {
+                let n = consumer.discard_waiting();
+                if n > 0 {
+                    position_offset = restart(&mut pipeline, &mut frames, consumer.position(), hop);
+                    log::info!(
+                        "inference worker: {:.0} ms of audio captured while the models loaded dropped",
+                        n as f64 * 1e3 / f64::from(rate)
+                    );
+                }
+            }
             let mut stats = StageStats::new();
             let mut published = Instant::now();
             // `step_start`: when the step that computed the frame started (clock time), for the breakdown.
