@@ -352,7 +352,11 @@ fn load_config(cli: &Cli) -> Result<Config> {
     Ok(cfg)
 }
 
+/// When the process started (`main`'s first line): start-up times are reported from it.
+static STARTED: std::sync::OnceLock<Instant> = std::sync::OnceLock::new();
+
 fn main() {
+    STARTED.get_or_init(Instant::now);
     // First, while this is the only thread (it sets an environment variable).
     skip_hopeless_wayland_probe();
     let cli = Cli::parse();
@@ -719,24 +723,32 @@ fn live_in_window(
             nice: LIVE_WINDOW_NICE,
             ..Default::default()
         };
-        window::run(avatar, wopts, window::latest_from(rx), move |handle| {
+        let opened = Instant::now();
+        let r = window::run(avatar, wopts, window::latest_from(rx), move |handle| {
             std::thread::spawn(move || {
                 let _ = done.recv();
                 handle.stop();
             });
-        })
+        });
+        (r, opened)
     })?;
+    let (shown, opened) = shown;
     let stats = shown.context("the avatar window")?;
+    let since_start = STARTED
+        .get()
+        .map_or(0.0, |t| opened.saturating_duration_since(*t).as_secs_f64());
+    let at = |offset: f64| {
+        stats.first_present_ms.map_or("never".to_string(), |ms| {
+            format!("{:.2} s", offset + ms as f64 / 1e3)
+        })
+    };
     eprintln!(
-        "window: {} frames presented, {} skipped; first presented {} after the window started",
+        "window: {} frames presented, {} skipped; first presented {} after the window started ({} after start: \
+         the neutral face, before the models are ready)",
         stats.frames,
         stats.skipped,
-        stats
-            .first_present_ms
-            .map_or("never".to_string(), |ms| format!(
-                "{:.2} s",
-                ms as f64 / 1e3
-            ))
+        at(0.0),
+        at(since_start)
     );
     Ok(report)
 }
