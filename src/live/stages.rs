@@ -215,6 +215,23 @@ mod tests {
     }
 
     #[test]
+    fn recording_and_reporting_do_not_allocate() {
+        let mut s = StageStats::new();
+        let cell = StageCell::new();
+        crate::pipeline::timing::add(Stage::Resample, 1);
+        let _ = crate::pipeline::timing::take();
+        assert_no_alloc::assert_no_alloc(|| {
+            crate::pipeline::timing::add(Stage::PoseGpt, 1_500_000);
+            let t = crate::pipeline::timing::take();
+            s.record_step(&t);
+            s.record_frame(0.003, 0.0005, 0.006);
+            s.record_deferred(0.001);
+            cell.publish(s.report());
+        });
+        assert_eq!(cell.latest().pose_gpt.count, 1);
+    }
+
+    #[test]
     fn the_json_names_every_stage() {
         let j = serde_json::to_value(StageReport::default()).expect("serialises");
         for s in Stage::ALL {
