@@ -79,14 +79,18 @@ if rows:
         print(f"| {x['end_seconds']:.0f} | {x['frames']} | {f(x['ready_p50_ms'])} | {f(x['ready_p99_ms'])} | "
               f"{f(x['compute_p99_ms'])} | {x['late']} | {x['held']} | {100 * x['worker_cpu_share']:.1f} | "
               f"{f(x['rss_mb'])} |")
-    full = [x for x in rows if x['frames'] > 0][1:] or rows
+    # The first minute holds the start-up; the last row may be a partial minute.
+    full = [x for x in rows if x['frames'] > 0][1:]
     p99 = [x['ready_p99_ms'] for x in full if x['ready_p99_ms'] is not None]
     rss = [x['rss_mb'] for x in full if x['rss_mb'] is not None]
-    flat_latency = bool(p99) and max(p99) - min(p99) <= 5.0
-    flat_memory = bool(rss) and max(rss) - min(rss) <= 10.0
-    print(f"{name}: after the first minute: ready p99 {min(p99):.1f}..{max(p99):.1f} ms "
-          f"({'flat' if flat_latency else 'NOT flat'}: spread <= 5 ms), RSS {min(rss):.1f}..{max(rss):.1f} MB "
-          f"({'flat' if flat_memory else 'NOT flat'}: spread <= 10 MB)")
+    if len(p99) < 2 or len(rss) < 2:
+        print(f"{name}: too short to say whether latency and memory stay flat (needs 3 minutes or more)")
+    else:
+        flat_latency = max(p99) - min(p99) <= 5.0
+        flat_memory = max(rss) - min(rss) <= 10.0
+        print(f"{name}: after the first minute: ready p99 {min(p99):.1f}..{max(p99):.1f} ms "
+              f"({'flat' if flat_latency else 'NOT flat'}: spread <= 5 ms), RSS {min(rss):.1f}..{max(rss):.1f} MB "
+              f"({'flat' if flat_memory else 'NOT flat'}: spread <= 10 MB)")
 PY
 }
 
