@@ -103,6 +103,7 @@ run_vmic() {
   export VMIC_RAW=$VMIC_DIR/mic.raw
   sox "$speech" -t raw -e signed -b 16 -r 16000 -c 1 "$VMIC_RAW" repeat "$repeats"
   eval "$(bash scripts/vmic/start.sh | sed 's/^/export /')"
+  echo "$name: load before the run: $(uptime)"
   /usr/bin/time -v "$bin" --models "$models" --lookahead-ms "$la" "${block[@]}" live --device wavmic --rate 16000 \
     --channels 1 --format i16 -o "$out/live-$name.jsonl" --duration "$dur" --report "$out/report-$name.json" "$@" \
     2> "$out/stderr-$name.txt" || { cat "$out/stderr-$name.txt"; bash scripts/vmic/stop.sh; exit 1; }
