@@ -12,11 +12,13 @@
 //! The file and stdin sources push into the same ring from a feeder thread, so everything after the ring is the
 //! microphone path.
 
+pub mod intervals;
 mod playout;
 pub mod profile_cycler;
 pub mod report;
 pub mod sink_writer;
 pub mod sources;
+pub mod stages;
 pub mod supervisor;
 pub mod worker;
 
@@ -73,6 +75,8 @@ pub struct LiveOptions {
     /// binding happen on a helper thread, never on the inference thread).
     pub profile_cycle: Vec<std::path::PathBuf>,
     pub profile_period: Option<Duration>,
+    /// Record the run per period (latency, CPU share, memory over time) into this log.
+    pub intervals: Option<intervals::IntervalLog>,
 }
 
 /// Ring capacity in marks (capture time stamps) for the file and stdin sources.
@@ -115,9 +119,11 @@ pub fn run_live_with_stats(
             max_backlog: (opened.rate as u64 * cfg.audio.max_backlog_ms as u64 / 1000) as usize,
             queue_frames: cfg.scheduler.queue_frames,
             source_done: opened.done.clone(),
+            discard_at_start: opened.discard_at_start,
         },
         opened.swap_rx,
     )?;
+    opened.go.store(true, Ordering::SeqCst);
     let mut live = LiveLoop {
         sched: FrameScheduler::new(scheduler_settings(cfg, algorithmic_latency)),
         clock,
@@ -129,6 +135,11 @@ pub fn run_live_with_stats(
         first_frame: None,
         first_audio: None,
         publisher: stats.map(StatsPublisher::new),
+        source_rate: opened.rate,
+        intervals: opts
+            .intervals
+            .clone()
+            .map(|log| intervals::Intervals::new(log, 0.0)),
     };
     let result = live.run(cfg, opts, &worker, &writer);
     let report = live.report(&worker, &writer);
@@ -150,6 +161,10 @@ struct OpenedSource {
     counters: SourceCounters,
     /// Set when a file or stdin source ended.
     done: Arc<AtomicBool>,
+    /// Set when the worker runs: a paced file starts playing then.
+    go: Arc<AtomicBool>,
+    /// The microphone: what it captured while the models loaded is dropped when the worker starts.
+    discard_at_start: bool,
     /// Reopened devices for the worker (microphone only).
     swap_rx: crossbeam_channel::Receiver<SourceSwap>,
     reopens: Arc<AtomicU64>,
@@ -163,6 +178,8 @@ fn open_source(
     stop: &Arc<AtomicBool>,
 ) -> Result<OpenedSource, Error> {
     let done = Arc::new(AtomicBool::new(false));
+    let go = Arc::new(AtomicBool::new(false));
+    let discard_at_start = matches!(source, LiveSource::Microphone { .. });
     let (swap_tx, swap_rx) = crossbeam_channel::bounded::<SourceSwap>(1);
     let reopened_counters = Arc::new(parking_lot::Mutex::new(None));
     let reopens = Arc::new(AtomicU64::new(0));
@@ -174,6 +191,7 @@ fn open_source(
                 device: device.or_else(|| cfg.audio.device.clone()),
                 request,
                 ring_seconds,
+                block_ms: cfg.audio.block_ms,
             },
             clock,
             Reopened {
@@ -190,6 +208,8 @@ fn open_source(
                 PacedInput::Decoded(audio),
                 p,
                 clock,
+                cfg.audio.block_ms,
+                go.clone(),
                 done.clone(),
                 stop.clone(),
             )?;
@@ -203,7 +223,8 @@ fn open_source(
             let rate = wav.sample_rate();
             let (p, c) = feeder_ring(rate);
             let input = PacedInput::Wav(wav, path);
-            sources::spawn_paced_file(input, p, clock, done.clone(), stop.clone())?;
+            let (block, go) = (cfg.audio.block_ms, go.clone());
+            sources::spawn_paced_file(input, p, clock, block, go, done.clone(), stop.clone())?;
             (c, rate)
         }
         LiveSource::Stdin {
@@ -221,6 +242,8 @@ fn open_source(
         counters: SourceCounters::new(consumer.counters().clone(), reopened_counters),
         consumer,
         rate,
+        go,
+        discard_at_start,
         done,
         swap_rx,
         reopens,
