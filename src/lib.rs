@@ -22,6 +22,7 @@ pub mod profile;
 pub mod rt;
 pub mod safe_io;
 pub mod scheduler;
+pub mod serve;
 pub mod sink;
 pub mod timeline;
 pub mod track;

@@ -60,6 +60,50 @@ enum Command {
         #[command(subcommand)]
         action: ProfileCommand,
     },
+    /// Serve many avatars: speech in and face frames out over a WebSocket (/v1/stream), a browser client at /,
+    /// /healthz, /readyz, /metrics. SIGTERM or Ctrl-C drains.
+    Serve(ServeArgs),
+}
+
+/// `adamesh serve` (library: `adamesh::serve`; defaults in `ServeOptions::default`).
+#[derive(Args)]
+struct ServeArgs {
+    /// Address to listen on (port 0 picks one; the address is printed).
+    #[arg(long, default_value = "127.0.0.1:8750")]
+    listen: std::net::SocketAddr,
+    /// Sessions streaming at once; beyond it a session is refused (close 1013).
+    #[arg(long, default_value_t = adamesh::serve::DEFAULT_CAPACITY)]
+    capacity: usize,
+    /// Bearer token clients must present (default: $ADAMESH_SERVE_TOKEN; neither = no token needed).
+    #[arg(long)]
+    token: Option<String>,
+    /// Largest WebSocket message accepted, bytes (close 1009 beyond).
+    #[arg(long, default_value_t = 256 * 1024)]
+    max_message_bytes: usize,
+    /// Longest session, seconds of audio (close 1008 beyond).
+    #[arg(long, default_value_t = 3600)]
+    max_session_seconds: u64,
+    /// Longest wait for a client's next message, seconds (close 1008 beyond).
+    #[arg(long, default_value_t = 10)]
+    idle_seconds: u64,
+    /// Frames a client may leave unread before its new frames are dropped (counted).
+    #[arg(long, default_value_t = 50)]
+    queue_frames: usize,
+    /// After SIGTERM, seconds running sessions may go on before they are cut (close 1001).
+    #[arg(long, default_value_t = 30)]
+    drain_seconds: u64,
+    /// Pipelines loaded before /readyz reports ready (more load on demand, up to --capacity).
+    #[arg(long, default_value_t = 2)]
+    preload: usize,
+    /// Folder whose *.profile files clients may name (default: <models>/profiles).
+    #[arg(long)]
+    profiles_dir: Option<PathBuf>,
+    /// Kernel send buffer per session socket, bytes (0 = the system default).
+    #[arg(long, default_value_t = 64 * 1024)]
+    send_buffer_bytes: usize,
+    /// three.js npm package folder for the browser client (default: tools/gltf-check/node_modules/three).
+    #[arg(long)]
+    web_vendor: Option<PathBuf>,
 }
 
 #[derive(Args)]
@@ -357,6 +401,7 @@ fn run(cli: Cli) -> Result<()> {
         Command::Live(args) => live(&cfg, &args),
         Command::Doctor => doctor(&cfg),
         Command::Models => models(&cfg),
+        Command::Serve(args) => serve(cfg, args),
         Command::Profile {
             action: ProfileCommand::Show { file },
         } => {
@@ -392,6 +437,42 @@ fn run(cli: Cli) -> Result<()> {
             },
         ),
     }
+}
+
+fn serve(cfg: Config, a: ServeArgs) -> Result<()> {
+    let opts = adamesh::serve::ServeOptions {
+        listen: a.listen,
+        capacity: a.capacity,
+        max_connections: a.capacity * 2 + 16,
+        token: a
+            .token
+            .or_else(|| std::env::var(adamesh::serve::TOKEN_ENV).ok())
+            .filter(|t| !t.is_empty()),
+        max_message_bytes: a.max_message_bytes,
+        max_session: Duration::from_secs(a.max_session_seconds),
+        idle: Duration::from_secs(a.idle_seconds),
+        queue_frames: a.queue_frames,
+        drain: Duration::from_secs(a.drain_seconds),
+        preload: a.preload,
+        profiles_dir: a.profiles_dir,
+        send_buffer_bytes: (a.send_buffer_bytes > 0).then_some(a.send_buffer_bytes),
+        web_vendor_dir: a.web_vendor,
+    };
+    let stop = Arc::new(AtomicBool::new(false));
+    for sig in [signal_hook::consts::SIGTERM, signal_hook::consts::SIGINT] {
+        signal_hook::flag::register(sig, stop.clone()).context("installing the signal handler")?;
+    }
+    let r = adamesh::serve::serve(opts, cfg, stop, |addr| {
+        println!("adamesh serve: listening on http://{addr}");
+    })?;
+    println!(
+        "adamesh serve: stopped after {} sessions ({} completed), {} frames sent, {} dropped",
+        r.sessions_started, r.sessions_completed, r.frames_sent, r.frames_dropped
+    );
+    if r.sessions_left > 0 {
+        bail!("{} sessions did not close in time", r.sessions_left);
+    }
+    Ok(())
 }
 
 fn render(cfg: &Config, a: &RenderArgs) -> Result<()> {

@@ -442,9 +442,15 @@ impl Pipeline {
     pub fn apply_profile_file(&mut self, path: &Path, threads: usize) -> Result<String, Error> {
         let bound = self.profile_target(threads).bind(path)?;
         let name = bound.name.clone();
-        self.set_profile(bound.into());
-        self.expression.end_fade();
+        self.set_profile_now(bound.into());
         Ok(name)
+    }
+
+    /// Applies a profile now without a cross-fade (the start of a stream; `adamesh serve` readies a reused
+    /// pipeline for its next session with it).
+    pub fn set_profile_now(&mut self, switch: ProfileSwitch) {
+        self.set_profile(switch);
+        self.expression.end_fade();
     }
 
     pub fn source_rate(&self) -> u32 {

@@ -1,0 +1,110 @@
+#!/usr/bin/env bash
+# Load test of `adamesh serve` (release build): for each session count N, N clients stream
+# assets/demo/demo.wav in real time at once (scripts/serve_client.py, the `websockets` package), and the
+# script records frame latency p50/p99 (the server's measure: arrival of the end of a frame's own audio ->
+# the frame's departure), drops, refusals, the server's CPU (share of one core, from /proc) and RSS, and the
+# machine's load (uptime) beside each figure. One summary line per N on stdout; JSON in out/serve/load.json,
+# a plot in out/serve/load.png.
+#
+#   bash scripts/serve-load.sh [SESSION_COUNTS...]      (default: 1 2 4 6 8 10 12)
+# Environment: LOOKAHEAD_MS (40), REPEAT (2: each session streams the file twice, ~21 s), SKIP_BUILD=1,
+# SERVE_ARGS (extra flags for adamesh serve), OUT (out/serve).
+set -euo pipefail
+root=$(cd "$(dirname "$0")/.." && pwd)
+cd "$root"
+counts=("$@")
+[ ${#counts[@]} -gt 0 ] || counts=(1 2 4 6 8 10 12)
+lookahead=${LOOKAHEAD_MS:-40}
+repeat=${REPEAT:-2}
+out=${OUT:-out/serve}
+py=.venv/bin/python
+mkdir -p "$out"
+if [ "${SKIP_BUILD:-0}" != 1 ]; then
+  nice -n 5 cargo build --release --locked --bin adamesh
+fi
+max=0
+for n in "${counts[@]}"; do [ "$n" -gt "$max" ] && max=$n; done
+log="$out/server.log"
+# Capacity = the largest count, so that nothing is refused by design; preload them all (RSS is then flat).
+# shellcheck disable=SC2086
+target/release/adamesh serve --listen 127.0.0.1:0 --capacity "$max" --preload "$max" \
+  --lookahead-ms "$lookahead" ${SERVE_ARGS:-} >"$out/server.out" 2>"$log" &
+pid=$!
+trap 'kill $pid 2>/dev/null || true' EXIT
+addr=
+for _ in $(seq 600); do
+  addr=$(sed -n 's|.*listening on http://||p' "$out/server.out" | head -1)
+  [ -n "$addr" ] && break
+  sleep 0.1
+done
+[ -n "$addr" ] || { echo "the server printed no address"; cat "$log"; exit 1; }
+until curl -sf "http://$addr/readyz" >/dev/null; do
+  kill -0 $pid 2>/dev/null || { echo "the server died"; cat "$log"; exit 1; }
+  sleep 0.2
+done
+rss_kb() { awk '/^VmRSS/ {print $2}' "/proc/$pid/status"; }
+cpu_ticks() { awk '{print $14 + $15}' "/proc/$pid/stat"; }
+hz=$(getconf CLK_TCK)
+idle_rss=$(rss_kb)
+results=()
+for n in "${counts[@]}"; do
+  load_before=$(uptime | sed 's/.*load average: //')
+  t0=$(date +%s.%N); c0=$(cpu_ticks)
+  peak=0
+  ( while kill -0 $pid 2>/dev/null; do r=$(rss_kb); echo "$r"; sleep 0.5; done ) >"$out/rss-$n.txt" &
+  sampler=$!
+  $py scripts/serve_client.py --url "ws://$addr/v1/stream" --wav assets/demo/demo.wav --sessions "$n" \
+    --realtime --repeat "$repeat" --lookahead-ms "$lookahead" --stagger-ms 7 >"$out/client-$n.json"
+  c1=$(cpu_ticks); t1=$(date +%s.%N)
+  kill $sampler 2>/dev/null || true; wait $sampler 2>/dev/null || true
+  peak=$(sort -n "$out/rss-$n.txt" | tail -1)
+  load_after=$(uptime | sed 's/.*load average: //')
+  line=$($py - "$out/client-$n.json" "$n" "$c0" "$c1" "$t0" "$t1" "$hz" "$peak" "$idle_rss" \
+      "$load_before" "$load_after" "$lookahead" <<'PY'
+import json, sys
+f, n, c0, c1, t0, t1, hz, peak, idle, lb, la, look = sys.argv[1:]
+s = json.load(open(f))["summary"]
+cpu = (int(c1) - int(c0)) / int(hz) / (float(t1) - float(t0))
+row = {"sessions": int(n), "lookahead_ms": int(look), "latency_p50_ms": s["latency_p50_ms"],
+       "latency_p99_ms": s["latency_p99_ms"], "latency_max_ms": s["latency_max_ms"], "frames": s["frames"],
+       "frames_dropped": s["frames_dropped"], "refused": s["refused"], "completed": s["completed"],
+       "errors": s["errors"][:3], "server_cpu_cores": cpu, "server_rss_mb": int(peak) / 1024,
+       "server_rss_idle_mb": int(idle) / 1024, "load_before": lb, "load_after": la}
+print(json.dumps(row))
+PY
+)
+  results+=("$line")
+  $py -c 'import json,sys; r=json.loads(sys.argv[1]); print("sessions=%(sessions)d p50=%(latency_p50_ms).1fms p99=%(latency_p99_ms).1fms drops=%(frames_dropped)d refused=%(refused)d completed=%(completed)d cpu=%(server_cpu_cores).2f cores rss=%(server_rss_mb).0fMB load(before)=%(load_before)s load(after)=%(load_after)s" % r)' "$line"
+done
+printf '%s\n' "${results[@]}" | $py -c '
+import json, sys
+rows = [json.loads(l) for l in sys.stdin if l.strip()]
+json.dump({"machine": {"nproc": __import__("os").cpu_count()}, "rows": rows}, open(sys.argv[1], "w"), indent=1)
+' "$out/load.json"
+$py - "$out/load.json" "$out/load.png" <<'PY'
+import json, sys
+import matplotlib
+matplotlib.use("Agg")
+import matplotlib.pyplot as plt
+d = json.load(open(sys.argv[1]))
+rows = d["rows"]
+n = [r["sessions"] for r in rows]
+fig, ax = plt.subplots(1, 2, figsize=(10, 4))
+ax[0].plot(n, [r["latency_p50_ms"] for r in rows], "o-", label="p50")
+ax[0].plot(n, [r["latency_p99_ms"] for r in rows], "s-", label="p99")
+ax[0].axhline(150, color="grey", ls="--", lw=1, label="target p99 150 ms")
+ax[0].set_xlabel("concurrent sessions (real-time speech each)")
+ax[0].set_ylabel("frame latency, ms")
+ax[0].set_title(f"adamesh serve, lookahead {rows[0]['lookahead_ms']} ms")
+ax[0].legend()
+ax[1].plot(n, [r["server_cpu_cores"] for r in rows], "o-", label="server CPU (cores)")
+ax2 = ax[1].twinx()
+ax2.plot(n, [r["server_rss_mb"] for r in rows], "s-", color="C2", label="RSS (MB)")
+ax[1].set_xlabel("concurrent sessions")
+ax[1].set_ylabel("CPU, cores")
+ax2.set_ylabel("RSS, MB")
+ax[1].set_title("load: " + rows[-1]["load_before"])
+fig.tight_layout()
+fig.savefig(sys.argv[2], dpi=100)
+PY
+echo "wrote $out/load.json $out/load.png"
