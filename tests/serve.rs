@@ -370,16 +370,19 @@ fn happy_path_then_every_protocol_error_then_probes_and_metrics() {
         ),
         ("idle before start", vec![], 1008, "no message for 2 s"),
     ];
+    let mut completed = 1;
     for (what, msgs, code, text) in cases {
         let o = exchange(&s, msgs);
+        // "audio after end": the (empty) stream may be done and closed before the violation is read.
+        if what == "audio after end" && o.done.is_some() {
+            completed += 1;
+            continue;
+        }
         let e = o
             .error
             .unwrap_or_else(|| panic!("{what}: no error message ({:?})", o.close));
         assert!(e.contains(text), "{what}: {e}");
-        // "audio after end" may finish its (empty) stream before the violation is read.
-        if what != "audio after end" || o.done.is_none() {
-            assert_eq!(o.close, Some(code), "{what}: {e}");
-        }
+        assert_eq!(o.close, Some(code), "{what}: {e}");
     }
 
     // The bearer token: none or a wrong one get 401 before any WebSocket exists.
@@ -408,7 +411,10 @@ fn happy_path_then_every_protocol_error_then_probes_and_metrics() {
     assert_eq!(s.get("/readyz"), (200, "ready\n".into()));
     let m = |name: &str| s.metric(Some(TOKEN), name);
     assert_eq!(m("adamesh_serve_sessions"), 0.0);
-    assert_eq!(m("adamesh_serve_sessions_completed_total"), 2.0);
+    assert_eq!(
+        m("adamesh_serve_sessions_completed_total"),
+        f64::from(completed + 1)
+    );
     assert_eq!(m("adamesh_serve_frames_sent_total"), (n + 25) as f64);
     assert_eq!(m("adamesh_serve_frames_dropped_total"), 0.0);
     assert_eq!(

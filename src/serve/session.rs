@@ -32,6 +32,7 @@ use crate::pipeline::{Pipeline, PipelineFrame, ProfileSwitch, StreamingStage};
 use crossbeam_channel::{Receiver, Sender};
 use parking_lot::Mutex;
 use std::collections::VecDeque;
+use std::io::Read;
 use std::net::TcpStream;
 use std::sync::atomic::{AtomicBool, Ordering::Relaxed};
 use std::sync::Arc;
@@ -102,18 +103,47 @@ fn fail(ws: &mut Ws, e: &ProtocolError) {
     let _ = ws.flush();
 }
 
-/// Reads until the close handshake completes or [`CLOSE_WAIT`] passes.
+/// Ends the connection after our close frame: flushes what is still buffered (a slow client's frames go out
+/// as it reads), shuts our sending side (the client sees the close frame, then the end of the stream) and
+/// discards what the client still sends (its close reply) until it closes, for at most [`CLOSE_WAIT`].
+/// It never reads through the WebSocket again: after some read errors (an oversized message) its reader
+/// is in no state to continue.
 fn linger(ws: &mut Ws) {
     let until = Instant::now() + CLOSE_WAIT;
-    let _ = ws.get_ref().set_read_timeout(Some(TICK));
+    let _ = ws.get_ref().set_write_timeout(Some(TICK));
     while Instant::now() < until {
-        // Frames and the close still buffered (a slow client) go out as the client reads.
-        let _ = ws.flush();
-        match ws.read() {
-            Ok(_) => {}
+        match ws.flush() {
             Err(tungstenite::Error::Io(e)) if is_timeout(&e) => {}
+            _ => break,
+        }
+    }
+    let s = ws.get_mut();
+    let _ = s.shutdown(std::net::Shutdown::Write);
+    let _ = s.set_read_timeout(Some(TICK));
+    let mut buf = [0u8; 4096];
+    while Instant::now() < until {
+        match s.read(&mut buf) {
+            Ok(0) => break,
+            Ok(_) => {}
+            Err(e) if is_timeout(&e) || e.kind() == std::io::ErrorKind::Interrupted => {}
             Err(_) => break,
         }
+    }
+}
+
+/// Counts a session in `adamesh_serve_sessions` while it lives (also when its thread unwinds).
+struct Active<'a>(&'a Shared);
+
+impl<'a> Active<'a> {
+    fn new(shared: &'a Shared) -> Self {
+        shared.metrics.sessions_active.fetch_add(1, Relaxed);
+        Active(shared)
+    }
+}
+
+impl Drop for Active<'_> {
+    fn drop(&mut self) {
+        self.0.metrics.sessions_active.fetch_sub(1, Relaxed);
     }
 }
 
@@ -284,7 +314,7 @@ impl Session {
         } = self;
         let ws = Arc::new(Mutex::new(ws));
         shared.metrics.sessions_started.fetch_add(1, Relaxed);
-        shared.metrics.sessions_active.fetch_add(1, Relaxed);
+        let active = Active::new(shared);
         let (tx, rx) = crossbeam_channel::bounded(AUDIO_QUEUE);
         let abort = Arc::new(AtomicBool::new(false));
         let writer = Writer {
@@ -315,7 +345,7 @@ impl Session {
                     &ProtocolError::Internal(format!("cannot start a thread: {e}")),
                 );
                 shared.pool.discard();
-                shared.metrics.sessions_active.fetch_sub(1, Relaxed);
+                linger(&mut g);
                 return;
             }
         };
@@ -347,10 +377,9 @@ impl Session {
                 shared.pool.discard();
             }
         }
-        // The close handshake: the client's reply, or the socket's end.
-        let _ = probe.set_read_timeout(Some(TICK));
+        // The session's work is done; what is left is the socket's end.
+        drop(active);
         linger(&mut ws.lock());
-        shared.metrics.sessions_active.fetch_sub(1, Relaxed);
     }
 }
 
@@ -631,7 +660,8 @@ impl Writer {
             latency_p50_ms: p50,
             latency_p99_ms: p99,
         };
-        if !self.gone {
+        // A session the connection thread ended (an error it reports) gets no `done`.
+        if !self.gone && !self.abort.load(Relaxed) {
             let mut g = self.ws.lock();
             let _ = g.get_ref().set_write_timeout(Some(CLOSE_WAIT));
             let _ = g.write(Message::text(ServerMessage::Done(done).to_text()));
@@ -640,8 +670,11 @@ impl Writer {
                 reason: "done".into(),
             }));
             let _ = g.flush();
+            self.shared
+                .metrics
+                .sessions_completed
+                .fetch_add(1, Relaxed);
         }
-        self.shared.metrics.sessions_completed.fetch_add(1, Relaxed);
     }
 }
 
