@@ -31,7 +31,12 @@ impl Server {
     fn start(args: &[&str]) -> Server {
         let mut child = Command::new(env!("CARGO_BIN_EXE_adamesh"))
             .current_dir(root())
-            .args(["serve", "--listen", "127.0.0.1:0", "--preload", "1"])
+            .args(["serve", "--listen", "127.0.0.1:0"])
+            .args(if args.contains(&"--preload") {
+                &[][..]
+            } else {
+                &["--preload", "1"][..]
+            })
             .args(args)
             .env_remove(adamesh::serve::TOKEN_ENV)
             .stdout(Stdio::piped())
@@ -393,7 +398,10 @@ fn happy_path_then_every_protocol_error_then_probes_and_metrics() {
         }
     }
     assert_eq!(s.get("/metrics").0, 401);
-    assert_eq!(s.get("/").0, 401);
+    assert_eq!(s.get("/v1/profiles").0, 401);
+    // The browser client's files are public (the page passes ?token= to /v1/stream).
+    assert_eq!(s.get("/").0, 200);
+    assert_eq!(s.get("/nothing-here").0, 401);
 
     // Still serving: a short session completes.
     let mut ws = s.connect(Some(TOKEN)).unwrap();
@@ -427,7 +435,7 @@ fn happy_path_then_every_protocol_error_then_probes_and_metrics() {
     );
     assert_eq!(
         m("adamesh_serve_refusals_total{reason=\"unauthorized\"}"),
-        4.0
+        5.0
     );
     assert_eq!(
         m("adamesh_serve_session_errors_total{reason=\"too_big\"}"),

@@ -71,7 +71,8 @@ pub struct ServeOptions {
     pub capacity: usize,
     /// Connections holding a thread at once (sessions, refusals in progress, HTTP requests); beyond: 503.
     pub max_connections: usize,
-    /// Bearer token every request but `/healthz` and `/readyz` must present; None = open.
+    /// Bearer token `/v1/stream`, `/metrics` and `/v1/profiles` require (the probes and the browser client's
+    /// files are public); None = open.
     pub token: Option<String>,
     /// Largest WebSocket message accepted, bytes (close 1009 beyond).
     pub max_message_bytes: usize,

@@ -191,7 +191,10 @@ fn connection(shared: &Arc<Shared>, mut stream: TcpStream) -> Result<(), ServeEr
         }
         Err(e) => return Err(e),
     };
-    let open = matches!(req.path.as_str(), "/healthz" | "/readyz");
+    // The probes and the browser client's files (public code) need no token; streaming, metrics and the
+    // profile list do.
+    let open =
+        matches!(req.path.as_str(), "/healthz" | "/readyz") || shared.web.get(&req.path).is_some();
     if !open {
         if let Some(expected) = &shared.opts.token {
             if !http::token_matches(req.token(), expected) {

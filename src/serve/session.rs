@@ -670,10 +670,7 @@ impl Writer {
                 reason: "done".into(),
             }));
             let _ = g.flush();
-            self.shared
-                .metrics
-                .sessions_completed
-                .fetch_add(1, Relaxed);
+            self.shared.metrics.sessions_completed.fetch_add(1, Relaxed);
         }
     }
 }
