@@ -8,7 +8,7 @@
 #
 #   bash scripts/serve-load.sh [SESSION_COUNTS...]      (default: 1 2 4 6 8 10 12)
 # Environment: LOOKAHEAD_MS (40), REPEAT (2: each session streams the file twice, ~21 s), SKIP_BUILD=1,
-# SERVE_ARGS (extra flags for adamesh serve), OUT (out/serve).
+# SERVE_ARGS (extra flags for adamesh serve), OUT (out/serve), BIN (target/release/adamesh).
 set -euo pipefail
 root=$(cd "$(dirname "$0")/.." && pwd)
 cd "$root"
@@ -17,6 +17,7 @@ counts=("$@")
 lookahead=${LOOKAHEAD_MS:-40}
 repeat=${REPEAT:-2}
 out=${OUT:-out/serve}
+bin=${BIN:-target/release/adamesh}
 py=.venv/bin/python
 mkdir -p "$out"
 if [ "${SKIP_BUILD:-0}" != 1 ]; then
@@ -24,10 +25,29 @@ if [ "${SKIP_BUILD:-0}" != 1 ]; then
 fi
 max=0
 for n in "${counts[@]}"; do [ "$n" -gt "$max" ] && max=$n; done
+# Memory per pipeline (model set + streaming state): idle RSS with 1 and with 4 pipelines loaded.
+idle_rss_with() {
+  local f="$out/rss-probe.out" p a r
+  "$bin" serve --listen 127.0.0.1:0 --preload "$1" --capacity 8 >"$f" 2>/dev/null &
+  p=$!
+  for _ in $(seq 600); do
+    a=$(sed -n 's|.*listening on http://||p' "$f" | head -1)
+    [ -n "$a" ] && curl -sf "http://$a/readyz" >/dev/null && break
+    sleep 0.1
+  done
+  sleep 1
+  r=$(awk '/^VmRSS/ {print $2}' "/proc/$p/status")
+  kill $p; wait $p 2>/dev/null || true
+  echo "$r"
+}
+rss1=$(idle_rss_with 1)
+rss4=$(idle_rss_with 4)
+per_pipeline_mb=$(( (rss4 - rss1) / 3 / 1024 ))
+echo "memory: idle RSS $((rss1 / 1024)) MB with 1 pipeline, $((rss4 / 1024)) MB with 4: ${per_pipeline_mb} MB per pipeline"
 log="$out/server.log"
 # Capacity = the largest count, so that nothing is refused by design; preload them all (RSS is then flat).
 # shellcheck disable=SC2086
-target/release/adamesh serve --listen 127.0.0.1:0 --capacity "$max" --preload "$max" \
+"$bin" serve --listen 127.0.0.1:0 --capacity "$max" --preload "$max" \
   --lookahead-ms "$lookahead" ${SERVE_ARGS:-} >"$out/server.out" 2>"$log" &
 pid=$!
 trap 'kill $pid 2>/dev/null || true' EXIT
@@ -69,18 +89,21 @@ row = {"sessions": int(n), "lookahead_ms": int(look), "latency_p50_ms": s["laten
        "latency_p99_ms": s["latency_p99_ms"], "latency_max_ms": s["latency_max_ms"], "frames": s["frames"],
        "frames_dropped": s["frames_dropped"], "refused": s["refused"], "completed": s["completed"],
        "errors": s["errors"][:3], "server_cpu_cores": cpu, "server_rss_mb": int(peak) / 1024,
-       "server_rss_idle_mb": int(idle) / 1024, "load_before": lb, "load_after": la}
+       "server_rss_idle_mb": int(idle) / 1024, "client_cpu_cores": s["client_cpu_s"] / s["wall_s"],
+       "wall_s": s["wall_s"], "load_before": lb, "load_after": la}
 print(json.dumps(row))
 PY
 )
   results+=("$line")
-  $py -c 'import json,sys; r=json.loads(sys.argv[1]); print("sessions=%(sessions)d p50=%(latency_p50_ms).1fms p99=%(latency_p99_ms).1fms drops=%(frames_dropped)d refused=%(refused)d completed=%(completed)d cpu=%(server_cpu_cores).2f cores rss=%(server_rss_mb).0fMB load(before)=%(load_before)s load(after)=%(load_after)s" % r)' "$line"
+  $py -c 'import json,sys; r=json.loads(sys.argv[1]); print("sessions=%(sessions)d p50=%(latency_p50_ms).1fms p99=%(latency_p99_ms).1fms drops=%(frames_dropped)d refused=%(refused)d completed=%(completed)d cpu=%(server_cpu_cores).2f cores (client %(client_cpu_cores).2f) rss=%(server_rss_mb).0fMB load(before)=%(load_before)s load(after)=%(load_after)s" % r)' "$line"
 done
 printf '%s\n' "${results[@]}" | $py -c '
 import json, sys
 rows = [json.loads(l) for l in sys.stdin if l.strip()]
-json.dump({"machine": {"nproc": __import__("os").cpu_count()}, "rows": rows}, open(sys.argv[1], "w"), indent=1)
-' "$out/load.json"
+json.dump({"machine": {"nproc": __import__("os").cpu_count()}, "rss_idle_1_pipeline_kb": int(sys.argv[2]),
+           "rss_idle_4_pipelines_kb": int(sys.argv[3]), "rss_per_pipeline_mb": int(sys.argv[4]), "rows": rows},
+          open(sys.argv[1], "w"), indent=1)
+' "$out/load.json" "$rss1" "$rss4" "$per_pipeline_mb"
 $py - "$out/load.json" "$out/load.png" <<'PY'
 import json, sys
 import matplotlib

@@ -14,6 +14,7 @@ and over all sessions p50/p99 latency, frames, drops, refusals.
 import argparse
 import asyncio
 import json
+import resource
 import sys
 import time
 import wave
@@ -130,6 +131,8 @@ async def main():
         "latency_p99_ms": percentile(lat, 0.99),
         "latency_max_ms": max(lat) if lat else None,
         "wall_s": wall,
+        # This client's own CPU (it shares the machine with the server under test).
+        "client_cpu_s": (lambda r: r.ru_utime + r.ru_stime)(resource.getrusage(resource.RUSAGE_SELF)),
     }
     if not args.keep_latencies:
         for r in results:

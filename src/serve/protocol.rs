@@ -265,7 +265,9 @@ pub struct Header {
     pub session: u64,
     pub sample_rate: u32,
     pub lookahead_ms: u32,
-    /// The audio after a frame's own 40 ms that must arrive before it can be computed, ms.
+    /// The audio after a frame's time stamp (its start) that must arrive before it can be computed, ms
+    /// ([`crate::pipeline::Pipeline::algorithmic_latency`]); a frame's `latency_ms`, counted from the end of
+    /// its own 40 ms, is at least this minus 40 plus the compute time.
     pub algorithmic_latency_ms: f64,
     /// The profile applied (its name), or None for the neutral style.
     pub profile: Option<String>,
