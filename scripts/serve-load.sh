@@ -69,6 +69,7 @@ idle_rss=$(rss_kb)
 results=()
 for n in "${counts[@]}"; do
   load_before=$(uptime | sed 's/.*load average: //')
+  inf0=$(curl -sf "http://$addr/metrics" | awk '/^adamesh_serve_inference_seconds_total/ {print $2}')
   t0=$(date +%s.%N); c0=$(cpu_ticks)
   peak=0
   ( while kill -0 $pid 2>/dev/null; do r=$(rss_kb); echo "$r"; sleep 0.5; done ) >"$out/rss-$n.txt" &
@@ -76,13 +77,14 @@ for n in "${counts[@]}"; do
   $py scripts/serve_client.py --url "ws://$addr/v1/stream" --wav assets/demo/demo.wav --sessions "$n" \
     --realtime --repeat "$repeat" --lookahead-ms "$lookahead" --stagger-ms 7 >"$out/client-$n.json"
   c1=$(cpu_ticks); t1=$(date +%s.%N)
+  inf1=$(curl -sf "http://$addr/metrics" | awk '/^adamesh_serve_inference_seconds_total/ {print $2}')
   kill $sampler 2>/dev/null || true; wait $sampler 2>/dev/null || true
   peak=$(sort -n "$out/rss-$n.txt" | tail -1)
   load_after=$(uptime | sed 's/.*load average: //')
   line=$($py - "$out/client-$n.json" "$n" "$c0" "$c1" "$t0" "$t1" "$hz" "$peak" "$idle_rss" \
-      "$load_before" "$load_after" "$lookahead" <<'PY'
+      "$load_before" "$load_after" "$lookahead" "$inf0" "$inf1" <<'PY'
 import json, sys
-f, n, c0, c1, t0, t1, hz, peak, idle, lb, la, look = sys.argv[1:]
+f, n, c0, c1, t0, t1, hz, peak, idle, lb, la, look, inf0, inf1 = sys.argv[1:]
 s = json.load(open(f))["summary"]
 cpu = (int(c1) - int(c0)) / int(hz) / (float(t1) - float(t0))
 row = {"sessions": int(n), "lookahead_ms": int(look), "latency_p50_ms": s["latency_p50_ms"],
@@ -90,12 +92,15 @@ row = {"sessions": int(n), "lookahead_ms": int(look), "latency_p50_ms": s["laten
        "frames_dropped": s["frames_dropped"], "refused": s["refused"], "completed": s["completed"],
        "errors": s["errors"][:3], "server_cpu_cores": cpu, "server_rss_mb": int(peak) / 1024,
        "server_rss_idle_mb": int(idle) / 1024, "client_cpu_cores": s["client_cpu_s"] / s["wall_s"],
-       "wall_s": s["wall_s"], "load_before": lb, "load_after": la}
+       "wall_s": s["wall_s"], "load_before": lb, "load_after": la,
+       # Time in pipeline steps per session per second of wall time: one stream's inference cost in cores
+       # (includes waiting for a core when the machine is busy).
+       "inference_cores_per_session": (float(inf1) - float(inf0)) / int(n) / (float(t1) - float(t0))}
 print(json.dumps(row))
 PY
 )
   results+=("$line")
-  $py -c 'import json,sys; r=json.loads(sys.argv[1]); print("sessions=%(sessions)d p50=%(latency_p50_ms).1fms p99=%(latency_p99_ms).1fms drops=%(frames_dropped)d refused=%(refused)d completed=%(completed)d cpu=%(server_cpu_cores).2f cores (client %(client_cpu_cores).2f) rss=%(server_rss_mb).0fMB load(before)=%(load_before)s load(after)=%(load_after)s" % r)' "$line"
+  $py -c 'import json,sys; r=json.loads(sys.argv[1]); print("sessions=%(sessions)d p50=%(latency_p50_ms).1fms p99=%(latency_p99_ms).1fms drops=%(frames_dropped)d refused=%(refused)d completed=%(completed)d cpu=%(server_cpu_cores).2f cores (client %(client_cpu_cores).2f, inference/session %(inference_cores_per_session).3f) rss=%(server_rss_mb).0fMB load(before)=%(load_before)s load(after)=%(load_after)s" % r)' "$line"
 done
 printf '%s\n' "${results[@]}" | $py -c '
 import json, sys
@@ -116,6 +121,9 @@ fig, ax = plt.subplots(1, 2, figsize=(10, 4))
 ax[0].plot(n, [r["latency_p50_ms"] for r in rows], "o-", label="p50")
 ax[0].plot(n, [r["latency_p99_ms"] for r in rows], "s-", label="p99")
 ax[0].axhline(150, color="grey", ls="--", lw=1, label="target p99 150 ms")
+for r in rows:  # the machine's 1-minute load beside each figure
+    ax[0].annotate("load " + r["load_before"].split(",")[0], (r["sessions"], r["latency_p99_ms"]),
+                   textcoords="offset points", xytext=(0, 6), ha="center", fontsize=7)
 ax[0].set_xlabel("concurrent sessions (real-time speech each)")
 ax[0].set_ylabel("frame latency, ms")
 ax[0].set_title(f"adamesh serve, lookahead {rows[0]['lookahead_ms']} ms")
@@ -126,7 +134,9 @@ ax2.plot(n, [r["server_rss_mb"] for r in rows], "s-", color="C2", label="RSS (MB
 ax[1].set_xlabel("concurrent sessions")
 ax[1].set_ylabel("CPU, cores")
 ax2.set_ylabel("RSS, MB")
-ax[1].set_title("load: " + rows[-1]["load_before"])
+ax[1].set_title("server CPU and RSS")
+ax[1].legend(loc="upper left")
+ax2.legend(loc="lower right")
 fig.tight_layout()
 fig.savefig(sys.argv[2], dpi=100)
 PY

@@ -459,8 +459,11 @@ fn serve(cfg: Config, a: ServeArgs) -> Result<()> {
         web_vendor_dir: a.web_vendor,
     };
     let stop = Arc::new(AtomicBool::new(false));
+    // The first SIGTERM / SIGINT drains; a second one while draining exits at once (status 1).
     for sig in [signal_hook::consts::SIGTERM, signal_hook::consts::SIGINT] {
-        signal_hook::flag::register(sig, stop.clone()).context("installing the signal handler")?;
+        signal_hook::flag::register_conditional_shutdown(sig, 1, stop.clone())
+            .and_then(|_| signal_hook::flag::register(sig, stop.clone()))
+            .context("installing the signal handler")?;
     }
     let r = adamesh::serve::serve(opts, cfg, stop, |addr| {
         println!("adamesh serve: listening on http://{addr}");
