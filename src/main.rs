@@ -80,7 +80,7 @@ struct ServeArgs {
     /// Largest WebSocket message accepted, bytes (close 1009 beyond).
     #[arg(long, default_value_t = 256 * 1024)]
     max_message_bytes: usize,
-    /// Longest session, seconds of audio (close 1008 beyond).
+    /// Longest session, seconds of audio and of wall time (close 1008 beyond).
     #[arg(long, default_value_t = 3600)]
     max_session_seconds: u64,
     /// Longest wait for a client's next message, seconds (close 1008 beyond).

@@ -541,7 +541,14 @@ fn f32_audio_at_48k_and_binary_frames() {
 
 #[test]
 fn capacity_refuses_with_1013_and_readyz_follows() {
-    let s = Server::start(&["--capacity", "2", "--preload", "2"]);
+    let s = Server::start(&[
+        "--capacity",
+        "2",
+        "--preload",
+        "2",
+        "--max-session-seconds",
+        "2",
+    ]);
     let mut a = open_session(&s, None);
     let _b = open_session(&s, None);
     assert_eq!(s.get("/readyz"), (503, "at capacity\n".into()));
@@ -568,6 +575,16 @@ fn capacity_refuses_with_1013_and_readyz_follows() {
     let mut d = open_session(&s, None);
     d.send(Message::text(r#"{"type":"end"}"#)).unwrap();
     assert_eq!(collect(&mut d).close, Some(1000));
+    // The session length limit (2 s here): 3 s of audio end the session with 1008.
+    let mut e = open_session(&s, None);
+    for c in s16(&demo()[..48_000]).chunks(HOP * 2) {
+        if e.send(Message::binary(c.to_vec())).is_err() {
+            break;
+        }
+    }
+    let o = collect(&mut e);
+    assert_eq!(o.close, Some(1008));
+    assert!(o.error.unwrap().contains("longer than 2 s"));
 }
 
 #[test]

@@ -76,7 +76,7 @@ pub struct ServeOptions {
     pub token: Option<String>,
     /// Largest WebSocket message accepted, bytes (close 1009 beyond).
     pub max_message_bytes: usize,
-    /// Longest session, in seconds of audio (close 1008 beyond).
+    /// Longest session, in seconds of audio and of wall time after `start` (close 1008 beyond).
     pub max_session: Duration,
     /// Longest silence from a client (no message), before and after `start` (close 1008).
     pub idle: Duration,

@@ -72,16 +72,16 @@ pub fn run(shared: Arc<Shared>, ws: Ws, permit: Result<SessionPermit, ProtocolEr
     };
     let id = shared.next_session.fetch_add(1, Relaxed) + 1;
     match Session::start(&shared, &mut ws, id) {
-        Ok(Some(session)) => session.run(&shared, ws),
+        Ok(Some(session)) => session.run(&shared, ws, permit),
         Ok(None) => {}
         Err(e) => {
             log::info!("session {id}: {e}");
             shared.metrics.session_error(e.reason());
             fail(&mut ws, &e);
+            drop(permit);
             linger(&mut ws);
         }
     }
-    drop(permit);
 }
 
 /// Sends `error` and closes with its code, then waits briefly for the client's close reply.
@@ -304,7 +304,7 @@ impl Session {
         }))
     }
 
-    fn run(self, shared: &Arc<Shared>, ws: Ws) {
+    fn run(self, shared: &Arc<Shared>, ws: Ws, permit: SessionPermit) {
         let Session {
             id,
             start,
@@ -377,8 +377,9 @@ impl Session {
                 shared.pool.discard();
             }
         }
-        // The session's work is done; what is left is the socket's end.
+        // The session's work is done, its place free; what is left is the socket's end.
         drop(active);
+        drop(permit);
         linger(&mut ws.lock());
     }
 }
@@ -397,6 +398,7 @@ fn read_loop(
     let max_samples = (opts.max_session.as_secs_f64() * start.sample_rate as f64) as u64;
     let mut tx = Some(tx);
     let mut last_message = Instant::now();
+    let began = last_message;
     let mut samples: u64 = 0;
     let mut batch: Vec<(Result<Message, tungstenite::Error>, Instant)> =
         Vec::with_capacity(READ_BATCH);
@@ -408,6 +410,10 @@ fn read_loop(
         }
         if shared.cut.load(Relaxed) {
             return Err(ProtocolError::Shutdown);
+        }
+        // The length limit holds for wall time too (a client trickling audio cannot hold a place forever).
+        if tx.is_some() && began.elapsed() >= opts.max_session {
+            return Err(ProtocolError::TooLong(opts.max_session.as_secs()));
         }
         if tx.is_none() && abort.load(Relaxed) {
             // `end` was sent and the inference thread wrote `done` and the close (or gave up).
