@@ -48,7 +48,8 @@ async def session(idx, args, rate, channels, pcm, results):
     await asyncio.sleep(idx * args.stagger_ms / 1000)
     try:
         async with websockets.connect(args.url, additional_headers=headers, max_size=2**22,
-                                      open_timeout=30) as ws:
+                                      open_timeout=30, ping_interval=args.ping_interval,
+                                      ping_timeout=args.ping_interval) as ws:
             await ws.send(json.dumps(start))
             bytes_per_chunk = int(rate * args.chunk_ms / 1000) * 2 * channels
 
@@ -95,6 +96,8 @@ async def session(idx, args, rate, channels, pcm, results):
             out["close_code"] = ws.close_code
     except websockets.exceptions.ConnectionClosed as e:
         out["close_code"] = e.rcvd.code if e.rcvd else None
+        if out["done"] is None and out["error"] is None:
+            out["error"] = f"connection closed: {e}"
     except Exception as e:  # noqa: BLE001 (reported, the other sessions go on)
         out["error"] = out["error"] or f"{type(e).__name__}: {e}"
     results[idx] = out
@@ -112,6 +115,8 @@ async def main():
     p.add_argument("--lookahead-ms", type=int)
     p.add_argument("--profile")
     p.add_argument("--token")
+    p.add_argument("--ping-interval", type=float, default=20.0,
+                   help="keepalive ping period and timeout, s (websockets' default 20)")
     p.add_argument("--keep-latencies", action="store_true", help="keep every frame's latency in the JSON")
     args = p.parse_args()
     rate, channels, pcm = read_wav(args.wav)
