@@ -714,7 +714,8 @@ fn inference(
             ToInference::Audio { samples, arrival } => {
                 w.arrivals.push(samples.len(), arrival);
                 w.samples += samples.len() as u64;
-                (pipeline.step(&samples, &mut frames), false)
+                // The frames first, the pose stage's deferred work after they are sent (as the live worker).
+                (pipeline.step_critical(&samples, &mut frames), false)
             }
             ToInference::End { arrival } => {
                 w.arrivals.end = Some(arrival);
@@ -733,6 +734,20 @@ fn inference(
         }
         for f in &frames {
             w.emit(f);
+        }
+        if !end {
+            let t1 = Instant::now();
+            let deferred = pipeline.run_deferred();
+            w.shared
+                .metrics
+                .inference_ns
+                .fetch_add(t1.elapsed().as_nanos() as u64, Relaxed);
+            if let Err(e) = deferred {
+                let e = internal(e);
+                w.abort.store(true, Relaxed);
+                fail(&mut w.ws.lock(), &e);
+                break Err(e);
+            }
         }
         if end {
             w.finish();
