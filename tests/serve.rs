@@ -3,6 +3,9 @@
 //! the protocol's happy path, every protocol error with its close code, the bearer token, the capacity
 //! refusal (1013), a slow client that loses only its own frames, the probes and metrics, and the SIGTERM drain.
 
+mod common;
+
+use common::read_png;
 use serde_json::Value;
 use std::io::{BufRead, BufReader, Read, Write};
 use std::net::{SocketAddr, TcpStream};
@@ -733,28 +736,6 @@ fn python_websockets_client_streams_two_sessions() {
 
 fn path_str(p: &Path) -> &str {
     p.to_str().unwrap()
-}
-
-/// An 8-bit RGB or RGBA PNG (Chromium's screenshots are RGB) as RGBA.
-fn read_png(path: &Path) -> adamesh::viewer::RgbaImage {
-    let file = BufReader::new(std::fs::File::open(path).unwrap());
-    let mut reader = png::Decoder::new(file).read_info().unwrap();
-    let mut buf = vec![0; reader.output_buffer_size().unwrap()];
-    let info = reader.next_frame(&mut buf).unwrap();
-    let px = &buf[..info.buffer_size()];
-    let rgba = match info.color_type {
-        png::ColorType::Rgba => px.to_vec(),
-        png::ColorType::Rgb => px
-            .chunks_exact(3)
-            .flat_map(|p| [p[0], p[1], p[2], 255])
-            .collect(),
-        c => panic!("{}: unexpected PNG colour type {c:?}", path.display()),
-    };
-    adamesh::viewer::RgbaImage {
-        width: info.width,
-        height: info.height,
-        pixels: rgba,
-    }
 }
 
 #[test]

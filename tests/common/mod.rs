@@ -193,3 +193,26 @@ pub fn bundled_subset(roles: &[&str]) -> tempfile::TempDir {
     std::fs::write(dir.path().join("manifest.toml"), out).unwrap();
     dir
 }
+
+/// An 8-bit RGB or RGBA PNG (Chromium's screenshots are RGB) as RGBA.
+pub fn read_png(path: &Path) -> adamesh::viewer::RgbaImage {
+    let file = std::io::BufReader::new(std::fs::File::open(path).unwrap());
+    let mut reader = png::Decoder::new(file).read_info().unwrap();
+    let mut buf = vec![0; reader.output_buffer_size().unwrap()];
+    let info = reader.next_frame(&mut buf).unwrap();
+    assert_eq!(info.bit_depth, png::BitDepth::Eight, "{}", path.display());
+    let px = &buf[..info.buffer_size()];
+    let rgba = match info.color_type {
+        png::ColorType::Rgba => px.to_vec(),
+        png::ColorType::Rgb => px
+            .chunks_exact(3)
+            .flat_map(|p| [p[0], p[1], p[2], 255])
+            .collect(),
+        c => panic!("{}: unexpected PNG colour type {c:?}", path.display()),
+    };
+    adamesh::viewer::RgbaImage {
+        width: info.width,
+        height: info.height,
+        pixels: rgba,
+    }
+}
