@@ -292,3 +292,24 @@ def test_dataset_reader(tiny):
     lab50 = frame_labels(u, r["n_samples"], 50)
     assert len(lab50) == int(np.ceil(r["n_samples"] / 320))
     assert np.allclose(personas[r["persona"]].identity, u["identity"], atol=1e-5)
+
+
+def test_allison_reference_transcripts_are_checked_against_the_recording():
+    from adamesh_train.corpus.align import SphinxAligner
+    from adamesh_train.corpus.allison import REFERENCE_MARGIN, reference_transcripts, transcript
+    from adamesh_train.corpus.audio import read_wav, resample
+    from adamesh_train.corpus.plan import ALLISON_DIR
+    from adamesh_train.corpus.text import lexicon
+    ref = reference_transcripts()
+    assert len(ref) > 200
+    assert ref["vm-intro"] == "please leave your message after the tone when done hang up or press the pound key"
+    assert all(w in lexicon() for t in ref.values() for w in t.split())
+    x, sr = read_wav(ALLISON_DIR / "vm-intro.wav")
+    x = resample(x, sr)
+    aligner = SphinxAligner()
+    right = aligner.score(x, ref["vm-intro"].split())
+    wrong = aligner.score(x, "we had a number to be blacklisted now please".split())
+    assert right > wrong + 2 * REFERENCE_MARGIN  # measured: -19 against -58 per frame
+    assert aligner.score(x, []) == float("-inf")
+    assert transcript(Path("vm-intro.wav"), x, aligner) == (ref["vm-intro"], "reference")
+    assert transcript(Path("digits/13.wav"), x, aligner) == ("thirteen", "filename")  # the file name wins

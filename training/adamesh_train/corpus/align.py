@@ -144,19 +144,40 @@ class SphinxAligner:
         except Exception as e:  # noqa: BLE001 - the child died or failed unexpectedly
             raise AlignmentError(f"pocketsphinx alignment failed: {e}") from e
 
-    def _align_here(self, audio: np.ndarray, words: list[str]):
+    def score(self, audio: np.ndarray, words: list[str]) -> float:
+        """Acoustic score per 10 ms frame of the forced alignment of `words` (pocketsphinx's log units, higher is
+        better; -inf when no alignment is found). Compares transcripts of one recording, not recordings."""
+        if not words:
+            return float("-inf")
+        try:
+            return run_isolated(self._score_here, audio, words)
+        except Exception:  # noqa: BLE001 - no alignment: the transcript explains nothing
+            return float("-inf")
+
+    def _score_here(self, audio: np.ndarray, words: list[str]) -> float:
+        alignment = self._run_alignment(audio, words)
+        if alignment is None:
+            return float("-inf")
+        entries = list(alignment)
+        frames = sum(w.duration for w in entries)
+        return float(sum(w.score for w in entries)) / max(frames, 1)
+
+    def _run_alignment(self, audio: np.ndarray, words: list[str]):
         d = self._align
         pcm = self._pcm(audio)
+        d.set_align_text(" ".join(words))
+        d.start_utt()
+        d.process_raw(pcm, full_utt=True)
+        d.end_utt()
+        d.set_alignment()
+        d.start_utt()
+        d.process_raw(pcm, full_utt=True)
+        d.end_utt()
+        return d.get_alignment()
+
+    def _align_here(self, audio: np.ndarray, words: list[str]):
         try:
-            d.set_align_text(" ".join(words))
-            d.start_utt()
-            d.process_raw(pcm, full_utt=True)
-            d.end_utt()
-            d.set_alignment()
-            d.start_utt()
-            d.process_raw(pcm, full_utt=True)
-            d.end_utt()
-            alignment = d.get_alignment()
+            alignment = self._run_alignment(audio, words)
         except RuntimeError as e:
             raise AlignmentError(f"pocketsphinx alignment failed: {e}") from e
         if alignment is None:

@@ -1,7 +1,12 @@
 """Transcripts for the recorded Allison prompts (Debian asterisk-core-sounds-en-wav, which ships no text).
 
 Where the file name says what is spoken (digits, ordinals, months, weekdays, letters, the phonetic alphabet and
-single-word prompts) that is the transcript ("filename"). Otherwise pocketsphinx's en-us language model
+single-word prompts) that is the transcript ("filename"). Otherwise, where the Asterisk prompt list gives the
+prompt's text (`allison_transcripts.tsv`, see its header), that text is the transcript, checked against the
+recording: its forced alignment must not score much worse per frame than the forced alignment of the recognizer's
+own hypothesis (`REFERENCE_MARGIN`; a prompt re-recorded with other words scores far worse). Checked: "reference";
+failing the check: "reference-unconfirmed" (kept, not reliable); a text the aligner cannot place at all falls
+back to the hypothesis. Otherwise pocketsphinx's en-us language model
 transcribes the prompt ("asr"); when at least two words of the file name all turn up, in order, in a hypothesis
 not much longer than the name, the transcript is marked "asr+filename" (confirmed). The prompts are 8 kHz
 telephone recordings and the en-us model is wideband, so plain "asr" transcripts are often wrong: the manifest
@@ -10,6 +15,7 @@ keeps `transcript_source` so a consumer can filter.
 from __future__ import annotations
 
 import re
+from functools import lru_cache
 from pathlib import Path
 
 from .text import lexicon, tokenize
@@ -31,6 +37,27 @@ _NATO["9"] = "niner"
 _PREFIXES = {"vm", "conf", "confbridge", "agent", "dir", "demo", "pbx", "priv", "privacy", "queue", "spy", "tt", "pm",
              "ss", "auth", "astcc", "call", "fwd"}
 SKIP_DIRS = ("silence",)
+TRANSCRIPTS_TSV = Path(__file__).with_name("allison_transcripts.tsv")
+# Per-frame score (pocketsphinx log units) by which the reference text's forced alignment may trail that of the
+# recognizer's hypothesis. Measured on the 236 listed prompts: 209 texts align; 204 trail by less than 10 (most by
+# 0-8: the wideband recognizer fits the 8 kHz audio with wrong words that score well), 5 by 11.8-35 (e.g.
+# conf-roll-callcomplete, whose recording says more than the list); a deliberately wrong text trails by ~40.
+REFERENCE_MARGIN = 10.0
+
+
+@lru_cache(maxsize=1)
+def reference_transcripts() -> dict[str, str]:
+    """Prompt path (relative, '/'-separated, no .wav) -> its words, from allison_transcripts.tsv."""
+    out: dict[str, str] = {}
+    for n, line in enumerate(TRANSCRIPTS_TSV.read_text(encoding="utf-8").splitlines(), 1):
+        if not line.strip() or line.startswith("#"):
+            continue
+        key, sep, text = line.partition("\t")
+        words = tokenize(text)
+        if not sep or not key or not words:
+            raise ValueError(f"{TRANSCRIPTS_TSV}:{n}: expected 'path<TAB>words'")
+        out[key] = " ".join(words)
+    return out
 
 
 def filename_transcript(rel: Path) -> str | None:
@@ -86,6 +113,12 @@ def transcript(rel: Path, audio, aligner) -> tuple[str, str]:
         return fixed, "filename"
     hyp = aligner.transcribe(audio)
     words = [w for w in tokenize(hyp) if w in lexicon()]
+    ref = reference_transcripts().get("/".join(rel.with_suffix("").parts))
+    if ref:
+        s_ref = aligner.score(audio, ref.split())
+        s_hyp = aligner.score(audio, words) if words else float("-inf")
+        if s_ref > float("-inf"):  # otherwise the aligner cannot place the text at all: use the hypothesis
+            return ref, "reference" if s_ref >= s_hyp - REFERENCE_MARGIN else "reference-unconfirmed"
     if not words:
         return "", "asr"
     named = name_words(rel)

@@ -27,7 +27,7 @@ def real_heldout(utt_id: str) -> bool:
     return h < REAL_HELDOUT_FRACTION
 
 
-RELIABLE_TRANSCRIPTS = ("filename", "asr+filename")
+RELIABLE_TRANSCRIPTS = ("filename", "asr+filename", "reference")
 
 
 def encoder_split(row: dict) -> str:

@@ -64,9 +64,10 @@ def cmd_pretrain(a):
     cfg = ExpressionConfig(feature_dim=enc.feature_dim, width=a.width, heads=a.heads, audio_layers=a.audio_layers,
                            decoder_layers=a.decoder_layers, style_layers=a.style_layers, band=a.band,
                            use_identity=not a.no_identity, use_style=not a.no_style)
-    bil, _ = D.phone_sets(a.corpus)
+    bil, vow = D.phone_sets(a.corpus)
     pretrain(train, val, Path(a.out), cfg, steps=a.steps, batch=a.batch, crop=a.crop, lr=a.lr, seed=a.seed,
              ckpt_every_s=a.ckpt_every, time_limit_s=a.time_limit, log=log, bilabial=bil,
+             vowel=vow, vowel_weight=a.vowel_weight,
              lip_weight=a.lip_weight, bilabial_weight=a.bilabial_weight, time_schedule=a.time_schedule,
              init=a.init, extra={"encoder": str(enc.path), "encoder_sha256": enc.sha256, "corpus": str(a.corpus),
                     "train_utterances": len(train), "val_utterances": len(val), "aug_copies": a.aug_copies,
@@ -339,6 +340,8 @@ def parser() -> argparse.ArgumentParser:
     p.add_argument("--lip-weight", type=float, default=1.0,
                    help="weight of the lip-gap / lip-closing loss on p/b/m frames (0: v1.0.0 loss)")
     p.add_argument("--bilabial-weight", type=float, default=20.0, help="extra weight of p/b/m frames in the gap loss")
+    p.add_argument("--vowel-weight", type=float, default=0.0,
+                   help="weight of the one-sided vowel-opening term (predicted lip gap short of the truth on vowels)")
     p.add_argument("--aug-copies", type=int, default=0,
                    help="augmented copies of every training utterance's audio (data.feature_aug_config); a crop "
                         "reads the clean or one augmented copy's features at random")

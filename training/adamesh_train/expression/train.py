@@ -22,7 +22,8 @@ LIP_CLOSING = [ARKIT_INDEX[n] for n in ("mouthClose", "mouthPressLeft", "mouthPr
                                         "mouthRollUpper")]
 
 
-def expression_loss(pred, target, vel_weight=1.0, bilabial=None, lip_weight=0.0, bilabial_weight=20.0):
+def expression_loss(pred, target, vel_weight=1.0, bilabial=None, lip_weight=0.0, bilabial_weight=20.0, vowel=None,
+                    vowel_weight=0.0):
     """L1 + L2 on the weights plus L1 + L2 on their frame-to-frame velocity.
 
     lip_weight > 0 adds the lip term (v1.1): L1 + L2 of the lip gap (jawOpen - mouthClose, pred vs truth) on every
@@ -30,7 +31,12 @@ def expression_loss(pred, target, vel_weight=1.0, bilabial=None, lip_weight=0.0,
     L1 + L2 of the lip-closing weights (LIP_CLOSING) on the p/b/m frames. `bilabial`: bool [B, T] from the corpus
     phone timings. Why: the closure lasts 1-3 frames (~5 % of frames) and lives in the *difference* of two
     channels; averaged L1 over 52 channels gives it almost no weight and L1's median solution keeps the sparse
-    mouthClose / mouthPress at ~0 (measured on v1.0.0: predicted mouthClose 0.009 on p/b/m frames, truth 0.138)."""
+    mouthClose / mouthPress at ~0 (measured on v1.0.0: predicted mouthClose 0.009 on p/b/m frames, truth 0.138).
+
+    vowel_weight > 0 adds the vowel-opening term (2.1.0): L1 + L2 of how far the predicted lip gap falls *short* of
+    the true one, on the frames inside a vowel (`vowel`: bool [B, T]), normalised by their count. One-sided: a
+    mouth too open on a vowel costs only through the terms above. Why: on recorded speech 2.0.0 closed the lips on
+    12-15 % of vowel-interior frames (expression/vowels.py), mostly IY, UW, OW, against 1.5 % in the tracks."""
     l1 = F.l1_loss(pred, target)
     l2 = F.mse_loss(pred, target)
     dp, dt = pred[:, 1:] - pred[:, :-1], target[:, 1:] - target[:, :-1]
@@ -48,6 +54,12 @@ def expression_loss(pred, target, vel_weight=1.0, bilabial=None, lip_weight=0.0,
         lip = gap + close
         loss = loss + lip_weight * lip
         parts["lip"] = lip.item()
+    if vowel_weight > 0 and vowel is not None:
+        v = vowel.to(pred.dtype)
+        short = F.relu((target[..., JAW] - target[..., CLOSE]) - (pred[..., JAW] - pred[..., CLOSE]))
+        vt = ((short + short ** 2) * v).sum() / v.sum().clamp(min=1.0)
+        loss = loss + vowel_weight * vt
+        parts["vowel"] = vt.item()
     return loss, parts
 
 
@@ -96,8 +108,9 @@ class Sampler:
     """Random crops of `crop` output frames; the style/identity reference is the target crop itself (Alg. 1) with
     probability 1 - p_other, else a random crop of another utterance of the same persona."""
 
-    def __init__(self, items, crop, rng, p_other=0.5, ref_frames=(50, 150), bilabial=None):
+    def __init__(self, items, crop, rng, p_other=0.5, ref_frames=(50, 150), bilabial=None, vowel=None):
         self.bilabial = bilabial  # bool per phone id (None: masks are all False)
+        self.vowel = vowel  # bool per phone id (None: vowel masks are all False)
         self.items = [it for it in items if len(it["expression"]) >= crop]
         if not self.items:
             raise ValueError(f"no utterance has >= {crop} frames")
@@ -109,7 +122,7 @@ class Sampler:
 
     def batch(self, n):
         rng, c = self.rng, self.crop
-        feats, tgts, refs, masks = [], [], [], []
+        feats, tgts, refs, masks, vmasks = [], [], [], [], []
         lref = int(rng.integers(self.ref_frames[0], self.ref_frames[1] + 1))
         for _ in range(n):
             it = self.items[int(rng.integers(len(self.items)))]
@@ -120,6 +133,7 @@ class Sampler:
             tgts.append(it["expression"][s: s + c])
             fp = it["frame_phone"][s: s + c]
             masks.append(self.bilabial[fp] if self.bilabial is not None else np.zeros(c, bool))
+            vmasks.append(self.vowel[fp] if self.vowel is not None else np.zeros(c, bool))
             if rng.random() < self.p_other:
                 cand = self.by_persona[it["persona"]]
                 other = self.all[cand[int(rng.integers(len(cand)))]]["expression"]
@@ -127,6 +141,7 @@ class Sampler:
                 other = it["expression"][s: s + c]
             refs.append(crop_or_tile(other, lref, rng))
         self.last_mask = torch.from_numpy(np.stack(masks))
+        self.last_vowel = torch.from_numpy(np.stack(vmasks))
         return (torch.from_numpy(np.stack(feats)), torch.from_numpy(np.stack(tgts)),
                 torch.from_numpy(np.stack(refs)))
 
@@ -186,7 +201,7 @@ def val_closure(model, items, bilabial, gap=0.05):
 
 def pretrain(train_items, val_items, out_dir: Path, cfg: ExpressionConfig, steps=3000, batch=16, crop=64,
              lr=1e-3, seed=0, ckpt_every_s=180.0, time_limit_s=None, log=print, extra=None, bilabial=None,
-             lip_weight=0.0, bilabial_weight=20.0, time_schedule=False, init=None):
+             lip_weight=0.0, bilabial_weight=20.0, time_schedule=False, init=None, vowel=None, vowel_weight=0.0):
     """time_schedule: the cosine decay follows max(step / steps, elapsed / time_limit_s), so a time-limited run
     still ends with a decayed learning rate. init: a checkpoint or weights file (load_checkpoint) whose weights
     start a new run (step 0, fresh optimizer and schedule; its config must equal `cfg`), e.g. fine-tuning on a new
@@ -218,7 +233,7 @@ def pretrain(train_items, val_items, out_dir: Path, cfg: ExpressionConfig, steps
         log(f"resumed from {last} at step {step}")
     log(f"model: {count_params(model)} parameters, receptive field {cfg.receptive_field()} frames; "
         f"{len(train_items)} train / {len(val_items)} val utterances")
-    sampler = Sampler(train_items, crop, rng, bilabial=bilabial)
+    sampler = Sampler(train_items, crop, rng, bilabial=bilabial, vowel=vowel)
     warm = min(200, steps // 10 + 1)
     t0, t_ck = time.time(), time.time()
 
@@ -236,7 +251,8 @@ def pretrain(train_items, val_items, out_dir: Path, cfg: ExpressionConfig, steps
     def ckpt(tag_best=False):
         ex = dict(extra or {}, best_val_l1=best, train_seconds=elapsed0 + time.time() - t0,
                   steps=steps, batch=batch, crop=crop, lr=lr, seed=seed, lip_weight=lip_weight,
-                  bilabial_weight=bilabial_weight, time_schedule=time_schedule, time_limit_s=time_limit_s,
+                  bilabial_weight=bilabial_weight, vowel_weight=vowel_weight, time_schedule=time_schedule,
+                  time_limit_s=time_limit_s,
                   last_val_closure=last_closure[0])
         save_checkpoint(last, model, opt, step, ex)
         if tag_best:
@@ -248,7 +264,8 @@ def pretrain(train_items, val_items, out_dir: Path, cfg: ExpressionConfig, steps
         f, y, r = sampler.batch(batch)
         pred = model(f, r, r)
         loss, parts = expression_loss(pred, y, bilabial=sampler.last_mask, lip_weight=lip_weight,
-                                      bilabial_weight=bilabial_weight)
+                                      bilabial_weight=bilabial_weight, vowel=sampler.last_vowel,
+                                      vowel_weight=vowel_weight)
         opt.zero_grad(set_to_none=True)
         loss.backward()
         torch.nn.utils.clip_grad_norm_(model.parameters(), 1.0)
@@ -260,6 +277,7 @@ def pretrain(train_items, val_items, out_dir: Path, cfg: ExpressionConfig, steps
             hist = []
             el = elapsed0 + time.time() - t0
             lip = f" lip {m['lip']:.4f}" if "lip" in m else ""
+            lip += f" vowel {m['vowel']:.4f}" if "vowel" in m else ""
             log(f"step {step}/{steps} l1 {m['l1']:.4f} l2 {m['l2']:.4f} vel {m['vel']:.4f}{lip} "
                 f"lr {lr * sched(step):.2e} {el:.0f} s")
         done = step >= steps or (time_limit_s is not None and elapsed0 + time.time() - t0 > time_limit_s)
