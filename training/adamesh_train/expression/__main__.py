@@ -6,6 +6,8 @@
         --encoder ENC.onnx --audio ref.wav --track ref.csv|ref.jsonl --out me.profile [--mode molora|lora|full]
     python -m adamesh_train.expression adapt --model ... --encoder ... --corpus data/corpus --persona ps003 --out ps003.profile
     python -m adamesh_train.expression export --model best.pt --out models/expression.onnx [--profile me.profile]
+    python -m adamesh_train.expression export-step --model models/expression.weights.amdb \
+        --parent models/expression.onnx --out models/expression.step.onnx     (one frame per call, with caches)
     python -m adamesh_train.expression evaluate --model best.pt --encoder ENC.onnx --corpus data/corpus \
         --persona ps003 [--modes molora,lora,full] [--json out.json]
     python -m adamesh_train.expression tables {table,curve,ranks,real,plot} ...   (expression/tables.py; also
@@ -34,6 +36,7 @@ from .evaluate import evaluate_condition, metrics, predict
 from .export import check_onnx, checkpoint_meta, export_onnx, onnx_meta, time_window
 from .model import ExpressionConfig
 from .personalize import apply_profile, make_profile, profile_model_meta, weights_sha256
+from .step import check_step, export_step
 from .train import adapt, load_checkpoint, pretrain
 
 
@@ -184,6 +187,17 @@ def cmd_export(a):
     if a.time:
         out["timing"] = time_window(a.out, window_frames=a.window)
     print(json.dumps(out, indent=1))
+
+
+def cmd_export_step(a):
+    model, _ = load_checkpoint(a.model)
+    meta = export_step(model, a.out, a.parent)
+    chk = check_step(a.out, a.parent, frames=a.frames)
+    out = {"file": str(a.out), "bytes": Path(a.out).stat().st_size, "sha256": sha256_file(a.out),
+           "parent_sha256": meta["parent_sha256"], "check": chk}
+    print(json.dumps(out, indent=1))
+    if chk["step_vs_window"] > 1e-5:
+        sys.exit(f"step graph differs from the window graph by {chk['step_vs_window']:.2e}")
 
 
 def cmd_evaluate(a):
@@ -401,6 +415,14 @@ def parser() -> argparse.ArgumentParser:
     p.add_argument("--time", action="store_true", help="time one runtime window (1 thread)")
     p.add_argument("--window", type=int, default=34)
     p.set_defaults(fn=cmd_export)
+
+    p = sub.add_parser("export-step", help="the step graph (one output frame per call, caches) of the weights "
+                       "of a window graph (--parent), with the parent's initializer names (profiles)")
+    p.add_argument("--model", type=Path, default=BUNDLED_WEIGHTS)
+    p.add_argument("--parent", type=Path, default=Path("models/expression.onnx"))
+    p.add_argument("--out", type=Path, default=Path("models/expression.step.onnx"))
+    p.add_argument("--frames", type=int, default=120, help="output frames of the step == window check")
+    p.set_defaults(fn=cmd_export_step)
 
     p = sub.add_parser("evaluate", help="held-out sentences of a stylized persona: pre-trained vs adapted")
     common(p)
