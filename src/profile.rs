@@ -206,11 +206,42 @@ impl Profile {
         } else {
             None
         };
+        let step_model = match (&model, &base.step) {
+            (Some(_), Some(src)) => {
+                let bytes = self.container.u8("expression_model")?;
+                match self.step_model(bytes, src, threads) {
+                    Ok(m) => Some(m),
+                    Err(e) => {
+                        log::warn!(
+                            "profile {}: its merged model runs in windows (no step graph: {})",
+                            self.path().display(),
+                            crate::error::chain(&e)
+                        );
+                        None
+                    }
+                }
+            }
+            _ => None,
+        };
         Ok(Some(ExpressionProfile {
             name: self.name(),
             conditioning,
             model,
+            step_model,
         }))
+    }
+
+    /// The base step graph `src` with the weights of this profile's merged model `merged`.
+    fn step_model(
+        &self,
+        merged: &[u8],
+        src: &crate::pipeline::expression_step::StepSource,
+        threads: usize,
+    ) -> Result<OnnxModel, ModelError> {
+        let label = self.path().join("expression_model.step");
+        let step =
+            crate::pipeline::expression_step::with_parent_weights(&src.read()?, merged, &label)?;
+        OnnxModel::load_bytes(&label, &step, Some(Role::ExpressionStep), threads)
     }
 
     /// Writes a profile that holds `pose` and, when given, the tensors of an expression profile from the
@@ -386,6 +417,8 @@ pub struct ExpressionBase {
     pub info: crate::model::ModelInfo,
     pub path: PathBuf,
     pub sha256: String,
+    /// The base step graph the pipeline runs (None = windows only): a merged model becomes a step graph too.
+    pub step: Option<crate::pipeline::expression_step::StepSource>,
 }
 
 /// The expression part of a profile, bound to the loaded base model: what the expression stage needs.
@@ -395,4 +428,7 @@ pub struct ExpressionProfile {
     pub conditioning: BTreeMap<String, Vec<f32>>,
     /// The merged per-person model; `None` = the base model.
     pub model: Option<OnnxModel>,
+    /// The merged model's weights in the base step graph (when the pipeline runs one and the merged model has
+    /// the step graph's weights); `None` with a merged model = it runs in windows.
+    pub step_model: Option<OnnxModel>,
 }

@@ -51,13 +51,16 @@ pub enum Role {
     SpeechEncoderFrontend,
     /// The rest of the speech encoder (`frame_features` -> `last_hidden_state`).
     SpeechEncoderContext,
+    /// The expression model's step graph: one output frame per call with caches (same weights as `expression`).
+    ExpressionStep,
 }
 
-const ROLES: [(Role, &str); 10] = [
+const ROLES: [(Role, &str); 11] = [
     (Role::SpeechEncoderFrontend, "speech_encoder_frontend"),
     (Role::SpeechEncoderContext, "speech_encoder_context"),
     (Role::SpeechEncoder, "speech_encoder"),
     (Role::Expression, "expression"),
+    (Role::ExpressionStep, "expression_step"),
     (Role::Profile, "profile"),
     (Role::PoseVqEncoder, "pose_vq_encoder"),
     (Role::PoseVqDecoder, "pose_vq_decoder"),
@@ -82,6 +85,7 @@ impl Role {
                 | Role::SpeechEncoderFrontend
                 | Role::SpeechEncoderContext
                 | Role::Expression
+                | Role::ExpressionStep
                 | Role::PoseVqEncoder
                 | Role::PoseVqDecoder
                 | Role::PoseGpt
@@ -248,6 +252,9 @@ const CACHE: &[Dim] = &[
     Meta("head_dim"),
 ];
 
+/// The expression step graph's cache: per layer keys, values, depthwise conv inputs.
+const EXPR_CACHE: &[Dim] = &[Meta("layers"), Is(3), Meta("cache_frames"), Meta("width")];
+
 const fn onnx_role(
     role: Role,
     metadata: &'static [MetaSpec],
@@ -298,6 +305,39 @@ pub const CONTRACTS: &[RoleContract] = &[
             names::BLENDSHAPES,
             &[Is(1), Any, Is(arkit::COUNT as i64)],
         )],
+        optional_inputs: &[
+            f32_tensor(names::IDENTITY, &[Is(1), Width]),
+            f32_tensor(names::STYLE, &[Is(1), Width]),
+        ],
+        closed_inputs: true,
+    },
+    // One output frame: its 2 feature frames + the rolling caches -> its 52 weights + the caches rolled by one.
+    RoleContract {
+        role: Role::ExpressionStep,
+        metadata: &[
+            req("feature_dim", Uint),
+            req("frame_rate", Uint),
+            req("context", Uint),
+            req("lookahead", Uint),
+            req("input_rate", Uint),
+            req("output_names", Text),
+            req("layers", Uint),
+            req("cache_frames", Uint),
+            req("width", Uint),
+            req("parent_sha256", Text),
+            opt("receptive_field_frames", Uint),
+            opt("parent_initializers", Text),
+        ],
+        inputs: &[
+            f32_tensor(names::FEATURES, &[Is(1), Is(2), Meta("feature_dim")]),
+            f32_tensor(names::CACHE, EXPR_CACHE),
+            f32_tensor(names::CACHE_VALID, &[Is(1), Meta("cache_frames")]),
+        ],
+        outputs: &[
+            f32_tensor(names::BLENDSHAPES, &[Is(1), Is(1), Is(arkit::COUNT as i64)]),
+            f32_tensor(names::CACHE_OUT, EXPR_CACHE),
+            f32_tensor(names::CACHE_VALID_OUT, &[Is(1), Meta("cache_frames")]),
+        ],
         optional_inputs: &[
             f32_tensor(names::IDENTITY, &[Is(1), Width]),
             f32_tensor(names::STYLE, &[Is(1), Width]),
@@ -797,7 +837,7 @@ fn role_info(
             }
             Ok(RoleInfo::Common)
         }
-        Role::Expression => {
+        Role::Expression | Role::ExpressionStep => {
             if info.feature_dim == 0 {
                 return Err(mismatch(path, "feature_dim is 0"));
             }

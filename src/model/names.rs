@@ -36,3 +36,9 @@ pub const LOGITS: &str = "logits";
 /// Pose GPT rolling key-value cache out (rolled by one entry).
 pub const PRESENT_KEY: &str = "present_key";
 pub const PRESENT_VALUE: &str = "present_value";
+/// Expression step graph: the rolling cache in / out, f32 [layers, 3, cache_frames, width].
+pub const CACHE: &str = "cache";
+pub const CACHE_OUT: &str = "cache_out";
+/// Expression step graph: 1 where a cached key row holds a frame, f32 [1, cache_frames].
+pub const CACHE_VALID: &str = "cache_valid";
+pub const CACHE_VALID_OUT: &str = "cache_valid_out";

@@ -139,6 +139,65 @@ impl OnnxModel {
         Ok(outs.remove(0))
     }
 
+    /// Runs with f32 and i64 inputs and copies each named f32 output into its buffer, whose length must be the
+    /// output's (no allocation for the results; the stages' preallocated caches).
+    pub fn run_into(
+        &mut self,
+        inputs: &[Input<'_>],
+        outputs: &mut [(&str, &mut [f32])],
+    ) -> Result<(), ModelError> {
+        let t0 = std::time::Instant::now();
+        let mut values: Vec<(&str, ort::session::SessionInputValue<'_>)> =
+            Vec::with_capacity(inputs.len());
+        for input in inputs {
+            match input {
+                Input::F32(name, shape, data) => {
+                    let t = TensorRef::from_array_view((shape.to_vec(), *data))
+                        .map_err(|e| self.run_err(e))?;
+                    values.push((name, t.into()));
+                }
+                Input::I64(name, shape, data) => {
+                    let t = TensorRef::from_array_view((shape.to_vec(), *data))
+                        .map_err(|e| self.run_err(e))?;
+                    values.push((name, t.into()));
+                }
+            }
+        }
+        let path = self.path.clone();
+        let before_run = t0.elapsed();
+        let outs = self.session.run(values).map_err(|e| ModelError::Run {
+            path: path.clone(),
+            reason: e.to_string(),
+        })?;
+        let after_run = std::time::Instant::now();
+        for (name, buf) in outputs.iter_mut() {
+            let v = outs.get(*name).ok_or_else(|| ModelError::Run {
+                path: path.clone(),
+                reason: format!("no output `{name}`"),
+            })?;
+            let (_, data) = v.try_extract_tensor::<f32>().map_err(|e| ModelError::Run {
+                path: path.clone(),
+                reason: format!("output `{name}`: {e}"),
+            })?;
+            if data.len() != buf.len() {
+                return Err(ModelError::Run {
+                    path: path.clone(),
+                    reason: format!(
+                        "output `{name}` has {} values, expected {}",
+                        data.len(),
+                        buf.len()
+                    ),
+                });
+            }
+            buf.copy_from_slice(data);
+        }
+        timing::add(
+            timing::Stage::OrtOverhead,
+            (before_run + after_run.elapsed()).as_nanos() as u64,
+        );
+        Ok(())
+    }
+
     /// Runs with f32 and i64 inputs; returns each named f32 output's shape and data, in `outputs` order.
     pub fn run_typed(
         &mut self,

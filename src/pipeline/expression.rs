@@ -1,6 +1,14 @@
 //! Expression stage: 50 Hz encoder features -> 52 ARKit weights at 25 fps, in windows of context + new frames +
 //! lookahead (in output frames), matching how the model was trained.
+//!
+//! With the bundle's step graph ([`super::expression_step`]; [`ExpressionStage::with_step`]) each output frame is
+//! one call on its two feature frames and rolling caches instead of a window of context + 1 frames: the same
+//! frames (the window's context covers the model's receptive field, which `with_step` requires), at a fraction of
+//! the cost. A profile runs its own step graph (its merged weights in the base step graph) or, if it has a merged
+//! model that could not become one, its merged window model. A switch fills the new profile's caches from the
+//! buffered feature history (the window's context), so its first frame is the one the window path gives.
 
+use super::expression_step::{StepCache, StepSource};
 use super::stage::{ExpressionFrame, FeatureFrame, StageError, StreamingStage};
 use super::timing;
 use super::window::{Span, StreamWindow, Window};
@@ -28,6 +36,18 @@ pub struct ExpressionStage {
     /// The profile being faded out after a switch: its model, conditioning, and the frames left.
     fading: Option<Fade>,
     non_finite_outputs: u64,
+    /// The step graph path, when the bundle has one and the window allows it.
+    step: Option<Stepper>,
+}
+
+/// The step graph path: the base step graph, the active profile's own (None = the base one) and the caches of
+/// the active profile. A profile with a merged window model but no step graph runs windows (`windowed`).
+struct Stepper {
+    base: OnnxModel,
+    source: StepSource,
+    custom: Option<OnnxModel>,
+    windowed: bool,
+    cache: StepCache,
 }
 
 /// Output frames over which a profile switch cross-fades (200 ms): no jump in the face.
@@ -37,6 +57,9 @@ struct Fade {
     model: Option<OnnxModel>,
     conditioning: BTreeMap<String, Vec<f32>>,
     left: u32,
+    /// In step mode: the old profile's step graph (None = the base one) and caches, which keep rolling; None
+    /// when the old profile runs windows.
+    step: Option<(Option<OnnxModel>, StepCache)>,
 }
 
 /// Runs `model` on a window of features with the given conditioning; returns [T, 52] values.
@@ -73,6 +96,35 @@ fn infer(
     Ok(data)
 }
 
+/// Runs the span's output frames one by one on a step graph; returns their [count, 52] values.
+fn steps(
+    input: &StreamWindow,
+    model: &mut OnnxModel,
+    cache: &mut StepCache,
+    conditioning: &BTreeMap<String, Vec<f32>>,
+    span: &Span,
+    dim: usize,
+) -> Result<Vec<f32>, Error> {
+    let t0 = std::time::Instant::now();
+    let mut data = vec![0.0f32; span.count * arkit::COUNT];
+    let hop = FEATURES_PER_FRAME as u64;
+    let mut result = Ok(());
+    for j in 0..span.count {
+        let f = span.first + j as u64;
+        let feats = input.units(f * hop, (f + 1) * hop);
+        match cache.run(model, conditioning, feats, dim) {
+            Ok(row) => data[j * arkit::COUNT..(j + 1) * arkit::COUNT].copy_from_slice(row),
+            Err(e) => {
+                result = Err(e);
+                break;
+            }
+        }
+    }
+    timing::add_since(timing::Stage::Expression, t0);
+    result?;
+    Ok(data)
+}
+
 impl ExpressionStage {
     pub fn new(model: OnnxModel, win: ExpressionWindow) -> Self {
         let dim = model.info.feature_dim;
@@ -92,7 +144,48 @@ impl ExpressionStage {
             custom: None,
             fading: None,
             non_finite_outputs: 0,
+            step: None,
         }
+    }
+
+    /// Runs one output frame per call on `step` (the base model's step graph, checked against it with
+    /// [`super::expression_step::check_fits`]) when the window's frames are those of a whole-stream pass: one
+    /// frame per step or more, no lookahead, a context that covers the declared receptive field. Otherwise (or
+    /// when the caches cannot be made) the stage keeps its windows and says so in the log.
+    pub fn with_step(mut self, step: OnnxModel, source: StepSource) -> Self {
+        let win = self.input.window();
+        let rf = self.model.info.receptive_field_frames;
+        if win.lookahead != 0 || rf.is_none_or(|rf| rf > win.context) {
+            log::info!(
+                "expression: windows of {} context frames (the step graph needs a context >= the receptive \
+                 field {rf:?} and no lookahead)",
+                win.context
+            );
+            return self;
+        }
+        match StepCache::new(&step) {
+            Ok(cache) => {
+                self.step = Some(Stepper {
+                    base: step,
+                    source,
+                    custom: None,
+                    windowed: false,
+                    cache,
+                })
+            }
+            Err(e) => log::warn!("expression: step graph not used: {e}"),
+        }
+        self
+    }
+
+    /// True when the stage runs the step graph.
+    pub fn is_stepped(&self) -> bool {
+        self.step.is_some()
+    }
+
+    /// The base step graph's file, when the stage runs it (profiles build theirs from it).
+    pub fn step_source(&self) -> Option<&StepSource> {
+        self.step.as_ref().map(|st| &st.source)
     }
 
     /// Drops a pending cross-fade (a profile applied before the first frame).
@@ -108,9 +201,10 @@ impl ExpressionStage {
     /// Switches to a profile (None = the base model's neutral style) from the next window on, cross-fading
     /// over [`PROFILE_FADE_FRAMES`] frames. The feature history is kept, so nothing is recomputed or skipped.
     pub fn set_profile(&mut self, profile: Option<crate::profile::ExpressionProfile>) {
-        let (model, conditioning) = match profile {
-            Some(p) => (p.model, p.conditioning),
+        let (model, step_model, conditioning) = match profile {
+            Some(p) => (p.model, p.step_model, p.conditioning),
             None => (
+                None,
                 None,
                 self.conditioning
                     .iter()
@@ -118,13 +212,65 @@ impl ExpressionStage {
                     .collect(),
             ),
         };
+        let windowed = model.is_some() && step_model.is_none();
         let old_model = std::mem::replace(&mut self.custom, model);
         let old_cond = std::mem::replace(&mut self.conditioning, conditioning);
+        let old_step = match self.step.as_mut() {
+            Some(st) => {
+                let old_custom = std::mem::replace(&mut st.custom, step_model);
+                let old_windowed = std::mem::replace(&mut st.windowed, windowed);
+                if windowed {
+                    log::warn!(
+                        "expression: the profile's merged model has no step graph; it runs in windows"
+                    );
+                }
+                // Same geometry: the profile's step graph is the base one with other weights.
+                let fresh = st.cache.fresh();
+                let old_cache = std::mem::replace(&mut st.cache, fresh);
+                (!old_windowed).then_some((old_custom, old_cache))
+            }
+            None => None,
+        };
         self.fading = Some(Fade {
             model: old_model,
             conditioning: old_cond,
             left: PROFILE_FADE_FRAMES,
+            step: old_step,
         });
+        if let Err(e) = self.prefill() {
+            log::warn!("expression: filling the new profile's caches failed: {e}");
+        }
+    }
+
+    /// Runs the active profile's step graph over the buffered features of the frames before the next one (the
+    /// window's context), so that its caches are those of a stream that had this profile all along.
+    fn prefill(&mut self) -> Result<(), Error> {
+        let Some(st) = self.step.as_mut() else {
+            return Ok(());
+        };
+        if st.windowed {
+            return Ok(());
+        }
+        st.cache.reset();
+        let next = self.input.next_frame();
+        let hop = FEATURES_PER_FRAME as u64;
+        let first = self
+            .input
+            .start()
+            .div_ceil(hop)
+            .max(next.saturating_sub(self.input.window().context as u64));
+        let model = st.custom.as_mut().unwrap_or(&mut st.base);
+        let t0 = std::time::Instant::now();
+        let mut result = Ok(());
+        for f in first..next {
+            let feats = self.input.units(f * hop, (f + 1) * hop);
+            if let Err(e) = st.cache.run(model, &self.conditioning, feats, self.dim) {
+                result = Err(e.into());
+                break;
+            }
+        }
+        timing::add_since(timing::Stage::Expression, t0);
+        result
     }
 
     /// Outputs that were NaN/inf and replaced by 0 (a model health signal).
@@ -147,33 +293,61 @@ impl ExpressionStage {
             .unwrap_or(0);
         let dim = self.dim;
         let offset = span.offset();
-        let model = self.custom.as_mut().unwrap_or(&mut self.model);
-        let mut data = infer(
-            model,
-            &self.conditioning,
-            feats,
-            frames,
-            dim,
-            offset + count,
-        )?;
+        // Each path's values and the row of the span's first frame in them (windows: after the context).
+        let (mut data, row0) = match self.step.as_mut().filter(|st| !st.windowed) {
+            Some(st) => {
+                let model = st.custom.as_mut().unwrap_or(&mut st.base);
+                let d = steps(
+                    &self.input,
+                    model,
+                    &mut st.cache,
+                    &self.conditioning,
+                    &span,
+                    dim,
+                )?;
+                (d, 0)
+            }
+            None => {
+                let model = self.custom.as_mut().unwrap_or(&mut self.model);
+                let d = infer(
+                    model,
+                    &self.conditioning,
+                    feats,
+                    frames,
+                    dim,
+                    offset + count,
+                )?;
+                (d, offset)
+            }
+        };
         if let Some(fade) = self.fading.as_mut() {
-            let model = fade.model.as_mut().unwrap_or(&mut self.model);
-            let old = infer(
-                model,
-                &fade.conditioning,
-                feats,
-                frames,
-                dim,
-                offset + count,
-            )?;
+            let (old, old0) = match (fade.step.as_mut(), self.step.as_mut()) {
+                (Some((custom, cache)), Some(st)) => {
+                    let model = custom.as_mut().unwrap_or(&mut st.base);
+                    let d = steps(&self.input, model, cache, &fade.conditioning, &span, dim)?;
+                    (d, 0)
+                }
+                _ => {
+                    let model = fade.model.as_mut().unwrap_or(&mut self.model);
+                    let d = infer(
+                        model,
+                        &fade.conditioning,
+                        feats,
+                        frames,
+                        dim,
+                        offset + count,
+                    )?;
+                    (d, offset)
+                }
+            };
             for j in 0..count {
                 // Linear cross-fade: frame k after the switch is (k + 1) / (N + 1) new.
                 let k = PROFILE_FADE_FRAMES.saturating_sub(fade.left) + 1;
                 let a = (k as f32 / (PROFILE_FADE_FRAMES + 1) as f32).min(1.0);
-                let r = (offset + j) * arkit::COUNT;
+                let (r, ro) = ((row0 + j) * arkit::COUNT, (old0 + j) * arkit::COUNT);
                 for (n, o) in data[r..r + arkit::COUNT]
                     .iter_mut()
-                    .zip(&old[r..r + arkit::COUNT])
+                    .zip(&old[ro..ro + arkit::COUNT])
                 {
                     *n = a * *n + (1.0 - a) * *o;
                 }
@@ -184,7 +358,7 @@ impl ExpressionStage {
             }
         }
         for j in 0..count {
-            let row = &data[(offset + j) * arkit::COUNT..(offset + j + 1) * arkit::COUNT];
+            let row = &data[(row0 + j) * arkit::COUNT..(row0 + j + 1) * arkit::COUNT];
             let mut weights = [0.0f32; arkit::COUNT];
             for (w, &v) in weights.iter_mut().zip(row) {
                 *w = if v.is_finite() {
@@ -269,5 +443,8 @@ impl StreamingStage for ExpressionStage {
         self.input.reset();
         self.deps.clear();
         self.non_finite_outputs = 0;
+        if let Some(st) = self.step.as_mut() {
+            st.cache.reset();
+        }
     }
 }

@@ -5,6 +5,7 @@
 
 pub mod encoder;
 pub mod expression;
+pub mod expression_step;
 pub mod offline;
 pub mod stage;
 pub mod timing;
@@ -41,6 +42,8 @@ pub struct Models {
     pub pose: Option<crate::pose::PoseModels>,
     /// The encoder's incremental graphs (front-end + context), when the manifest lists them for this encoder.
     pub encoder_split: Option<encoder::SplitEncoder>,
+    /// The expression model's step graph and its file, when the manifest lists one for this expression model.
+    pub expression_step: Option<(OnnxModel, expression_step::StepSource)>,
 }
 
 /// The profile file `setting` (config `models.profile`) selects for the models in `dir`: "none" = no
@@ -126,6 +129,8 @@ impl Models {
                 .unwrap_or_default()
         };
         let encoder_split = load_split(&manifest, &encoder, &sha(Role::SpeechEncoder), threads)?;
+        let expression_step =
+            expression_step::load_step(&manifest, &expression, &sha(Role::Expression), threads)?;
         let pose = if pose {
             crate::pose::PoseModels::load(&manifest, threads)?
         } else {
@@ -165,6 +170,7 @@ impl Models {
             expression_sha256: sha(Role::Expression),
             pose,
             encoder_split,
+            expression_step,
         })
     }
 }
@@ -351,7 +357,13 @@ impl Pipeline {
                 Some(split) => EncoderStage::new(models.encoder, enc_win).with_split(split),
                 None => EncoderStage::new(models.encoder, enc_win),
             },
-            expression: ExpressionStage::new(models.expression, expr_win),
+            // Offline batches keep the window graph: one call per 128 frames beats 128 step calls.
+            expression: match models.expression_step {
+                Some((step, source)) if hop_frames < OFFLINE_BATCH_FRAMES => {
+                    ExpressionStage::new(models.expression, expr_win).with_step(step, source)
+                }
+                _ => ExpressionStage::new(models.expression, expr_win),
+            },
             source_rate,
             samples_16k: Vec::with_capacity(4096),
             clean: Vec::with_capacity(4096),
@@ -431,6 +443,7 @@ impl Pipeline {
             info: m.info.clone(),
             path: m.path.clone(),
             sha256: self.expression_sha256.clone(),
+            step: self.expression.step_source().cloned(),
         }
     }
 
@@ -485,6 +498,11 @@ impl Pipeline {
 
     pub fn expression_window(&self) -> ExpressionWindow {
         self.expression.window()
+    }
+
+    /// True when the expression stage runs the step graph (one call per output frame with caches).
+    pub fn expression_is_stepped(&self) -> bool {
+        self.expression.is_stepped()
     }
 
     /// Input samples repaired before resampling (non-finite -> 0, beyond full scale -> clamped).

@@ -88,6 +88,11 @@ impl StreamWindow {
         self.width
     }
 
+    /// The first buffered input unit (absolute).
+    pub fn start(&self) -> u64 {
+        self.start
+    }
+
     /// Input units received so far.
     pub fn received(&self) -> u64 {
         self.received
