@@ -2,6 +2,7 @@
 //!
 //! - streaming: the incremental encoder (front-end on the new samples, context graph on cached frame features)
 //!   vs the whole-window encoder on the live window vs re-encoding a whole sliding window of audio every hop;
+//! - the expression step graph vs the window graph per hop ([`super::expression_cost`]);
 //! - Pose GPT with its key-value cache (one step at full context) vs without (every token re-runs its whole
 //!   context: emulated as `max_context` cached steps from an empty cache, which is what the exported step
 //!   graph can do; a batched prefill graph would be somewhat cheaper per token);
@@ -101,6 +102,8 @@ pub struct Int8Cost {
 #[derive(Debug, Clone, PartialEq, Serialize)]
 pub struct DesignReport {
     pub streaming: StreamingCost,
+    /// The expression step graph vs the window graph, when the manifest lists the step graph.
+    pub expression_step: Option<super::expression_cost::ExpressionStepCost>,
     pub pose_cache: Option<PoseCacheCost>,
     pub int8: Int8Cost,
 }
@@ -372,11 +375,12 @@ fn int8_cost(cfg: &Config, speech: &[f32]) -> Result<Int8Cost, Error> {
     })
 }
 
-/// Measures the three comparisons on `speech` (16 kHz mono) with the models of `cfg`.
+/// Measures the comparisons on `speech` (16 kHz mono) with the models of `cfg`.
 pub fn measure(cfg: &Config, speech: &[f32], o: DesignOptions) -> Result<DesignReport, Error> {
     let manifest = Manifest::load(&cfg.models.dir)?;
     Ok(DesignReport {
         streaming: streaming_cost(cfg, &manifest, speech, o)?,
+        expression_step: super::expression_cost::expression_step_cost(cfg, speech, o)?,
         pose_cache: pose_cache_cost(cfg, &manifest, o)?,
         int8: int8_cost(cfg, speech)?,
     })

@@ -7,6 +7,7 @@
 //! `latency_over_time.png`, `cpu_over_time.png`.
 
 pub mod design;
+pub mod expression_cost;
 pub mod plots;
 
 use crate::audio::MODEL_RATE;
@@ -133,6 +134,22 @@ impl BenchReport {
             st.reencode.p99_ms,
             st.reencode.share_at(0.04) * 100.0
         ));
+        match &d.expression_step {
+            Some(e) => s.push_str(&format!(
+                "expression: step graph {:.2} ms per 40 ms hop (p99 {:.2}, {:.1}% of a core) vs window graph on {} \
+                 frames {:.2} ms (p99 {:.2}, {:.1}%); frames differ by {:.1e} at most over {}\n",
+                e.stepped.p50_ms,
+                e.stepped.p99_ms,
+                e.stepped.share_at(0.04) * 100.0,
+                e.window_frames,
+                e.windowed.p50_ms,
+                e.windowed.p99_ms,
+                e.windowed.share_at(0.04) * 100.0,
+                e.max_abs_diff,
+                e.frames_compared
+            )),
+            None => s.push_str("expression: no step graph in this models folder (window graph only)\n"),
+        }
         match &d.pose_cache {
             Some(p) => s.push_str(&format!(
                 "Pose GPT at full context ({} tokens): with the KV cache {:.2} ms per token ({:.1}% of a core), \
