@@ -74,6 +74,8 @@ fn run(step: bool, mono: &[f32], rate: u32, events: &[(usize, Event)]) -> Vec<Ou
         p.step(chunk, &mut buf).expect("step");
         out.extend(buf.drain(..).map(|f| offline::to_output(&f)));
     }
+    // The active profile's caches filled within the fade: it runs the step graph again.
+    assert_eq!(p.expression_is_stepped(), step);
     p.finish(&mut buf).expect("finish");
     out.extend(buf.drain(..).map(|f| offline::to_output(&f)));
     out
@@ -133,7 +135,7 @@ fn stepped_frames_equal_windowed_frames_with_a_profile_switches_and_a_reset() {
         (63, Event::Switch(ex.clone())),
         (120, Event::Reset),
         (150, Event::Switch(None)),
-        (170, Event::Switch(ex.clone())),
+        (190, Event::Switch(ex.clone())),
     ];
     let (a, b) = (
         run(true, mono, rate, &events),

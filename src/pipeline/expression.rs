@@ -48,7 +48,15 @@ struct Stepper {
     custom: Option<OnnxModel>,
     windowed: bool,
     cache: StepCache,
+    /// After a switch: the next buffered frame the caches still have to take in (None = warm). Until they are
+    /// warm the active profile runs windows; each emitted frame advances the caches by [`WARM_STEPS_PER_FRAME`].
+    warm_from: Option<u64>,
 }
+
+/// Step calls per emitted frame that fill a new profile's caches from the feature history after a switch: 8
+/// covers the 32-frame context within the 5-frame cross-fade (the caches gain 7 frames on the stream per
+/// frame), so a switch costs about what the two windows of a fade did instead of 32 step calls at once.
+const WARM_STEPS_PER_FRAME: u64 = 8;
 
 /// Output frames over which a profile switch cross-fades (200 ms): no jump in the face.
 pub const PROFILE_FADE_FRAMES: u32 = 5;
@@ -171,6 +179,7 @@ impl ExpressionStage {
                     custom: None,
                     windowed: false,
                     cache,
+                    warm_from: None,
                 })
             }
             Err(e) => log::warn!("expression: step graph not used: {e}"),
@@ -178,9 +187,12 @@ impl ExpressionStage {
         self
     }
 
-    /// True when the stage runs the step graph.
+    /// True when the active profile runs the step graph now (not windows: no step graph, a merged model without
+    /// one, or caches still filling after a switch).
     pub fn is_stepped(&self) -> bool {
-        self.step.is_some()
+        self.step
+            .as_ref()
+            .is_some_and(|st| !st.windowed && st.warm_from.is_none())
     }
 
     /// The base step graph's file, when the stage runs it (profiles build theirs from it).
@@ -215,10 +227,19 @@ impl ExpressionStage {
         let windowed = model.is_some() && step_model.is_none();
         let old_model = std::mem::replace(&mut self.custom, model);
         let old_cond = std::mem::replace(&mut self.conditioning, conditioning);
+        let next = self.input.next_frame();
+        // The first buffered frame the new caches must take in: the window's context before the next frame.
+        let warm_from = (FEATURES_PER_FRAME as u64 * next)
+            .min(self.input.start())
+            .div_ceil(FEATURES_PER_FRAME as u64)
+            .max(next.saturating_sub(self.input.window().context as u64));
         let old_step = match self.step.as_mut() {
             Some(st) => {
                 let old_custom = std::mem::replace(&mut st.custom, step_model);
-                let old_windowed = std::mem::replace(&mut st.windowed, windowed);
+                // A profile whose caches were still filling fades out in windows.
+                let old_windowed =
+                    std::mem::replace(&mut st.windowed, windowed) || st.warm_from.is_some();
+                st.warm_from = (!windowed && warm_from < next).then_some(warm_from);
                 if windowed {
                     log::warn!(
                         "expression: the profile's merged model has no step graph; it runs in windows"
@@ -237,40 +258,33 @@ impl ExpressionStage {
             left: PROFILE_FADE_FRAMES,
             step: old_step,
         });
-        if let Err(e) = self.prefill() {
-            log::warn!("expression: filling the new profile's caches failed: {e}");
-        }
     }
 
-    /// Runs the active profile's step graph over the buffered features of the frames before the next one (the
-    /// window's context), so that its caches are those of a stream that had this profile all along.
-    fn prefill(&mut self) -> Result<(), Error> {
+    /// Advances the active profile's caches over the buffered frames before `upto` (the next frame to emit), at
+    /// most [`WARM_STEPS_PER_FRAME`] per frame of `frames`; true when they are warm (caught up with `upto`).
+    fn warm(&mut self, upto: u64, frames: usize) -> Result<bool, Error> {
         let Some(st) = self.step.as_mut() else {
-            return Ok(());
+            return Ok(false);
         };
-        if st.windowed {
-            return Ok(());
-        }
-        st.cache.reset();
-        let next = self.input.next_frame();
+        let Some(from) = st.warm_from else {
+            return Ok(!st.windowed);
+        };
         let hop = FEATURES_PER_FRAME as u64;
-        let first = self
-            .input
-            .start()
-            .div_ceil(hop)
-            .max(next.saturating_sub(self.input.window().context as u64));
+        let until = upto.min(from + WARM_STEPS_PER_FRAME * frames as u64);
         let model = st.custom.as_mut().unwrap_or(&mut st.base);
         let t0 = std::time::Instant::now();
         let mut result = Ok(());
-        for f in first..next {
+        for f in from..until {
             let feats = self.input.units(f * hop, (f + 1) * hop);
             if let Err(e) = st.cache.run(model, &self.conditioning, feats, self.dim) {
-                result = Err(e.into());
+                result = Err(e);
                 break;
             }
         }
         timing::add_since(timing::Stage::Expression, t0);
-        result
+        result?;
+        st.warm_from = (until < upto).then_some(until);
+        Ok(st.warm_from.is_none())
     }
 
     /// Outputs that were NaN/inf and replaced by 0 (a model health signal).
@@ -284,6 +298,7 @@ impl ExpressionStage {
 
     fn run_window(&mut self, span: Span, out: &mut Vec<ExpressionFrame>) -> Result<(), Error> {
         let (first, count) = (span.first, span.count);
+        let warm = self.warm(first, count)?;
         let frames = span.to - span.from;
         let feats = self.input.values(&span);
         let newest = self.deps[span.from..span.to]
@@ -294,7 +309,7 @@ impl ExpressionStage {
         let dim = self.dim;
         let offset = span.offset();
         // Each path's values and the row of the span's first frame in them (windows: after the context).
-        let (mut data, row0) = match self.step.as_mut().filter(|st| !st.windowed) {
+        let (mut data, row0) = match self.step.as_mut().filter(|_| warm) {
             Some(st) => {
                 let model = st.custom.as_mut().unwrap_or(&mut st.base);
                 let d = steps(
@@ -445,6 +460,7 @@ impl StreamingStage for ExpressionStage {
         self.non_finite_outputs = 0;
         if let Some(st) = self.step.as_mut() {
             st.cache.reset();
+            st.warm_from = None;
         }
     }
 }

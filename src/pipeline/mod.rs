@@ -500,7 +500,7 @@ impl Pipeline {
         self.expression.window()
     }
 
-    /// True when the expression stage runs the step graph (one call per output frame with caches).
+    /// True when the expression stage runs the step graph now (one call per output frame with caches).
     pub fn expression_is_stepped(&self) -> bool {
         self.expression.is_stepped()
     }
