@@ -15,7 +15,9 @@ Tensors of a profile made by `python -m adamesh_train.expression adapt`:
   expression model and still feeds `identity` / `style` from this profile. (Feeding zeros to it gives the
   adapted network's neutral-mean face, not the profile's.) Its metadata adds `profile` (the profile name) and
   `base_model_sha256`. It is byte-identical to `python -m adamesh_train.expression export --profile P` of the
-  same checkpoint, version and description.
+  same checkpoint, version and description. Its initializers keep the base export's names, so the runtime also
+  runs it one frame per call: it copies them into the bundle's step graph (models/expression.step.onnx,
+  expression/step.py `with_parent_weights`); no step graph is stored in the profile.
 - the MoLoRA tensors (`<layer>.lora.A<i>`, `.B<i>`, `.gate`, f32) or, for mode "full", `weights.<name>` (f32):
   for the Python toolkit (`export --profile`, `evaluate --profile`); the runtime does not need them.
 
