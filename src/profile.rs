@@ -187,12 +187,11 @@ impl Profile {
         let model = if self.container.has("expression_model") {
             let bytes = self.container.u8("expression_model")?;
             let label = self.path().join("expression_model");
-            let m = OnnxModel::load_bytes(&label, bytes, Some(Role::Expression), threads).map_err(
-                |source| ProfileError::Model {
+            let mut m = OnnxModel::load_bytes(&label, bytes, Some(Role::Expression), threads)
+                .map_err(|source| ProfileError::Model {
                     path: self.path().to_path_buf(),
                     source,
-                },
-            )?;
+                })?;
             if m.info.context != base.info.context
                 || m.info.feature_dim != base.info.feature_dim
                 || m.info.conditioning != base.info.conditioning
@@ -201,6 +200,16 @@ impl Profile {
                     "its merged expression model's contract (context, feature width, conditioning) differs \
                      from the base model's",
                 ));
+            }
+            // Its first run's lazy work here, on the binding thread, not in the inference thread's switch.
+            if let Err(e) =
+                crate::pipeline::expression::warm_up_window(&mut m, base.info.context + 1)
+            {
+                log::warn!(
+                    "profile {}: warming up its merged model: {}",
+                    self.path().display(),
+                    crate::error::chain(&e)
+                );
             }
             Some(m)
         } else {
@@ -241,7 +250,9 @@ impl Profile {
         let label = self.path().join("expression_model.step");
         let step =
             crate::pipeline::expression_step::with_parent_weights(&src.read()?, merged, &label)?;
-        OnnxModel::load_bytes(&label, &step, Some(Role::ExpressionStep), threads)
+        let mut m = OnnxModel::load_bytes(&label, &step, Some(Role::ExpressionStep), threads)?;
+        crate::pipeline::expression_step::warm_up(&mut m)?;
+        Ok(m)
     }
 
     /// Writes a profile that holds `pose` and, when given, the tensors of an expression profile from the

@@ -133,6 +133,29 @@ fn steps(
     Ok(data)
 }
 
+/// Runs a window graph once on a zero window of `frames` output frames (the live window: context + step), so
+/// that ONNX Runtime's lazy first-run work happens off the inference thread (a profile's merged model, bound on
+/// a profile thread).
+pub fn warm_up_window(model: &mut OnnxModel, frames: usize) -> Result<(), Error> {
+    let dim = model.info.feature_dim;
+    let conditioning: BTreeMap<String, Vec<f32>> = model
+        .info
+        .conditioning
+        .iter()
+        .map(|(k, &w)| (k.clone(), vec![0.0; w]))
+        .collect();
+    let n = FEATURES_PER_FRAME * frames.max(1);
+    infer(
+        model,
+        &conditioning,
+        &vec![0.0; n * dim],
+        n,
+        dim,
+        frames.max(1),
+    )?;
+    Ok(())
+}
+
 impl ExpressionStage {
     pub fn new(model: OnnxModel, win: ExpressionWindow) -> Self {
         let dim = model.info.feature_dim;

@@ -213,6 +213,21 @@ impl StepCache {
     }
 }
 
+/// Runs `model` (a step graph) once on zeros, so that ONNX Runtime's lazy first-run work (allocations, kernel
+/// selection) happens here (a profile thread binding a profile), not on the inference thread's first frame.
+pub fn warm_up(model: &mut OnnxModel) -> Result<(), ModelError> {
+    let mut cache = StepCache::new(model)?;
+    let dim = model.info.feature_dim;
+    let conditioning: BTreeMap<String, Vec<f32>> = model
+        .info
+        .conditioning
+        .iter()
+        .map(|(k, &w)| (k.clone(), vec![0.0; w]))
+        .collect();
+    cache.run(model, &conditioning, &vec![0.0; 2 * dim], dim)?;
+    Ok(())
+}
+
 /// The step graph `step` with its `parent_initializers` replaced by the initializers of the same names in
 /// `parent` (a window graph of the same export, e.g. a profile's merged expression model). An initializer the
 /// parent lacks, or holds with other dimensions or type, is an error naming it.
