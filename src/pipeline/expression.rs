@@ -5,8 +5,9 @@
 //! one call on its two feature frames and rolling caches instead of a window of context + 1 frames: the same
 //! frames (the window's context covers the model's receptive field, which `with_step` requires), at a fraction of
 //! the cost. A profile runs its own step graph (its merged weights in the base step graph) or, if it has a merged
-//! model that could not become one, its merged window model. A switch fills the new profile's caches from the
-//! buffered feature history (the window's context), so its first frame is the one the window path gives.
+//! model that could not become one, its merged window model. After a switch the new profile runs windows while
+//! its caches are filled from the buffered feature history (the window's context), a few frames per emitted
+//! frame, then steps: every frame is the one the window path gives.
 
 use super::expression_step::{StepCache, StepSource};
 use super::stage::{ExpressionFrame, FeatureFrame, StageError, StreamingStage};
@@ -180,9 +181,10 @@ impl ExpressionStage {
     }
 
     /// Runs one output frame per call on `step` (the base model's step graph, checked against it with
-    /// [`super::expression_step::check_fits`]) when the window's frames are those of a whole-stream pass: one
-    /// frame per step or more, no lookahead, a context that covers the declared receptive field. Otherwise (or
-    /// when the caches cannot be made) the stage keeps its windows and says so in the log.
+    /// [`super::expression_step::check_fits`]; `source` its file) when the window's frames are those of a
+    /// whole-stream pass: no lookahead and a context that covers the declared receptive field (any step: a
+    /// window of several frames becomes as many calls). Otherwise (or when the caches cannot be made) the stage
+    /// keeps its windows and says so in the log.
     pub fn with_step(mut self, step: OnnxModel, source: StepSource) -> Self {
         let win = self.input.window();
         let rf = self.model.info.receptive_field_frames;

@@ -289,3 +289,55 @@ pub fn with_parent_weights(
     s.write_to_bytes()
         .map_err(|e| err(format!("serialising the step graph: {e}")))
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn bundled(name: &str) -> Vec<u8> {
+        std::fs::read(
+            Path::new(env!("CARGO_MANIFEST_DIR"))
+                .join("models")
+                .join(name),
+        )
+        .unwrap()
+    }
+
+    fn weights(bytes: &[u8]) -> BTreeMap<String, (Vec<i64>, Vec<u8>)> {
+        ModelProto::parse_from_bytes(bytes)
+            .unwrap()
+            .graph
+            .initializer
+            .iter()
+            .map(|t| (t.name.clone(), (t.dims.clone(), t.raw_data.clone())))
+            .collect()
+    }
+
+    #[test]
+    fn parent_weights_come_by_name_and_a_foreign_parent_is_refused() {
+        let step = bundled("expression.step.onnx");
+        let parent = bundled("expression.onnx");
+        // The base step graph holds the base window graph's weights already: copying them changes nothing.
+        let same = with_parent_weights(&step, &parent, Path::new("t")).unwrap();
+        assert_eq!(weights(&same), weights(&step));
+        let shared = weights(&step)
+            .keys()
+            .filter(|k| weights(&parent).contains_key(*k))
+            .count();
+        assert!(shared > 100, "{shared} shared initializers");
+        // Another model's weights: refused, naming the missing initializer.
+        let e = with_parent_weights(&step, &bundled("pose_vq_decoder.onnx"), Path::new("t"))
+            .unwrap_err()
+            .to_string();
+        assert!(e.contains("has no initializer"), "{e}");
+        let e = with_parent_weights(&step, b"not onnx", Path::new("t"))
+            .unwrap_err()
+            .to_string();
+        assert!(e.contains("does not parse"), "{e}");
+        // A window graph as the "step graph": it names no parent initializers.
+        let e = with_parent_weights(&parent, &parent, Path::new("t"))
+            .unwrap_err()
+            .to_string();
+        assert!(e.contains("parent_initializers"), "{e}");
+    }
+}
