@@ -55,7 +55,8 @@ fn bench_offline(c: &mut Criterion) {
 }
 
 fn bench_live_step(c: &mut Criterion) {
-    // One 40 ms hop through resampler + encoder window + expression window, as the worker does it live.
+    // One 40 ms hop through resampler + encoder + expression (the step graph, as the bundle lists it), as the
+    // worker does it live.
     let (mono, rate) = demo();
     let cfg = Config::default();
     let models = Models::load(&bundled(), 1).expect("models");
