@@ -15,7 +15,7 @@ fn example_profile() -> PathBuf {
 }
 
 /// A live pipeline on the bundled models (no pose: the faces are compared); `step` = keep the step graph.
-fn pipeline(step: bool, rate: u32) -> Pipeline {
+fn pipeline(step: bool, rate: u32, hop_frames: usize) -> Pipeline {
     let mut models = Models::load_with(&bundled_models_dir(), 1, false).expect("bundled models");
     assert!(
         models.expression_step.is_some(),
@@ -24,7 +24,8 @@ fn pipeline(step: bool, rate: u32) -> Pipeline {
     if !step {
         models.expression_step = None;
     }
-    let cfg = adamesh::config::Config::default();
+    let mut cfg = adamesh::config::Config::default();
+    cfg.stream.hop_frames = hop_frames;
     let p = Pipeline::new(models, rate, &cfg.stream).expect("pipeline");
     assert_eq!(p.expression_is_stepped(), step);
     p
@@ -56,7 +57,17 @@ enum Event {
 
 /// Streams `mono` in 40 ms blocks; `events` (block index, event) happen before that block.
 fn run(step: bool, mono: &[f32], rate: u32, events: &[(usize, Event)]) -> Vec<OutputFrame> {
-    let mut p = pipeline(step, rate);
+    run_hop(step, mono, rate, events, 1)
+}
+
+fn run_hop(
+    step: bool,
+    mono: &[f32],
+    rate: u32,
+    events: &[(usize, Event)],
+    hop_frames: usize,
+) -> Vec<OutputFrame> {
+    let mut p = pipeline(step, rate, hop_frames);
     let mut out = Vec::new();
     let mut buf = Vec::new();
     let hop = rate as usize / 25;
@@ -147,4 +158,16 @@ fn stepped_frames_equal_windowed_frames_with_a_profile_switches_and_a_reset() {
     // The profile changes the face (so the merged weights did reach the step graph).
     let base = run(true, mono, rate, &[]);
     assert!(worst(&a[..50], &base[..50]) > 1e-2);
+}
+
+#[test]
+fn two_frame_steps_are_stepped_frame_by_frame() {
+    // stream.hop_frames = 2: each window of 2 new frames is 2 step calls; a switch warms 16 frames per window.
+    let (mono, rate) = demo_mono();
+    let mono = &mono[..rate as usize * 4];
+    let events = [(40, Event::Switch(Some(example_profile())))];
+    let a = run_hop(true, mono, rate, &events, 2);
+    let b = run_hop(false, mono, rate, &events, 2);
+    let d = worst(&a, &b);
+    assert!(d < TOL, "stepped vs windowed, 2-frame steps: {d:e}");
 }
