@@ -43,7 +43,8 @@ from ..corpus.audio import read_wav, wav_bytes
 from ..encoder.data import RELIABLE_TRANSCRIPTS, real_heldout
 from . import data as D
 from .evaluate import CLOSURE_GAP
-from .tables import _setup, onnx_predictions
+from .tables import _setup, onnx_predictions, predictions
+from .train import load_checkpoint
 
 JAW, CLOSE = INDEX["jawOpen"], INDEX["mouthClose"]
 OPENNESS = {"AA": 5, "AE": 5, "AW": 5, "AY": 5, "AO": 4, "AH": 4, "EH": 4, "OY": 4, "EY": 3, "OW": 3, "ER": 3,
@@ -173,7 +174,11 @@ def evaluate(models: list[str], encoder, corpus, features, runtime: str | None, 
         segs = [segments(corpus, r, phones) for r in kept]
         lens = [len(by_id[r["id"]]["expression"]) for r in kept]
         for m in models:
-            preds = onnx_predictions(m, [by_id[r["id"]] for r in kept])
+            its = [by_id[r["id"]] for r in kept]
+            if m.endswith(".onnx") or m.startswith("profile:"):
+                preds = onnx_predictions(m, its)
+            else:  # a training checkpoint or weights file: the neutral zero point
+                preds = [p[: len(it["expression"])] for p, it in zip(predictions(load_checkpoint(m)[0], its), its)]
             g[m] = articulation(preds, segs)
             log(f"vowels {group} {m}: {_short(g[m])}")
         if runtime:
@@ -197,7 +202,7 @@ def _short(r: dict) -> str:
 def main(argv=None) -> int:
     p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     p.add_argument("--models", default="models/expression.onnx",
-                   help="comma-separated exported .onnx files or profile:FILE")
+                   help="comma-separated exported .onnx files, profile:FILE or checkpoints (.pt / .amdb)")
     p.add_argument("--encoder", default="models/speech_encoder.onnx")
     p.add_argument("--corpus", default="data/corpus")
     p.add_argument("--features", default="data/features")
