@@ -6,10 +6,12 @@ set -euo pipefail
 cd "$(dirname "$0")/.."
 PERSONA="${1:-ps026}"
 PY=.venv/bin/python
-FILES=(speech_encoder.onnx speech_encoder.frontend.onnx speech_encoder.context.onnx expression.onnx
+FILES=(speech_encoder.onnx speech_encoder.frontend.onnx speech_encoder.context.onnx speech_encoder.stream.onnx
+       expression.onnx
        pose_gpt_step.onnx pose_vq_encoder.onnx pose_vq_decoder.onnx pose_styles=pose_styles.amdb
        speech_clusters=speech_encoder.kmeans512.npy)
 $PY -m adamesh_train.encoder split --model models/speech_encoder.onnx
+$PY -m adamesh_train.encoder stream-export --model models/speech_encoder.onnx
 $PY -m adamesh_train.manifest --dir models "${FILES[@]}" > /dev/null
 $PY -m adamesh_train.reference --corpus data/corpus --persona "$PERSONA" --out models/profiles/default.ref
 cargo build --release --quiet

@@ -44,7 +44,7 @@ fn encoder_stage_equals_the_toolkit_features() {
         },
     );
     if let Some(split) = models.encoder_split {
-        stage = stage.with_split(split);
+        stage = stage.with_split(split).unwrap();
     }
     let mut out = Vec::new();
     for c in audio.chunks(320 * 2) {

@@ -1,7 +1,9 @@
 //! What the design buys, measured on this machine with these models (`adamesh bench`):
 //!
-//! - streaming: the incremental encoder (front-end on the new samples, context graph on cached frame features)
-//!   vs the whole-window encoder on the live window vs re-encoding a whole sliding window of audio every hop;
+//! - streaming: the streamed encoder (front-end on the new samples, the stream graph on the new frame rows
+//!   with its cached state) vs the incremental encoder (front-end on the new samples, context graph on cached
+//!   frame features) vs the whole-window encoder on the live window vs re-encoding a whole sliding window of
+//!   audio every hop;
 //! - Pose GPT with its key-value cache (one step at full context) vs without (every token re-runs its whole
 //!   context: emulated as `max_context` cached steps from an empty cache, which is what the exported step
 //!   graph can do; a batched prefill graph would be somewhat cheaper per token);
@@ -57,8 +59,10 @@ impl Timing {
 /// Streaming vs re-encoding, per 40 ms hop.
 #[derive(Debug, Clone, PartialEq, Serialize)]
 pub struct StreamingCost {
-    /// The incremental encoder (split graphs), when the manifest lists them.
+    /// The incremental encoder (split graphs, context graph on the window), when the manifest lists them.
     pub incremental: Option<Timing>,
+    /// The streamed encoder (front-end + stream graph), when the manifest lists the stream graph too.
+    pub streamed: Option<Timing>,
     /// The whole-window encoder on the live window (context + step + lookahead).
     pub live_window: Timing,
     pub live_window_samples: usize,
@@ -181,20 +185,30 @@ fn streaming_cost(
     let window = encoder_window(&cfg.stream, &info);
     let hop = MODEL_RATE as usize / 25;
     let audio = at_least(speech, (o.hops + window.context + 8) * hop * 2);
-    let incremental = match (
-        manifest.entry(Role::SpeechEncoderFrontend),
-        manifest.entry(Role::SpeechEncoderContext),
-    ) {
-        (Some(_), Some(_)) => {
-            let split = crate::pipeline::encoder::SplitEncoder {
-                frontend: load(Role::SpeechEncoderFrontend)?,
-                context: load(Role::SpeechEncoderContext)?,
-            };
-            let mut stage = EncoderStage::new(load(Role::SpeechEncoder)?, window).with_split(split);
-            Some(time_encoder_stage(&mut stage, &audio, o.hops)?)
+    let split_timing = |stream: bool| -> Result<Option<Timing>, Error> {
+        let listed = manifest.entry(Role::SpeechEncoderFrontend).is_some()
+            && manifest.entry(Role::SpeechEncoderContext).is_some()
+            && (!stream || manifest.entry(Role::SpeechEncoderStream).is_some());
+        if !listed {
+            return Ok(None);
         }
-        _ => None,
+        let split = crate::pipeline::encoder::SplitEncoder {
+            frontend: load(Role::SpeechEncoderFrontend)?,
+            context: load(Role::SpeechEncoderContext)?,
+            stream: if stream {
+                Some(load(Role::SpeechEncoderStream)?)
+            } else {
+                None
+            },
+        };
+        let mut stage = EncoderStage::new(load(Role::SpeechEncoder)?, window).with_split(split)?;
+        if stream && !stage.is_streamed() {
+            return Ok(None);
+        }
+        Ok(Some(time_encoder_stage(&mut stage, &audio, o.hops)?))
     };
+    let incremental = split_timing(false)?;
+    let streamed = split_timing(true)?;
     let mut whole = EncoderStage::new(load(Role::SpeechEncoder)?, window);
     let live_window = time_encoder_stage(&mut whole, &audio, o.hops)?;
     let frames = window.context + window.step + window.lookahead;
@@ -214,6 +228,7 @@ fn streaming_cost(
     }
     Ok(StreamingCost {
         incremental,
+        streamed,
         live_window,
         live_window_samples,
         reencode: Timing::of(times),

@@ -113,6 +113,14 @@ impl BenchReport {
             ));
         }
         let st = &d.streaming;
+        if let Some(sd) = st.streamed {
+            s.push_str(&format!(
+                "streaming: streamed encoder (stream graph) {:.2} ms per 40 ms hop (p99 {:.2}, {:.1}% of a core)\n",
+                sd.p50_ms,
+                sd.p99_ms,
+                sd.share_at(0.04) * 100.0
+            ));
+        }
         if let Some(inc) = st.incremental {
             s.push_str(&format!(
                 "streaming: incremental encoder {:.2} ms per 40 ms hop (p99 {:.2}, {:.1}% of a core)\n",

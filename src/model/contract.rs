@@ -51,11 +51,15 @@ pub enum Role {
     SpeechEncoderFrontend,
     /// The rest of the speech encoder (`frame_features` -> `last_hidden_state`).
     SpeechEncoderContext,
+    /// The context part as a streaming step graph: new `frame_features` + `state` -> the newest frames +
+    /// `state_out` (training/adamesh_train/encoder/stream.py).
+    SpeechEncoderStream,
 }
 
-const ROLES: [(Role, &str); 10] = [
+const ROLES: [(Role, &str); 11] = [
     (Role::SpeechEncoderFrontend, "speech_encoder_frontend"),
     (Role::SpeechEncoderContext, "speech_encoder_context"),
+    (Role::SpeechEncoderStream, "speech_encoder_stream"),
     (Role::SpeechEncoder, "speech_encoder"),
     (Role::Expression, "expression"),
     (Role::Profile, "profile"),
@@ -81,6 +85,7 @@ impl Role {
             Role::SpeechEncoder
                 | Role::SpeechEncoderFrontend
                 | Role::SpeechEncoderContext
+                | Role::SpeechEncoderStream
                 | Role::Expression
                 | Role::PoseVqEncoder
                 | Role::PoseVqDecoder
@@ -237,6 +242,22 @@ const SPEECH_META: &[MetaSpec] = &[
     opt("attention_left", Text),
     opt("attention_right", Text),
 ];
+/// The streaming step graph: the speech contract plus its state geometry and the file it was made from.
+const STREAM_META: &[MetaSpec] = &[
+    req("feature_dim", Uint),
+    req("frame_rate", Uint),
+    req("context", Uint),
+    req("lookahead", Uint),
+    req("sample_rate", Uint),
+    req("hop", Uint),
+    req("receptive_field", Uint),
+    req("attention_left", Text),
+    req("attention_right", Text),
+    // Rows of `state` (frames of feature_dim values) and the frames the output has beyond the new ones.
+    req("state_rows", Uint),
+    req("stream_lookahead", Uint),
+    req("parent_sha256", Text),
+];
 const SAMPLES: TensorSpec = f32_tensor(names::INPUT_VALUES, &[Is(1), Any]);
 const FRAME_ROWS: TensorSpec =
     f32_tensor(names::FRAME_FEATURES, &[Is(1), Any, Meta("feature_dim")]);
@@ -278,6 +299,25 @@ pub const CONTRACTS: &[RoleContract] = &[
         SPEECH_META,
         &[FRAME_ROWS],
         &[HIDDEN],
+    ),
+    onnx_role(
+        Role::SpeechEncoderStream,
+        STREAM_META,
+        &[
+            FRAME_ROWS,
+            f32_tensor(
+                names::STATE,
+                &[Is(1), Meta("state_rows"), Meta("feature_dim")],
+            ),
+            i64_tensor(names::PAST_FRAMES, &[Is(1)]),
+        ],
+        &[
+            HIDDEN,
+            f32_tensor(
+                names::STATE_OUT,
+                &[Is(1), Meta("state_rows"), Meta("feature_dim")],
+            ),
+        ],
     ),
     RoleContract {
         role: Role::Expression,
@@ -761,7 +801,10 @@ fn role_info(
     path: &Path,
 ) -> Result<RoleInfo, ModelError> {
     match role {
-        Role::SpeechEncoder | Role::SpeechEncoderFrontend | Role::SpeechEncoderContext => {
+        Role::SpeechEncoder
+        | Role::SpeechEncoderFrontend
+        | Role::SpeechEncoderContext
+        | Role::SpeechEncoderStream => {
             if info.feature_dim == 0 {
                 return Err(mismatch(path, "feature_dim is 0"));
             }

@@ -4,6 +4,11 @@
 pub const INPUT_VALUES: &str = "input_values";
 /// The speech encoder front-end's per-frame features, the context graph's input: f32 [1, frames, feature_dim].
 pub const FRAME_FEATURES: &str = "frame_features";
+/// Speech encoder stream graph: its state in, f32 [1, state_rows, feature_dim] (zeros at a stream's start),
+/// the state after the call out, and the frames fed before the call, i64 [1].
+pub const STATE: &str = "state";
+pub const STATE_OUT: &str = "state_out";
+pub const PAST_FRAMES: &str = "past_frames";
 /// Speech encoder features: f32 [1, frames, feature_dim].
 pub const LAST_HIDDEN_STATE: &str = "last_hidden_state";
 /// Expression model input (encoder features) and Pose GPT audio features: f32 [1, frames, feature_dim].

@@ -145,6 +145,25 @@ impl OnnxModel {
         inputs: &[Input<'_>],
         outputs: &[&str],
     ) -> Result<Vec<Output>, ModelError> {
+        let mut result: Vec<Output> = outputs.iter().map(|_| (Vec::new(), Vec::new())).collect();
+        {
+            let mut dst: Vec<OutputInto<'_>> = outputs
+                .iter()
+                .zip(result.iter_mut())
+                .map(|(name, (shape, data))| (*name, shape, data))
+                .collect();
+            self.run_into(inputs, &mut dst)?;
+        }
+        Ok(result)
+    }
+
+    /// [`OnnxModel::run_typed`] into caller-owned buffers: each output's shape and values replace the contents
+    /// of its two vectors (their capacity is kept, so a caller that reuses them does not allocate per call).
+    pub fn run_into(
+        &mut self,
+        inputs: &[Input<'_>],
+        outputs: &mut [OutputInto<'_>],
+    ) -> Result<(), ModelError> {
         let t0 = std::time::Instant::now();
         let mut values: Vec<(String, ort::session::SessionInputValue<'_>)> =
             Vec::with_capacity(inputs.len());
@@ -169,9 +188,8 @@ impl OnnxModel {
             reason: e.to_string(),
         })?;
         let after_run = std::time::Instant::now();
-        let mut result = Vec::with_capacity(outputs.len());
-        for output in outputs {
-            let v = outs.get(output).ok_or_else(|| ModelError::Run {
+        for (output, shape_out, data_out) in outputs.iter_mut() {
+            let v = outs.get(*output).ok_or_else(|| ModelError::Run {
                 path: path.clone(),
                 reason: format!("no output `{output}`"),
             })?;
@@ -179,19 +197,22 @@ impl OnnxModel {
                 path: path.clone(),
                 reason: format!("output `{output}`: {e}"),
             })?;
-            result.push((
-                shape.iter().map(|&d| d.max(0) as usize).collect(),
-                data.to_vec(),
-            ));
+            shape_out.clear();
+            shape_out.extend(shape.iter().map(|&d| d.max(0) as usize));
+            data_out.clear();
+            data_out.extend_from_slice(data);
         }
         // What this call cost beyond the session's own run (tensor views in, copies out).
         timing::add(
             timing::Stage::OrtOverhead,
             (before_run + after_run.elapsed()).as_nanos() as u64,
         );
-        Ok(result)
+        Ok(())
     }
 }
+
+/// Where [`OnnxModel::run_into`] writes one output: (name, shape, values).
+pub type OutputInto<'a> = (&'a str, &'a mut Vec<usize>, &'a mut Vec<f32>);
 
 /// One output tensor: shape and values.
 pub type Output = (Vec<usize>, Vec<f32>);

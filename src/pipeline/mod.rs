@@ -63,7 +63,8 @@ pub fn resolve_profile(
     }
 }
 
-/// The split encoder graphs, if the manifest lists both and they were cut from this encoder file.
+/// The split encoder graphs, if the manifest lists both and they were cut from this encoder file; with the
+/// stream graph when the manifest lists it too (made from the same file).
 fn load_split(
     manifest: &Manifest,
     encoder: &OnnxModel,
@@ -102,6 +103,10 @@ fn load_split(
     Ok(Some(encoder::SplitEncoder {
         frontend: load(Role::SpeechEncoderFrontend)?,
         context: load(Role::SpeechEncoderContext)?,
+        stream: match manifest.entry(Role::SpeechEncoderStream) {
+            Some(_) => Some(load(Role::SpeechEncoderStream)?),
+            None => None,
+        },
     }))
 }
 
@@ -348,7 +353,7 @@ impl Pipeline {
             profiles: crossbeam_channel::bounded(PROFILE_QUEUE),
             resampler: StreamResampler::new(source_rate, MODEL_RATE)?,
             encoder: match models.encoder_split {
-                Some(split) => EncoderStage::new(models.encoder, enc_win).with_split(split),
+                Some(split) => EncoderStage::new(models.encoder, enc_win).with_split(split)?,
                 None => EncoderStage::new(models.encoder, enc_win),
             },
             expression: ExpressionStage::new(models.expression, expr_win),

@@ -14,7 +14,7 @@ import onnx
 
 from .common import sha256_file
 
-ROLES = ("speech_encoder", "speech_encoder_frontend", "speech_encoder_context", "expression", "pose_vq_encoder", "pose_vq_decoder", "pose_gpt")
+ROLES = ("speech_encoder", "speech_encoder_frontend", "speech_encoder_context", "speech_encoder_stream", "expression", "pose_vq_encoder", "pose_vq_decoder", "pose_gpt")
 DATA_ROLES = ("pose_styles", "speech_clusters", "profile")
 
 

@@ -7,6 +7,8 @@ contract.
     python -m adamesh_train.encoder export --ckpt data/checkpoints/encoder/best.pt --corpus data/corpus --out models
     python -m adamesh_train.encoder export-hubert --model facebook/hubert-base-ls960 --out models/hubert_base.onnx
     python -m adamesh_train.encoder bench  --onnx models/speech_encoder.onnx
+    python -m adamesh_train.encoder split  --model models/speech_encoder.onnx
+    python -m adamesh_train.encoder stream-export --model models/speech_encoder.onnx
 
 `export` writes speech_encoder.onnx (fp32), speech_encoder.int8.onnx (MatMul int8), speech_encoder.kmeans512.npy,
 the evaluation JSON and the posterior plot, and prints sha256 and sizes.
@@ -31,6 +33,7 @@ from .model import EncoderConfig
 from .onnx_io import bench_window, read_metadata
 from .release import release
 from .split import split
+from .stream import export_stream, stream_report
 from .train import train
 
 
@@ -88,6 +91,14 @@ def cmd_export_hubert(a) -> int:
 def cmd_split(a) -> int:
     front, ctx, rep = split(Path(a.model), Path(a.out) if a.out else None)
     print(f"{front}\n{ctx}\n{rep}")
+    return 0
+
+
+def cmd_stream_export(a) -> int:
+    out, rep = export_stream(Path(a.model), Path(a.out) if a.out else None)
+    rep.update(stream_report(out, Path(a.model), Path(a.wav_dir) if a.wav_dir else None, a.max_wavs))
+    print(out)
+    print(json.dumps(rep, indent=1))
     return 0
 
 
@@ -174,6 +185,13 @@ def parser() -> argparse.ArgumentParser:
     sp.add_argument("--model", default="models/speech_encoder.onnx")
     sp.add_argument("--out", default=None, help="folder (default: beside the model)")
     sp.set_defaults(func=cmd_split)
+    se = sub.add_parser("stream-export", help="the streaming step graph (<stem>.stream.onnx) of the context part")
+    se.add_argument("--model", default="models/speech_encoder.onnx",
+                    help="the speech encoder (its split graphs beside it are used for the checks)")
+    se.add_argument("--out", default=None, help="file (default: <stem>.stream.onnx beside the model)")
+    se.add_argument("--wav-dir", default=None, help="also check on these WAVs (16 kHz mono; first --max-wavs)")
+    se.add_argument("--max-wavs", type=int, default=20)
+    se.set_defaults(func=cmd_stream_export)
     b = sub.add_parser("bench", help="cost of the runtime window on N threads")
     b.add_argument("--onnx", required=True)
     b.add_argument("--context", type=int)
