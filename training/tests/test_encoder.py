@@ -421,3 +421,70 @@ def test_export_is_unchanged_by_the_masked_prediction_parameters(tmp_path):
     with torch.no_grad():
         ref = model(torch.from_numpy(x)[None])[0].numpy()
     assert np.abs(run(ort_session(b), x) - ref).max() < 1e-4
+
+
+# --- the streaming step graph (encoder/stream.py) ---------------------------------------------------------------
+def _banded_copy(tiny, tmp_path) -> Path:
+    """The TINY export with the band metadata a release carries (`attention_left`/`attention_right`)."""
+    from adamesh_train.encoder.onnx_io import add_metadata
+
+    _, path = tiny
+    model = tmp_path / "enc.onnx"
+    meta = read_metadata(path)
+    model.write_bytes(path.read_bytes())
+    add_metadata(model, {**meta, "attention_left": "3,2", "attention_right": "1,2"})
+    return model
+
+
+def test_stream_graph_equals_the_windowed_context_graph(tiny, tmp_path):
+    """FIXTURE model (random weights, TINY: per-layer left (3, 2), right (1, 2)): the stream graph made from the
+    exported encoder reproduces the runtime's windowed path (context graph on context + step + lookahead rows,
+    cut at the rows there are) at every lookahead up to the contract's, from the start of the stream."""
+    from adamesh_train.encoder.split import split
+    from adamesh_train.encoder.stream import check, export_stream, run_stream
+
+    model = _banded_copy(tiny, tmp_path)
+    front, ctx, _ = split(model)
+    out, rep = export_stream(model)
+    assert out == tmp_path / "enc.stream.onnx"
+    m = read_metadata(out)
+    # state: 2 feature rows (kernel 3) + left + right rows per layer; output tail = the contract's lookahead
+    assert rep["rows"] == 2 + (3 + 1) + (2 + 2) and m["state_rows"] == str(rep["rows"])
+    assert m["role"] == "speech_encoder_stream" and m["stream_lookahead"] == m["lookahead"] == "4"
+    assert m["parent_sha256"] == read_metadata(ctx)["parent_sha256"] and m["context"] == "6"
+    s = ort_session(out)
+    assert [i.name for i in s.get_inputs()] == ["frame_features", "state", "past_frames"]
+    assert s.get_inputs()[1].shape == [1, rep["rows"], 32] and s.get_inputs()[2].type == "tensor(int64)"
+    feats = ort_session(front).run(["frame_features"], {"input_values": _audio(16000 * 2, 5)[None]})[0][0]
+    res = check(out, ctx, feats, 6, lookaheads=(0, 1, 2, 3, 4), step=2)
+    assert max(res.values()) < 1e-5, res
+    res1 = check(out, ctx, feats, 6, lookaheads=(0, 4), step=1)
+    assert max(res1.values()) < 1e-5, res1
+    # Sensitivity: ignoring `past_frames` (treating the zero state as real frames) changes the first frames.
+    rows = rep["rows"]
+    a = run_stream(s, feats, rows, [6] + [2] * 10)
+    d = feats.shape[1]
+    y, _ = s.run(None, {"frame_features": feats[None, :6], "state": np.zeros((1, rows, d), np.float32),
+                        "past_frames": np.array([100], np.int64)})
+    assert np.abs(y[0] - a[0]).max() > 1e-3
+    # And a state from the wrong frames changes the frames after it.
+    st = np.random.default_rng(0).standard_normal((1, rows, d)).astype(np.float32)
+    y2, _ = s.run(None, {"frame_features": feats[None, 6:8], "state": st, "past_frames": np.array([6], np.int64)})
+    assert np.abs(y2[0] - a[1]).max() > 1e-3
+
+
+def test_stream_export_cli_on_a_wav_folder(tiny, tmp_path, capsys):
+    """`stream-export` writes the graph and checks it on WAVs (FIXTURE model, a synthetic 8 kHz WAV resampled)."""
+    from adamesh_train.corpus.audio import wav_bytes
+    from adamesh_train.encoder.__main__ import main
+    from adamesh_train.encoder.split import split
+
+    model = _banded_copy(tiny, tmp_path)
+    split(model)
+    (tmp_path / "wav").mkdir()
+    (tmp_path / "wav/a.wav").write_bytes(wav_bytes(_audio(12000, 3)[::2], 8000))
+    assert main(["stream-export", "--model", str(model), "--wav-dir", str(tmp_path / "wav")]) == 0
+    text = capsys.readouterr().out
+    rep = json.loads(text[text.index("{"):])
+    assert rep["wavs"]["files"] == 1 and rep["wavs"]["frames"] > 30
+    assert max(v for k, v in rep["wavs"].items() if k.endswith("max_abs")) < 1e-5

@@ -69,9 +69,12 @@ class ContextWeights:
 
 def _consts(m: onnx.ModelProto) -> dict:
     vals = {i.name: numpy_helper.to_array(i) for i in m.graph.initializer}
-    for n in m.graph.node:
+    for n in m.graph.node:  # in topological order: an Identity of a constant (the exporter's deduplicated
+        # equal initializers, e.g. layer norms still at their initial values) is that constant
         if n.op_type == "Constant" and n.attribute and n.attribute[0].name == "value":
             vals[n.output[0]] = numpy_helper.to_array(n.attribute[0].t)
+        elif n.op_type == "Identity" and n.input[0] in vals:
+            vals[n.output[0]] = vals[n.input[0]]
     return vals
 
 
