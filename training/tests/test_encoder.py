@@ -448,8 +448,9 @@ def test_stream_graph_equals_the_windowed_context_graph(tiny, tmp_path):
     out, rep = export_stream(model)
     assert out == tmp_path / "enc.stream.onnx"
     m = read_metadata(out)
-    # state: 2 feature rows (kernel 3) + left + right rows per layer; output tail = the contract's lookahead
-    assert rep["rows"] == 2 + (3 + 1) + (2 + 2) and m["state_rows"] == str(rep["rows"])
+    # state: 2 feature rows (kernel 3) + per layer keys and values of left + right frames and right input rows;
+    # the output's tail = the contract's lookahead
+    assert rep["rows"] == 2 + (2 * (3 + 1) + 1) + (2 * (2 + 2) + 2) and m["state_rows"] == str(rep["rows"])
     assert m["role"] == "speech_encoder_stream" and m["stream_lookahead"] == m["lookahead"] == "4"
     assert m["parent_sha256"] == read_metadata(ctx)["parent_sha256"] and m["context"] == "6"
     s = ort_session(out)

@@ -139,7 +139,9 @@ def _final_ln(m: onnx.ModelProto, arr) -> tuple:
 
 @dataclass(frozen=True)
 class StreamLayout:
-    """Rows of `state` (frames of width D): the last 2P frame features, then per layer i its input rows."""
+    """Rows of `state` (frames of width D): the last 2P frame features, then per layer i the keys and the values
+    (before the split into heads) of its c_i = left_i + right_i final key frames and its input h_i of the last
+    right_i of them (their layer output is still provisional: recomputed every call)."""
     pos_half: int          # P = K // 2
     left: tuple
     right: tuple
@@ -158,14 +160,16 @@ class StreamLayout:
 
     @property
     def rows(self) -> int:
-        return 2 * self.pos_half + sum(self.caches)
+        return 2 * self.pos_half + sum(2 * c + r for c, r in zip(self.caches, self.right))
 
     @property
     def lookahead(self) -> int:
         return self.tails[-1]
 
     def describe(self) -> str:
-        parts = [f"features:{2 * self.pos_half}"] + [f"layer{i}_input:{c}" for i, c in enumerate(self.caches)]
+        parts = [f"features:{2 * self.pos_half}"]
+        for i, (c, r) in enumerate(zip(self.caches, self.right)):
+            parts += [f"layer{i}_keys:{c}", f"layer{i}_values:{c}", f"layer{i}_input:{r}"]
         return ",".join(parts)
 
 
@@ -199,28 +203,34 @@ class StreamStep(nn.Module):
         self.params.append(self.fln[0])
         self.params.append(self.fln[1])
 
-    def _attend(self, ent, h, q_start: int, key_frame0, rel_off: int, left: int, right: int):
+    def _layer(self, ent, h_q, k_cache, v_cache, n_new, key_frame0, left: int, right: int):
+        """Layer i on its query rows `h_q` (h_i at [e_prev - f_i - r_i, e): the last r_i final rows, then the
+        n_new = n + f_i new or provisional ones) with the cached keys / values of the c_i final rows before
+        those. Returns h_{i+1} at the query frames and the keys / values of all c_i + n_new key frames."""
         d = self.d
         hd = d // self.heads
-        x = nn.functional.layer_norm(h, (d,), ent["ln1"][0], ent["ln1"][1], LN_EPS)
-        xq = x[:, q_start:]
-        tq, tk = xq.shape[1], x.shape[1]
-        q = _lin(xq, ent["q"]).reshape(1, tq, self.heads, hd).transpose(1, 2)
-        k = _lin(x, ent["k"]).reshape(1, tk, self.heads, hd).permute(0, 2, 3, 1)
-        v = _lin(x, ent["v"]).reshape(1, tk, self.heads, hd).transpose(1, 2)
-        s = (q @ k) * (hd ** -0.5)
+        x = nn.functional.layer_norm(h_q, (d,), ent["ln1"][0], ent["ln1"][1], LN_EPS)
+        tq = x.shape[1]
+        xn = x[:, tq - n_new:]
+        k_all = torch.cat([k_cache, _lin(xn, ent["k"])], 1)
+        v_all = torch.cat([v_cache, _lin(xn, ent["v"])], 1)
+        tk = k_all.shape[1]
+        q = _lin(x, ent["q"]).reshape(1, tq, self.heads, hd).transpose(1, 2)
+        k = k_all.reshape(1, tk, self.heads, hd).permute(0, 2, 3, 1)
+        v = v_all.reshape(1, tk, self.heads, hd).transpose(1, 2)
+        sc = (q @ k) * (hd ** -0.5)
         jq = torch.arange(tq).unsqueeze(1)
         jk = torch.arange(tk).unsqueeze(0)
-        rel = jk - jq - rel_off  # key frame - query frame
+        rel = jk - jq - (tk - tq)  # key frame - query frame (both ranges end at e)
         ok = (rel >= -left) & (rel <= right) & ((jk + key_frame0) >= 0)
         mask = torch.where(ok, torch.zeros(()), torch.full((), torch.finfo(torch.float32).min / 2))
-        a = torch.softmax(s + mask, dim=-1) @ v
+        a = torch.softmax(sc + mask, dim=-1) @ v
         a = a.transpose(1, 2).reshape(1, tq, d)
-        h = h[:, q_start:] + _lin(a, ent["o"])
+        h = h_q + _lin(a, ent["o"])
         y = nn.functional.layer_norm(h, (d,), ent["ln2"][0], ent["ln2"][1], LN_EPS)
         y = _lin(y, ent["ff1"])
         y = y * 0.5 * (1.0 + torch.erf(y / 1.4142135381698608))
-        return h + _lin(y, ent["ff2"])
+        return h + _lin(y, ent["ff2"]), k_all, v_all
 
     def forward(self, frame_features, state, past_frames):
         lay = self.layout
@@ -233,15 +243,21 @@ class StreamStep(nn.Module):
         conv = nn.functional.conv1d(padded.transpose(1, 2), self.conv_w, self.conv_b, groups=self.groups)
         conv = conv * 0.5 * (1.0 + torch.erf(conv / 1.4142135381698608))
         h_new = feats[:, p:] + conv.transpose(1, 2)                       # h_0 at [e_prev - P, e)
-        outs = [feats[:, -fc:]]
+        outs = [feats[:, feats.shape[1] - fc:]]
         row = fc
         past = past_frames.reshape(())
         for i, (ent, lo, r, c) in enumerate(zip(self.lw, lay.left, lay.right, lay.caches)):
-            h = torch.cat([state[:, row:row + c], h_new], 1)              # h_i at [e_prev - f_i - c, e)
-            row += c
-            outs.append(h[:, h.shape[1] - f[i] - c: h.shape[1] - f[i]])   # final rows for the next call
-            # queries: h_{i+1} at [e_prev - f_{i+1}, e) = the last n + f_{i+1} rows, from index c - r
-            h_new = self._attend(ent, h, c - r, past - f[i] - c, c - r, lo, r)
+            k_cache, v_cache = state[:, row:row + c], state[:, row + c:row + 2 * c]
+            h_tail = state[:, row + 2 * c:row + 2 * c + r]
+            row += 2 * c + r
+            n_new = h_new.shape[1]                                        # n + f_i rows: [e_prev - f_i, e)
+            h_q = torch.cat([h_tail, h_new], 1)                           # h_i at [e_prev - f_i - r, e)
+            h_next, k_all, v_all = self._layer(ent, h_q, k_cache, v_cache, n_new, past - f[i] - c, lo, r)
+            # the final rows for the next call: keys / values of [e - f_i - c, e - f_i), h_i of [e - f_i - r, e - f_i)
+            tk, tq = k_all.shape[1], h_q.shape[1]
+            outs += [k_all[:, tk - f[i] - c:tk - f[i]], v_all[:, tk - f[i] - c:tk - f[i]],
+                     h_q[:, tq - f[i] - r:tq - f[i]]]
+            h_new = h_next                                                # h_{i+1} at [e_prev - f_{i+1}, e)
         y = nn.functional.layer_norm(h_new, (d,), self.fln[0], self.fln[1], LN_EPS)
         return y, torch.cat(outs, 1)
 
