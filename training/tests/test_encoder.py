@@ -484,8 +484,14 @@ def test_stream_export_cli_on_a_wav_folder(tiny, tmp_path, capsys):
     split(model)
     (tmp_path / "wav").mkdir()
     (tmp_path / "wav/a.wav").write_bytes(wav_bytes(_audio(12000, 3)[::2], 8000))
-    assert main(["stream-export", "--model", str(model), "--wav-dir", str(tmp_path / "wav")]) == 0
+    assert main(["stream-export", "--model", str(model), "--wav-dir", str(tmp_path / "wav"), "--int8"]) == 0
     text = capsys.readouterr().out
     rep = json.loads(text[text.index("{"):])
     assert rep["wavs"]["files"] == 1 and rep["wavs"]["frames"] > 30
     assert max(v for k, v in rep["wavs"].items() if k.endswith("max_abs")) < 1e-5
+    # the int8 variant: written beside it, same metadata plus the quantization, close to fp32 but not equal
+    q = rep["int8"]
+    assert q["file"] == str(tmp_path / "enc.stream.int8.onnx") and q["files"] == 1
+    m = read_metadata(Path(q["file"]))
+    assert m["role"] == "speech_encoder_stream" and "per-tensor" in m["quantization"]
+    assert 0 < q["mean_rel_l2"] < 0.1 and q["kmeans_agreement"] is None

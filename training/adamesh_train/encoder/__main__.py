@@ -33,7 +33,7 @@ from .model import EncoderConfig
 from .onnx_io import bench_window, read_metadata
 from .release import release
 from .split import split
-from .stream import export_stream, stream_report
+from .stream import export_stream, int8_report, quantize_stream, stream_report
 from .train import train
 
 
@@ -97,6 +97,13 @@ def cmd_split(a) -> int:
 def cmd_stream_export(a) -> int:
     out, rep = export_stream(Path(a.model), Path(a.out) if a.out else None)
     rep.update(stream_report(out, Path(a.model), Path(a.wav_dir) if a.wav_dir else None, a.max_wavs))
+    if a.int8:
+        q = quantize_stream(out, out.with_name(out.name.replace(".onnx", ".int8.onnx")), a.per_channel)
+        stem = Path(a.model).name[: -len(".onnx")].removesuffix(".context")
+        front = Path(a.model).parent / f"{stem}.frontend.onnx"
+        km = Path(a.model).parent / f"{stem}.kmeans512.npy"
+        wavs = sorted(Path(a.wav_dir).rglob("*.wav"))[:a.max_wavs] if a.wav_dir else []
+        rep["int8"] = {"file": str(q), **int8_report(out, q, front, wavs, km if km.is_file() else None)}
     print(out)
     print(json.dumps(rep, indent=1))
     return 0
@@ -191,6 +198,9 @@ def parser() -> argparse.ArgumentParser:
     se.add_argument("--out", default=None, help="file (default: <stem>.stream.onnx beside the model)")
     se.add_argument("--wav-dir", default=None, help="also check on these WAVs (16 kHz mono; first --max-wavs)")
     se.add_argument("--max-wavs", type=int, default=20)
+    se.add_argument("--int8", action="store_true",
+                    help="also write <stem>.stream.int8.onnx (MatMul int8) and compare it with fp32 on the WAVs")
+    se.add_argument("--per-channel", action="store_true", help="with --int8: per-channel weights")
     se.set_defaults(func=cmd_stream_export)
     b = sub.add_parser("bench", help="cost of the runtime window on N threads")
     b.add_argument("--onnx", required=True)

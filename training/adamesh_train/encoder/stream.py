@@ -38,7 +38,7 @@ from torch import nn
 from ..common import ort_session, sha256_file
 from ..corpus.audio import read_wav, resample
 from .model import HOP, RECEPTIVE_FIELD, SAMPLE_RATE
-from .onnx_io import read_metadata
+from .onnx_io import add_metadata, read_metadata
 
 STREAM_INPUTS = ("frame_features", "state", "past_frames")
 STREAM_OUTPUTS = ("last_hidden_state", "state_out")
@@ -358,10 +358,10 @@ def windowed_context(ctx_sess, feats: np.ndarray, context: int, step: int, looka
     return np.concatenate(out, 0)
 
 
-def streamed(stream_sess, rows: int, feats: np.ndarray, step: int, lookahead: int, tail: int) -> np.ndarray:
-    """The runtime's streamed path: the first call feeds step + lookahead rows, then step rows per call; frames
-    [first, first + step) are rows [-(lookahead + step) - 0, -lookahead) of the call's output (tail = the graph's
-    lookahead: the output has n + tail rows)."""
+def streamed(stream_sess, rows: int, feats: np.ndarray, step: int, lookahead: int) -> np.ndarray:
+    """The runtime's streamed path (src/pipeline/encoder.rs): the first call feeds step + lookahead rows, then
+    step rows per call; frames [first, first + step) are the rows [-(lookahead + step), -lookahead) of the call's
+    output (it ends at the last row fed). `lookahead` up to the graph's `stream_lookahead`."""
     t = feats.shape[0]
     chunks = [step + lookahead] + [step] * ((t - lookahead - step) // step)
     outs = run_stream(stream_sess, feats, rows, chunks)
@@ -374,12 +374,12 @@ def streamed(stream_sess, rows: int, feats: np.ndarray, step: int, lookahead: in
 def check(stream: Path, ctx: Path, feats: np.ndarray, context: int, lookaheads=(0, 1, 2, 4), step: int = 2) -> dict:
     """Max abs difference streamed vs windowed per lookahead, on feature rows `feats` [T, D]."""
     meta = read_metadata(stream)
-    rows, tail = int(meta["state_rows"]), int(meta["stream_lookahead"])
+    rows = int(meta["state_rows"])
     ss, cs = ort_session(stream), ort_session(ctx)
     rep = {}
     for la in lookaheads:
         w = windowed_context(cs, feats, context, step, la)
-        s = streamed(ss, rows, feats, step, la, tail)
+        s = streamed(ss, rows, feats, step, la)
         rep[f"lookahead_{la}_max_abs"] = float(np.abs(w - s).max())
     return rep
 
@@ -445,3 +445,57 @@ def stream_report(stream: Path, model: Path, wav_dir: Path | None = None, max_wa
                 worst[k] = max(worst.get(k, 0.0), v)
         rep["wavs"] = {"dir": str(wav_dir), "files": len(wavs), "frames": frames, **worst}
     return rep
+
+
+def quantize_stream(src: Path, dst: Path, per_channel: bool = False) -> Path:
+    """Dynamic int8 quantization of the stream graph's MatMuls (onnxruntime.quantization); metadata kept. Per
+    tensor by default: per-channel MatMul weights came out less accurate here (models/speech_encoder.md)."""
+    from onnxruntime.quantization import QuantType, quantize_dynamic  # only the int8 variant needs it
+
+    meta = read_metadata(src)
+    quantize_dynamic(str(src), str(dst), op_types_to_quantize=["MatMul"], weight_type=QuantType.QInt8,
+                     per_channel=per_channel)
+    meta["quantization"] = f"int8 dynamic, MatMul only, per-{'channel' if per_channel else 'tensor'}"
+    add_metadata(dst, meta)
+    return dst
+
+
+def int8_report(fp32: Path, int8: Path, front: Path, wavs: list[Path], kmeans: Path | None = None,
+                lookahead: int = 2, step: int = 2, repeats: int = 300) -> dict:
+    """The int8 stream graph against fp32 on WAVs, streamed at `lookahead`: mean relative L2 of the features,
+    agreement of their argmax and (with `kmeans`, [K, D] centroids) of their nearest centroid; and the median
+    CPU ms per hop of both."""
+    rows = int(read_metadata(fp32)["state_rows"])
+    fs, s32, s8 = ort_session(front), ort_session(fp32), ort_session(int8)
+    km = np.load(kmeans) if kmeans is not None else None
+    rel, arg, near, worst = [], [], [], 0.0
+    for w in wavs:
+        f = wav_features(fs, w)
+        a = streamed(s32, rows, f, step, lookahead)
+        b = streamed(s8, rows, f, step, lookahead)
+        rel.append(float(np.linalg.norm(a - b) / (np.linalg.norm(a) + 1e-12)))
+        arg.append(float((a.argmax(-1) == b.argmax(-1)).mean()))
+        worst = max(worst, float(np.abs(a - b).max()))
+        if km is not None:
+            na = ((a[:, None, :] - km[None]) ** 2).sum(-1).argmin(-1)
+            nb = ((b[:, None, :] - km[None]) ** 2).sum(-1).argmin(-1)
+            near.append(float((na == nb).mean()))
+    d = int(read_metadata(fp32)["feature_dim"])
+    r = np.random.default_rng(0)
+    feed = {"frame_features": r.standard_normal((1, step, d)).astype(np.float32),
+            "state": r.standard_normal((1, rows, d)).astype(np.float32), "past_frames": np.array([100], np.int64)}
+
+    def med(sess):
+        for _ in range(10):
+            sess.run(None, feed)
+        cpu = []
+        for _ in range(repeats):
+            c0 = time.thread_time()
+            sess.run(None, feed)
+            cpu.append(time.thread_time() - c0)
+        return round(float(np.median(cpu)) * 1000, 4)
+
+    return {"files": len(wavs), "lookahead": lookahead, "mean_rel_l2": float(np.mean(rel or [0])),
+            "argmax_agreement": float(np.mean(arg or [1])),
+            "kmeans_agreement": float(np.mean(near)) if near else None, "max_abs_diff": worst,
+            "fp32_cpu_ms": med(s32), "int8_cpu_ms": med(s8), "loadavg_1min": round(os.getloadavg()[0], 2)}
