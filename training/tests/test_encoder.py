@@ -484,7 +484,8 @@ def test_stream_export_cli_on_a_wav_folder(tiny, tmp_path, capsys):
     split(model)
     (tmp_path / "wav").mkdir()
     (tmp_path / "wav/a.wav").write_bytes(wav_bytes(_audio(12000, 3)[::2], 8000))
-    assert main(["stream-export", "--model", str(model), "--wav-dir", str(tmp_path / "wav"), "--int8"]) == 0
+    assert main(["stream-export", "--model", str(model), "--wav-dir", str(tmp_path / "wav"), "--int8",
+                 "--bench-repeats", "12"]) == 0
     text = capsys.readouterr().out
     rep = json.loads(text[text.index("{"):])
     assert rep["wavs"]["files"] == 1 and rep["wavs"]["frames"] > 30
@@ -495,3 +496,4 @@ def test_stream_export_cli_on_a_wav_folder(tiny, tmp_path, capsys):
     m = read_metadata(Path(q["file"]))
     assert m["role"] == "speech_encoder_stream" and "per-tensor" in m["quantization"]
     assert 0 < q["mean_rel_l2"] < 0.1 and q["kmeans_agreement"] is None
+    assert rep["cost"]["stream_cpu_ms"] > 0 and rep["cost"]["context_cpu_ms"] > 0

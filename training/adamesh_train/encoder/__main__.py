@@ -33,6 +33,7 @@ from .model import EncoderConfig
 from .onnx_io import bench_window, read_metadata
 from .release import release
 from .split import split
+from .stream import bench as stream_bench
 from .stream import export_stream, int8_report, quantize_stream, stream_report
 from .train import train
 
@@ -97,9 +98,11 @@ def cmd_split(a) -> int:
 def cmd_stream_export(a) -> int:
     out, rep = export_stream(Path(a.model), Path(a.out) if a.out else None)
     rep.update(stream_report(out, Path(a.model), Path(a.wav_dir) if a.wav_dir else None, a.max_wavs))
+    stem = Path(a.model).name[: -len(".onnx")].removesuffix(".context")
+    if a.bench_repeats:
+        rep["cost"] = stream_bench(out, Path(a.model).parent / f"{stem}.context.onnx", a.bench_repeats)
     if a.int8:
         q = quantize_stream(out, out.with_name(out.name.replace(".onnx", ".int8.onnx")), a.per_channel)
-        stem = Path(a.model).name[: -len(".onnx")].removesuffix(".context")
         front = Path(a.model).parent / f"{stem}.frontend.onnx"
         km = Path(a.model).parent / f"{stem}.kmeans512.npy"
         wavs = sorted(Path(a.wav_dir).rglob("*.wav"))[:a.max_wavs] if a.wav_dir else []
@@ -201,6 +204,8 @@ def parser() -> argparse.ArgumentParser:
     se.add_argument("--int8", action="store_true",
                     help="also write <stem>.stream.int8.onnx (MatMul int8) and compare it with fp32 on the WAVs")
     se.add_argument("--per-channel", action="store_true", help="with --int8: per-channel weights")
+    se.add_argument("--bench-repeats", type=int, default=300,
+                    help="CPU ms per hop of the stream graph vs the context graph (0: not measured)")
     se.set_defaults(func=cmd_stream_export)
     b = sub.add_parser("bench", help="cost of the runtime window on N threads")
     b.add_argument("--onnx", required=True)

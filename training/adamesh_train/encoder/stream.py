@@ -384,8 +384,10 @@ def check(stream: Path, ctx: Path, feats: np.ndarray, context: int, lookaheads=(
     return rep
 
 
-def bench(stream: Path, ctx: Path, repeats: int = 300, context: int = 25, step: int = 2, lookahead: int = 4) -> dict:
-    """Median CPU ms per hop: the stream graph on `step` new frames vs the context graph on the window."""
+def bench(stream: Path, ctx: Path, repeats: int = 300, context: int = 25, step: int = 2, lookahead: int = 4,
+          rounds: int = 6) -> dict:
+    """Median CPU ms per hop: the stream graph on `step` new frames vs the context graph on the window, timed in
+    alternating rounds (a shared machine's load then weighs on both alike)."""
     meta = read_metadata(stream)
     rows, d = int(meta["state_rows"]), int(meta["feature_dim"])
     r = np.random.default_rng(0)
@@ -393,19 +395,18 @@ def bench(stream: Path, ctx: Path, repeats: int = 300, context: int = 25, step: 
     win = (r.standard_normal((1, context + step + lookahead, d))).astype(np.float32)
     feed = {"frame_features": win[:, :step], "state": r.standard_normal((1, rows, d)).astype(np.float32),
             "past_frames": np.array([100], np.int64)}
-
-    def med(fn):
-        for _ in range(10):
-            fn()
-        cpu = []
-        for _ in range(repeats):
-            c0 = time.thread_time()
-            fn()
-            cpu.append(time.thread_time() - c0)
-        return round(float(np.median(cpu)) * 1000, 4)
-
-    return {"stream_cpu_ms": med(lambda: ss.run(None, feed)),
-            "context_cpu_ms": med(lambda: cs.run(None, {"frame_features": win})),
+    calls = {"stream": lambda: ss.run(None, feed), "context": lambda: cs.run(None, {"frame_features": win})}
+    times: dict[str, list[float]] = {k: [] for k in calls}
+    for _ in range(rounds):
+        for k, fn in calls.items():
+            for _ in range(10):
+                fn()
+            for _ in range(max(1, repeats // rounds)):
+                c0 = time.thread_time()
+                fn()
+                times[k].append(time.thread_time() - c0)
+    return {"stream_cpu_ms": round(float(np.median(times["stream"])) * 1000, 4),
+            "context_cpu_ms": round(float(np.median(times["context"])) * 1000, 4),
             "loadavg_1min": round(os.getloadavg()[0], 2)}
 
 
