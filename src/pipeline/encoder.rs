@@ -70,12 +70,18 @@ impl StreamState {
         };
         let (rows, tail) = (meta("state_rows"), meta("stream_lookahead"));
         // Sizes from the file are untrusted: a state beyond 4096 rows is not a streaming state of this design.
-        if rows == 0 || rows > 4096 || model.info.feature_dim != feature_dim {
+        // The output's tail must be the lookahead the model was made with: the frames before it are final.
+        if rows == 0
+            || rows > 4096
+            || model.info.feature_dim != feature_dim
+            || tail != model.info.lookahead
+        {
             return Err(crate::error::ModelError::Contract {
                 path: model.path.clone(),
                 mismatch: format!(
-                    "stream graph state_rows {rows} (1..=4096) / feature_dim {} (speech encoder: {feature_dim})",
-                    model.info.feature_dim
+                    "stream graph state_rows {rows} (1..=4096), feature_dim {} (speech encoder: \
+                     {feature_dim}), stream_lookahead {tail} (lookahead: {})",
+                    model.info.feature_dim, model.info.lookahead
                 ),
             }
             .into());
