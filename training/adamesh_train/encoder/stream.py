@@ -23,7 +23,6 @@ frame 0. The layout of `state` is in the metadata (`state_layout`).
 """
 from __future__ import annotations
 
-import json
 import os
 import time
 from dataclasses import dataclass
