@@ -124,3 +124,44 @@ fn the_stream_state_matters() {
         .fold(0.0f32, f32::max);
     assert!(diff > 1e-2, "continued stream equals a fresh one ({diff})");
 }
+
+#[test]
+fn a_file_that_is_not_a_stream_graph_is_refused_at_load() {
+    // The manifest's stream entry pointing at the context graph (same checksum lines): the contract check
+    // names the file and the role instead of running it.
+    let dir = bundled_subset(&[
+        "speech_encoder",
+        "speech_encoder_frontend",
+        "speech_encoder_context",
+        "speech_encoder_stream",
+        "expression",
+    ]);
+    let path = dir.path().join("manifest.toml");
+    let text = std::fs::read_to_string(&path).unwrap();
+    let blocks: Vec<&str> = text.split("[[models]]").collect();
+    let ctx = blocks
+        .iter()
+        .find(|b| b.contains("role = \"speech_encoder_context\""))
+        .unwrap();
+    let fake = ctx.replace("speech_encoder_context", "speech_encoder_stream");
+    let out: Vec<String> = blocks
+        .iter()
+        .map(|b| {
+            if b.contains("role = \"speech_encoder_stream\"") {
+                fake.clone()
+            } else {
+                b.to_string()
+            }
+        })
+        .collect();
+    std::fs::write(&path, out.join("[[models]]")).unwrap();
+    let err = match Models::load(dir.path(), 1) {
+        Ok(_) => panic!("a context graph loaded as the stream graph"),
+        Err(e) => adamesh::error::chain(&e),
+    };
+    assert!(
+        err.contains("speech_encoder.context.onnx")
+            && err.contains("expected speech_encoder_stream"),
+        "{err}"
+    );
+}
