@@ -199,7 +199,7 @@ impl StepCache {
             &self.valid_shape,
             &self.valid,
         ));
-        model.run_into(
+        model.run_into_slices(
             &inputs,
             &mut [
                 (names::BLENDSHAPES, &mut self.out[..]),

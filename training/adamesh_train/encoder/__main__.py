@@ -7,6 +7,8 @@ contract.
     python -m adamesh_train.encoder export --ckpt data/checkpoints/encoder/best.pt --corpus data/corpus --out models
     python -m adamesh_train.encoder export-hubert --model facebook/hubert-base-ls960 --out models/hubert_base.onnx
     python -m adamesh_train.encoder bench  --onnx models/speech_encoder.onnx
+    python -m adamesh_train.encoder split  --model models/speech_encoder.onnx
+    python -m adamesh_train.encoder stream-export --model models/speech_encoder.onnx
 
 `export` writes speech_encoder.onnx (fp32), speech_encoder.int8.onnx (MatMul int8), speech_encoder.kmeans512.npy,
 the evaluation JSON and the posterior plot, and prints sha256 and sizes.
@@ -31,6 +33,8 @@ from .model import EncoderConfig
 from .onnx_io import bench_window, read_metadata
 from .release import release
 from .split import split
+from .stream import bench as stream_bench
+from .stream import export_stream, int8_report, quantize_stream, stream_report
 from .train import train
 
 
@@ -88,6 +92,23 @@ def cmd_export_hubert(a) -> int:
 def cmd_split(a) -> int:
     front, ctx, rep = split(Path(a.model), Path(a.out) if a.out else None)
     print(f"{front}\n{ctx}\n{rep}")
+    return 0
+
+
+def cmd_stream_export(a) -> int:
+    out, rep = export_stream(Path(a.model), Path(a.out) if a.out else None)
+    rep.update(stream_report(out, Path(a.model), Path(a.wav_dir) if a.wav_dir else None, a.max_wavs))
+    stem = Path(a.model).name[: -len(".onnx")].removesuffix(".context")
+    if a.bench_repeats:
+        rep["cost"] = stream_bench(out, Path(a.model).parent / f"{stem}.context.onnx", a.bench_repeats)
+    if a.int8:
+        q = quantize_stream(out, out.with_name(out.name.replace(".onnx", ".int8.onnx")), a.per_channel)
+        front = Path(a.model).parent / f"{stem}.frontend.onnx"
+        km = Path(a.model).parent / f"{stem}.kmeans512.npy"
+        wavs = sorted(Path(a.wav_dir).rglob("*.wav"))[:a.max_wavs] if a.wav_dir else []
+        rep["int8"] = {"file": str(q), **int8_report(out, q, front, wavs, km if km.is_file() else None)}
+    print(out)
+    print(json.dumps(rep, indent=1))
     return 0
 
 
@@ -174,6 +195,18 @@ def parser() -> argparse.ArgumentParser:
     sp.add_argument("--model", default="models/speech_encoder.onnx")
     sp.add_argument("--out", default=None, help="folder (default: beside the model)")
     sp.set_defaults(func=cmd_split)
+    se = sub.add_parser("stream-export", help="the streaming step graph (<stem>.stream.onnx) of the context part")
+    se.add_argument("--model", default="models/speech_encoder.onnx",
+                    help="the speech encoder (its split graphs beside it are used for the checks)")
+    se.add_argument("--out", default=None, help="file (default: <stem>.stream.onnx beside the model)")
+    se.add_argument("--wav-dir", default=None, help="also check on these WAVs (16 kHz mono; first --max-wavs)")
+    se.add_argument("--max-wavs", type=int, default=20)
+    se.add_argument("--int8", action="store_true",
+                    help="also write <stem>.stream.int8.onnx (MatMul int8) and compare it with fp32 on the WAVs")
+    se.add_argument("--per-channel", action="store_true", help="with --int8: per-channel weights")
+    se.add_argument("--bench-repeats", type=int, default=300,
+                    help="CPU ms per hop of the stream graph vs the context graph (0: not measured)")
+    se.set_defaults(func=cmd_stream_export)
     b = sub.add_parser("bench", help="cost of the runtime window on N threads")
     b.add_argument("--onnx", required=True)
     b.add_argument("--context", type=int)
