@@ -3,7 +3,7 @@ metadata `version`; models/*.md tell their history). The export and build comman
 without --version names the files it replaces; tests/test_versions.py checks them against models/."""
 
 SPEECH_ENCODER_VERSION = "2.0.0"   # models/speech_encoder.onnx
-EXPRESSION_VERSION = "2.0.0"       # models/expression.onnx
+EXPRESSION_VERSION = "2.1.0"       # models/expression.onnx
 POSE_VQ_VERSION = "1.0.0"          # models/pose_vq_encoder.onnx, pose_vq_decoder.onnx (unchanged since 1.0.0)
 POSE_GPT_VERSION = "2.0.0"         # models/pose_gpt_step.onnx
 POSE_STYLES_VERSION = "2.0.0"      # models/pose_styles.amdb (format and rule of 1.1.0: matrix+dynamics)
