@@ -7,6 +7,7 @@ mod common;
 use adamesh::container::Container;
 use adamesh::model::{names, OnnxModel, Role};
 use adamesh::pipeline::{FeatureFrame, StreamingStage};
+use adamesh::pose::descriptor::PoseDescriptor;
 use adamesh::pose::mel::{MelSpectrogram, MelStream};
 use adamesh::pose::style::{dynamics, latent_labels, Clusters, StyleDb, StyleMatrix};
 use adamesh::pose::{PoseInput, PoseSampling, PoseStage};
@@ -290,17 +291,36 @@ fn style_matrix_and_retrieval_match_the_toolkit() {
         .fold(0.0f32, f32::max);
     assert!(worst < 1e-5);
     let db = StyleDb::load(&dir.join("pose_styles.amdb")).unwrap();
-    // The bundled database (1.1.0) uses the matrix+dynamics rule; the toolkit stored its dynamics and scores.
+    // The bundled database (3.0.0) uses the pose_descriptor rule and still stores the 1.1.0 dynamics; the
+    // toolkit stored the query's dynamics, descriptor and both rules' scores.
     assert!(
-        db.has_dynamics(),
-        "the bundled pose style database has no dynamics"
+        db.has_dynamics() && db.has_descriptor(),
+        "the bundled pose style database lacks dynamics or descriptors"
     );
     let q_dyn = dynamics(lat, ls[1]);
     let (_, want_dyn) = g.f32("dynamics").unwrap();
     for (a, b) in q_dyn.iter().zip(want_dyn) {
         assert!((*a as f32 - b).abs() < 1e-5, "dynamics {a} vs {b}");
     }
-    let found = db.retrieve_by_rule(&m, &q_dyn);
+    let (ps, pose) = g.f32("pose").unwrap();
+    let head: Vec<[f32; 3]> = pose[..ls[0] * w * 3]
+        .chunks_exact(3)
+        .map(|r| [r[0], r[1], r[2]])
+        .collect();
+    assert_eq!(ps[1], 3);
+    let q_desc = PoseDescriptor::from_clips(&[&head]).expect("a non-empty pose");
+    let (_, want_desc) = g.f32("descriptor").unwrap();
+    let (_, want_mean) = g.f32("mean_pose").unwrap();
+    for (a, b) in q_desc
+        .values
+        .iter()
+        .chain(&q_desc.mean)
+        .zip(want_desc.iter().chain(want_mean))
+    {
+        assert!((*a as f32 - b).abs() < 1e-4, "descriptor {a} vs {b}");
+    }
+    let found = db.retrieve_by_rule(&m, &q_dyn, Some(&q_desc));
+    assert_eq!(found.rule, "pose_descriptor");
     assert_eq!(found.index as i64, g.i64("retrieved").unwrap().1[0]);
     let (_, want_d) = g.f32("distances").unwrap();
     for (a, b) in found.distances.iter().zip(want_d) {
@@ -309,18 +329,34 @@ fn style_matrix_and_retrieval_match_the_toolkit() {
             None => assert!(b.is_infinite()),
         }
     }
-    let (_, want_s) = g.f32("scores").unwrap();
-    let scores = found.scores.expect("combined scores");
-    for (a, b) in scores.iter().zip(want_s) {
-        if b.is_infinite() {
-            assert!(a.is_infinite());
-        } else {
-            assert!(
-                (*a as f32 - b).abs() < 1e-4 * b.abs().max(1.0),
-                "score {a} vs {b}"
-            );
+    let close = |got: &[f64], want: &[f32], what: &str| {
+        assert_eq!(got.len(), want.len(), "{what}: entries");
+        for (a, b) in got.iter().zip(want) {
+            if b.is_infinite() {
+                assert!(a.is_infinite(), "{what}: {a} vs inf");
+            } else {
+                assert!(
+                    (*a as f32 - b).abs() < 1e-4 * b.abs().max(1.0),
+                    "{what}: {a} vs {b}"
+                );
+            }
         }
-    }
+    };
+    let (_, want_ds) = g.f32("descriptor_scores").unwrap();
+    close(
+        found.scores.as_deref().expect("descriptor scores"),
+        want_ds,
+        "descriptor score",
+    );
+    // The 1.1.0 rule is still there for databases without descriptors (and queries without a pose).
+    let old = db.retrieve_by_rule(&m, &q_dyn, None);
+    assert_eq!(old.rule, "matrix+dynamics");
+    let (_, want_s) = g.f32("scores").unwrap();
+    close(
+        old.scores.as_deref().expect("combined scores"),
+        want_s,
+        "combined score",
+    );
     // The style-matrix rule alone is still there (1.0.0 databases).
     let (idx_matrix, _) = db.retrieve(&m);
     assert!(idx_matrix < db.len());

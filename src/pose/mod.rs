@@ -2,6 +2,7 @@
 //! code per token, rolling KV cache, seeded temperature/top-k sampling) -> causal VQ decoder -> head pose;
 //! and the semantic-aware pose style matrix with L1 retrieval for profiles.
 
+pub mod descriptor;
 pub mod mel;
 pub mod reference;
 pub mod sampler;

@@ -2,6 +2,7 @@
 //! clusters, the VQ encoder's latents of the clip's head pose, the style matrix (eq. 3), and the nearest
 //! database entry by L1 (see [`super::style`] for the exact rules, shared with the toolkit).
 
+use super::descriptor::PoseDescriptor;
 use super::style::{dynamics, latent_labels, Clusters, StyleDb, StyleMatrix};
 use crate::error::{Error, ModelError};
 use crate::model::{names, Manifest, OnnxModel, Role};
@@ -18,9 +19,9 @@ pub struct Retrieval {
     pub dz: usize,
     /// The style-matrix distance of the retrieved entry (`None`: no common cluster).
     pub distance: Option<f64>,
-    /// Its `matrix+dynamics` score, where the database's rule uses one.
+    /// Its `pose_descriptor` or `matrix+dynamics` score, where the database's rule uses one.
     pub score: Option<f64>,
-    /// The rule that chose it: "matrix+dynamics" or "matrix".
+    /// The rule that chose it: "pose_descriptor", "matrix+dynamics" or "matrix".
     pub rule: &'static str,
     pub codes: usize,
     pub family: Option<String>,
@@ -115,7 +116,12 @@ pub fn retrieve_pose_style(
     }
     let labels = latent_labels(&frame_clusters, n, w);
     let m = StyleMatrix::from_latents(&latents, &labels, dz);
-    let found = db.retrieve_by_rule(&m, &dynamics(&latents, dz));
+    let head: Vec<[f32; 3]> = track.head[..n * w]
+        .iter()
+        .map(|h| [h.pitch, h.yaw, h.roll])
+        .collect();
+    let descriptor = PoseDescriptor::from_clips(&[&head]);
+    let found = db.retrieve_by_rule(&m, &dynamics(&latents, dz), descriptor.as_ref());
     let idx = found.index;
     Ok(Retrieval {
         style: PoseStyle {
@@ -127,11 +133,7 @@ pub fn retrieve_pose_style(
         dz,
         distance: found.distances.get(idx).copied().flatten(),
         score: found.scores.as_ref().map(|s| s[idx]),
-        rule: if found.scores.is_some() {
-            "matrix+dynamics"
-        } else {
-            "matrix"
-        },
+        rule: found.rule,
         codes: n,
         family: db
             .family

@@ -10,7 +10,11 @@
 //! 5. Distance to an entry: mean over the clusters observed in both of the row L1 distance; no common cluster =
 //!    infinite. Retrieval = argmin (lowest index on ties); if every distance is infinite, the L1 distance of
 //!    the count-weighted mean latents decides.
+//! 6. Database 1.1.0 / 2.0.0, rule `matrix+dynamics`: latent dynamics L1 / median + step 5 / median.
+//! 7. Database 3.0.0, rule `pose_descriptor`: the raw-pose motion descriptor ([`super::descriptor`]), scaled L1,
+//!    plus optional mean-pose and style-matrix terms ([`StyleDb::descriptor_scores`]).
 
+use super::descriptor::{PoseDescriptor, DIM as DESC_DIM};
 use crate::container::{Container, ContainerError, MAX_CONTAINER_BYTES};
 use crate::safe_io::{self, SafeIoError};
 use std::path::{Path, PathBuf};
@@ -240,6 +244,17 @@ pub fn dynamics(latents: &[f32], dz: usize) -> Vec<f64> {
     out
 }
 
+/// The index of the smallest score (the lowest index on ties; 0 for no scores).
+fn argmin(scores: &[f64]) -> usize {
+    let mut best = 0;
+    for (i, &s) in scores.iter().enumerate() {
+        if s < scores[best] {
+            best = i;
+        }
+    }
+    best
+}
+
 /// numpy's median (the mean of the two middle values for an even count); `None` for no values.
 fn median(values: &[f64]) -> Option<f64> {
     let mut v: Vec<f64> = values.to_vec();
@@ -279,6 +294,18 @@ pub struct Retrieved {
     pub index: usize,
     pub distances: Vec<Option<f64>>,
     pub scores: Option<Vec<f64>>,
+    /// The rule that chose `index`: "pose_descriptor", "matrix+dynamics" or "matrix".
+    pub rule: &'static str,
+}
+
+/// Rule `pose_descriptor` (database 3.0.0, toolkit `pose/style.py` steps 9-10): per entry its descriptor and
+/// mean pose, the robust scales of the 15 + 3 values and the weights [w_mean, w_matrix].
+struct DescriptorRule {
+    descriptor: Vec<f32>,
+    mean_pose: Vec<f32>,
+    scale: Vec<f32>,
+    w_mean: f64,
+    w_matrix: f64,
 }
 
 /// The pose style database (`pose_styles.amdb`).
@@ -293,6 +320,8 @@ pub struct StyleDb {
     embeddings: Vec<f32>,
     /// Per entry [2 dz] (database 1.1.0, rule `matrix+dynamics`); empty for a 1.0.0 database.
     dynamics: Vec<f32>,
+    /// Database 3.0.0 (rule `pose_descriptor`); `None` before.
+    descriptor: Option<DescriptorRule>,
     pub family: Vec<i64>,
     pub families: Vec<String>,
     pub sha256: String,
@@ -344,6 +373,39 @@ impl StyleDb {
         } else {
             Vec::new()
         };
+        let descriptor = if c.has("descriptor") {
+            let (dshape, d) = c.f32("descriptor")?;
+            let (mshape, m) = c.f32("mean_pose")?;
+            let (sshape, sc) = c.f32("descriptor_scale")?;
+            let (wshape, w) = c.f32("descriptor_weights")?;
+            let ok = dshape == [n, DESC_DIM]
+                && mshape == [n, 3]
+                && sshape == [DESC_DIM + 3]
+                && wshape == [2]
+                && sc.iter().all(|v| v.is_finite() && *v > 0.0)
+                && w.iter().all(|v| v.is_finite() && *v >= 0.0)
+                && d.iter().chain(m).all(|v| v.is_finite());
+            if !ok {
+                return Err(invalid(
+                    path,
+                    format!(
+                        "inconsistent pose descriptors: descriptor {dshape:?}, mean_pose {mshape:?}, \
+                         descriptor_scale {sshape:?}, descriptor_weights {wshape:?} (expected [{n}, {DESC_DIM}], \
+                         [{n}, 3], [{}], [2], finite, scales > 0, weights >= 0)",
+                        DESC_DIM + 3
+                    ),
+                ));
+            }
+            Some(DescriptorRule {
+                descriptor: d.to_vec(),
+                mean_pose: m.to_vec(),
+                scale: sc.to_vec(),
+                w_mean: w[0] as f64,
+                w_matrix: w[1] as f64,
+            })
+        } else {
+            None
+        };
         let family = if c.has("family") {
             c.i64("family")?.1.to_vec()
         } else {
@@ -370,6 +432,7 @@ impl StyleDb {
             counts: counts.to_vec(),
             embeddings: embeddings.to_vec(),
             dynamics,
+            descriptor,
             family,
             families,
             sha256,
@@ -403,15 +466,80 @@ impl StyleDb {
         !self.dynamics.is_empty()
     }
 
-    /// The database's rule: `matrix+dynamics` when it stores dynamics (`q_dynamics` from [`dynamics`]), else
-    /// the style-matrix rule alone ([`StyleDb::retrieve`]).
-    pub fn retrieve_by_rule(&self, q: &StyleMatrix, q_dynamics: &[f64]) -> Retrieved {
+    /// Whether the database stores pose descriptors (rule `pose_descriptor`, 3.0.0).
+    pub fn has_descriptor(&self) -> bool {
+        self.descriptor.is_some()
+    }
+
+    /// Rule `pose_descriptor` (toolkit step 10): per entry the mean scaled L1 of the descriptors, plus w_mean x
+    /// the mean scaled L1 of the mean poses, plus w_matrix x the style-matrix distance over the median of the
+    /// finite ones (+inf where there is no common cluster; the term is left out when w_matrix is 0 or no distance
+    /// is finite). `None` for a database without descriptors.
+    pub fn descriptor_scores(
+        &self,
+        q: &PoseDescriptor,
+        distances: &[Option<f64>],
+    ) -> Option<Vec<f64>> {
+        let r = self.descriptor.as_ref()?;
+        let finite: Vec<f64> = distances.iter().flatten().copied().collect();
+        let matrix_scale = median(&finite).map(|m| m.max(1e-12));
+        let scores = (0..self.len())
+            .map(|i| {
+                let e = &r.descriptor[i * DESC_DIM..(i + 1) * DESC_DIM];
+                let mut c = e
+                    .iter()
+                    .zip(&q.values)
+                    .zip(&r.scale[..DESC_DIM])
+                    .map(|((e, q), s)| (*e as f64 - q).abs() / *s as f64)
+                    .sum::<f64>()
+                    / DESC_DIM as f64;
+                if r.w_mean > 0.0 {
+                    let m = &r.mean_pose[i * 3..(i + 1) * 3];
+                    c += r.w_mean
+                        * m.iter()
+                            .zip(&q.mean)
+                            .zip(&r.scale[DESC_DIM..])
+                            .map(|((e, q), s)| (*e as f64 - q).abs() / *s as f64)
+                            .sum::<f64>()
+                        / 3.0;
+                }
+                if let (true, Some(sb)) = (r.w_matrix > 0.0, matrix_scale) {
+                    c += distances
+                        .get(i)
+                        .copied()
+                        .flatten()
+                        .map_or(f64::INFINITY, |b| r.w_matrix * b / sb);
+                }
+                c
+            })
+            .collect();
+        Some(scores)
+    }
+
+    /// The database's rule: `pose_descriptor` when it stores descriptors and `q_descriptor` is given, else
+    /// `matrix+dynamics` when it stores dynamics (`q_dynamics` from [`dynamics`]), else the style-matrix rule
+    /// alone ([`StyleDb::retrieve`]).
+    pub fn retrieve_by_rule(
+        &self,
+        q: &StyleMatrix,
+        q_dynamics: &[f64],
+        q_descriptor: Option<&PoseDescriptor>,
+    ) -> Retrieved {
         let (index, distances) = self.retrieve(q);
+        if let Some(scores) = q_descriptor.and_then(|d| self.descriptor_scores(d, &distances)) {
+            return Retrieved {
+                index: argmin(&scores),
+                distances,
+                scores: Some(scores),
+                rule: "pose_descriptor",
+            };
+        }
         if !self.has_dynamics() || q_dynamics.len() != 2 * self.dz {
             return Retrieved {
                 index,
                 distances,
                 scores: None,
+                rule: "matrix",
             };
         }
         let a: Vec<f64> = self
@@ -425,16 +553,11 @@ impl StyleDb {
             })
             .collect();
         let scores = combined_scores(&a, &distances);
-        let mut best = 0;
-        for (i, &s) in scores.iter().enumerate() {
-            if s < scores[best] {
-                best = i;
-            }
-        }
         Retrieved {
-            index: best,
+            index: argmin(&scores),
             distances,
             scores: Some(scores),
+            rule: "matrix+dynamics",
         }
     }
 

@@ -142,6 +142,72 @@ def test_dynamics_and_combined_rule():
     np.testing.assert_allclose(sc, [1.5, 1.0, 3.0], rtol=1e-6)
 
 
+def test_pose_descriptor_follows_its_definition():
+    """descriptor.py (the Rust unit test in src/pose/descriptor.rs uses the same clip)."""
+    from adamesh_train.pose.descriptor import EPS, pose_descriptor, robust_scale
+
+    t = np.arange(50)
+    clip = np.stack([np.zeros(50), 5.0 + np.where(t % 2 == 0, 1.0, -1.0), np.zeros(50)], 1)
+    d, m = pose_descriptor([clip])
+    ln = lambda x: np.log(x + EPS)  # noqa: E731
+    np.testing.assert_allclose(d[[1, 0, 4, 7, 10, 13]], [ln(1), ln(0), ln(np.sqrt(4 - 4 / 49**2)), ln(1 / 25), ln(2), ln(1)],
+                               atol=1e-12)
+    # (49 differences: 25 of -2, 24 of +2)
+    np.testing.assert_allclose(m, [0, 5, 0])
+    # clips are centred on their own means: an offset clip adds nothing to the motion values
+    d2, m2 = pose_descriptor([clip, clip + 10.0])
+    np.testing.assert_allclose(d2, d, atol=1e-12)
+    np.testing.assert_allclose(m2, [5, 10, 5])  # the mean pose is over all pooled frames
+    c, sc = robust_scale(np.array([[0.0, 1.0], [1.0, 1.0], [3.0, 1.0]]))
+    np.testing.assert_allclose(c, [1.0, 1.0])
+    np.testing.assert_allclose(sc, [1.4826, 1e-9])
+    with pytest.raises(ValueError):
+        pose_descriptor([np.zeros((0, 3))])
+
+
+def test_pose_descriptor_rule():
+    """Database 3.0.0 rule `pose_descriptor` (style.py steps 9-10)."""
+    from adamesh_train.pose.style import descriptor_scores, retrieve_descriptor
+
+    db = {"offsets": np.array([0, 1, 2, 3]), "clusters": np.array([1, 1, 1]), "counts": np.ones(3, np.int64),
+          "vectors": np.array([[0.0], [0.05], [0.1]], np.float32),
+          "descriptor": np.stack([np.zeros(15), np.full(15, 1.0), np.full(15, 3.0)]).astype(np.float32),
+          "mean_pose": np.array([[9.0, 9, 9], [0, 0, 0], [0, 0, 0]], np.float32),
+          "descriptor_scale": np.concatenate([np.full(15, 2.0), np.full(3, 3.0)]).astype(np.float32),
+          "descriptor_weights": np.array([0.0, 0.0], np.float32)}
+    q, qm = np.full(15, 0.5), np.zeros(3)
+    qc, qv, qn = np.array([1]), np.array([[0.0]], np.float32), np.array([1])
+    # descriptor alone: [0.25, 0.25, 1.25] -> entry 0 (lowest index on ties)
+    i, sc = retrieve_descriptor(db, qc, qv, qn, q, qm)
+    assert i == 0
+    np.testing.assert_allclose(sc, [0.25, 0.25, 1.25])
+    # + 0.5 x mean pose [3, 0, 0] -> [1.75, 0.25, 1.25] -> entry 1
+    db["descriptor_weights"] = np.array([0.5, 0.0], np.float32)
+    assert retrieve_descriptor(db, qc, qv, qn, q, qm)[0] == 1
+    # + 1 x matrix distances [0, 0.05, 0.1] / median 0.05 -> [1.75, 1.25, 3.25]
+    db["descriptor_weights"] = np.array([0.5, 1.0], np.float32)
+    i, sc = retrieve_descriptor(db, qc, qv, qn, q, qm)
+    np.testing.assert_allclose(sc, [1.75, 1.25, 3.25], rtol=1e-6)
+    # an entry without a common cluster is +inf under the matrix term
+    np.testing.assert_allclose(descriptor_scores(db, q, qm, np.array([np.inf, 0.05, 0.05]))[1:], [1.25, 2.25])
+    assert np.isinf(descriptor_scores(db, q, qm, np.array([np.inf, 0.05, 0.05]))[0])
+
+
+def test_gpt_descriptor_style_input():
+    """style_input "descriptor": the style MLP reads the persona's normalised descriptor row (noise only in
+    training), so style_embedding stays what the ONNX `style` input takes."""
+    cfg = GPTConfig(d=32, layers=1, heads=2, n_styles=3, style_dim=8, feat_dim=4, mel_bins=5, max_context=4,
+                    style_input="descriptor", desc_dim=18, style_noise=0.5)
+    m = PoseGPT(cfg)
+    m.style_table.copy_(torch.randn(3, 18))
+    m.eval()
+    e = m.style_embedding(torch.tensor([0, 2]))
+    assert e.shape == (2, 8)
+    torch.testing.assert_close(e[1], m.style_mlp(m.style_table[2]))
+    m.train()
+    assert not torch.allclose(m.style_embedding(torch.tensor([2]))[0], e[1])
+
+
 def test_vq_recovered_from_its_onnx_files_is_the_same_model(tmp_path):
     """vq_from_onnx (for retraining Pose GPT when only the shipped VQ files are left): same config and weights,
     the folded phase embedding included (made non-zero here so that a wrong fold would show)."""
@@ -201,7 +267,7 @@ def test_golden_files_consistent():
     ctx, w = int(vm["context_codes"]), int(vm["frames_per_code"])
     np.testing.assert_allclose(v["dec_window_pose"].reshape(-1, 3), v["dec_pose"][0, ctx * w:], atol=1e-4)
     r, _ = read_container(GOLDEN / "pose_retrieval.amdb")
-    by = r["scores"] if "scores" in r else np.where(np.isfinite(r["distances"]), r["distances"], np.inf)
+    by = r["descriptor_scores"] if "descriptor_scores" in r else r["scores"] if "scores" in r else np.where(np.isfinite(r["distances"]), r["distances"], np.inf)
     assert int(r["retrieved"][0]) == int(np.argmin(by))
     assert sum(p.stat().st_size for p in GOLDEN.glob("pose_*.amdb")) < 2_000_000
 

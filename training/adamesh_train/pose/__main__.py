@@ -49,6 +49,10 @@ def parser() -> argparse.ArgumentParser:
     g.add_argument("--weight-decay", type=float, default=0.1)
     g.add_argument("--seed", type=int, default=0)
     g.add_argument("--time-limit", type=float, default=None)
+    g.add_argument("--style-input", default="onehot", choices=["onehot", "descriptor"],
+                   help="the style MLP's input: one-hot of the persona (2.0.0) or its pose descriptor (3.0.0)")
+    g.add_argument("--style-noise", type=float, default=0.0,
+                   help="std of the Gaussian noise on the normalised descriptor while training")
     b = sub.add_parser("build-db")
     b.add_argument("--corpus", default="data/corpus")
     b.add_argument("--features", default="data/features")
@@ -58,6 +62,11 @@ def parser() -> argparse.ArgumentParser:
     b.add_argument("--entries", default="persona", choices=["persona", "sequence"])
     b.add_argument("--version", default=POSE_STYLES_VERSION,
                    help="the database's version (default: the shipped one's)")
+    b.add_argument("--rule", default="pose_descriptor", choices=["pose_descriptor", "matrix+dynamics"],
+                   help="the retrieval rule stored with the database (pose/style.py)")
+    b.add_argument("--w-mean", type=float, default=0.0, help="rule pose_descriptor: weight of the mean-pose term")
+    b.add_argument("--w-matrix", type=float, default=0.0,
+                   help="rule pose_descriptor: weight of the median-scaled style-matrix (eq. 3) term")
     e = sub.add_parser("export")
     e.add_argument("--vq", default="data/checkpoints/pose_vq/best.pt")
     e.add_argument("--gpt", default="data/checkpoints/pose_gpt/best.pt")
@@ -96,7 +105,16 @@ def parser() -> argparse.ArgumentParser:
     eo.add_argument("--corpus", default="data/corpus")
     eo.add_argument("--features", default="data/features")
     eo.add_argument("--seed", type=int, default=0)
+    eo.add_argument("--seeds", default="", help="comma list: run each seed and write mean / std / runs (e.g. 0,1,2,3)")
     eo.add_argument("--json", default="models/pose.eval_onnx.json")
+    cv = sub.add_parser("curves", help="yaw / pitch over time against ground truth, new vs old bundle")
+    cv.add_argument("--models", default="models")
+    cv.add_argument("--old-models", required=True, help="a models folder with the previous pose files")
+    cv.add_argument("--corpus", default="data/corpus")
+    cv.add_argument("--features", default="data/features")
+    cv.add_argument("--personas", default="ps026,ps003")
+    cv.add_argument("--seed", type=int, default=0)
+    cv.add_argument("--out", default="models/pose_yaw_pitch_curves.png")
     ts = sub.add_parser("tsne", help="Fig. 4d: t-SNE of the style database (evaluate_onnx.tsne_plot)")
     ts.add_argument("--models", default="models")
     ts.add_argument("--seed", type=int, default=0)
@@ -133,10 +151,12 @@ def main(argv=None):
         from .gpt import train_gpt_on_corpus
         train_gpt_on_corpus(a_.corpus, a_.features, a_.vq, a_.out, variant=a_.variant, steps=a_.steps, d=a_.d,
                             layers=a_.layers, heads=a_.heads, dropout=a_.dropout, code_dropout=a_.code_dropout,
-                            weight_decay=a_.weight_decay, seed=a_.seed, time_limit=a_.time_limit)
+                            weight_decay=a_.weight_decay, seed=a_.seed, time_limit=a_.time_limit,
+                            style_input=a_.style_input, style_noise=a_.style_noise)
     elif a_.cmd == "build-db":
         from .style import build_db_file
-        build_db_file(a_.corpus, a_.features, a_.vq, a_.gpt, a_.out, entries=a_.entries, version=a_.version)
+        build_db_file(a_.corpus, a_.features, a_.vq, a_.gpt, a_.out, entries=a_.entries, version=a_.version,
+                      descriptor_weights=(a_.w_mean, a_.w_matrix) if a_.rule == "pose_descriptor" else None)
     elif a_.cmd == "export":
         from .export import export_all, export_gpt_only
         if a_.gpt_only:
@@ -157,8 +177,15 @@ def main(argv=None):
         from .style import upgrade_db
         upgrade_db(a_.from_db, a_.vq_onnx, a_.corpus, a_.features, a_.out, version=a_.version)
     elif a_.cmd == "evaluate-onnx":
-        from .evaluate_onnx import evaluate_shipped
-        evaluate_shipped(a_.models, a_.corpus, a_.features, seed=a_.seed, json_out=a_.json)
+        from .evaluate_onnx import evaluate_seeds, evaluate_shipped
+        if a_.seeds:
+            evaluate_seeds(a_.models, a_.corpus, a_.features, [int(s) for s in a_.seeds.split(",")], json_out=a_.json)
+        else:
+            evaluate_shipped(a_.models, a_.corpus, a_.features, seed=a_.seed, json_out=a_.json)
+    elif a_.cmd == "curves":
+        from .evaluate_onnx import curves_plot
+        print(json.dumps(curves_plot(a_.models, a_.old_models, a_.corpus, a_.features, a_.personas.split(","),
+                                     a_.out, seed=a_.seed), indent=1))
     elif a_.cmd == "tsne":
         from .evaluate_onnx import tsne_plot
         tsne_plot(a_.models, a_.out, seed=a_.seed)

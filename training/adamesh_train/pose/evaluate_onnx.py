@@ -1,5 +1,7 @@
 """Tables 1 / 3 evaluation from the shipped ONNX files alone (no training checkpoints): FID / LSD / Div / bias error
-of sampled head motion on the stylized personas' held-out sentences, for the retrieval rules of the database.
+of sampled head motion on the stylized personas' held-out sentences, for the retrieval rules of the database
+(pose_descriptor where it stores descriptors, matrix+dynamics, matrix, a random entry). Encoder features missing
+from the cache are computed first with the shipped encoder (pose/data.py: ensure_features).
 
     python -m adamesh_train.pose evaluate-onnx [--models models] [--json models/pose.eval_onnx.json]
 
@@ -18,9 +20,10 @@ import numpy as np
 from ..common import log, ort_session, torch_threads
 from .evaluate import bias_err, div, feat_of, fid, lsd, train_feat
 from .gpt import sample_logits
-from .data import load_items
+from .data import ensure_features, load_items
 from .onnx_vq import OnnxVQ
-from .style import KMEANS, query_from_clips, read_db, retrieve, retrieve_combined
+from .descriptor import pose_descriptor
+from .style import KMEANS, query_from_clips, read_db, retrieve, retrieve_combined, retrieve_descriptor
 
 
 def rollout(sess, meta, features, mel, style, temperature, top_k, seed):
@@ -48,7 +51,7 @@ def rollout(sess, meta, features, mel, style, temperature, top_k, seed):
 
 def evaluate_shipped(models, corpus, features, seed=0, json_out=None) -> dict:
     """Tables 1 / 3 metrics of the shipped ONNX files and database in `models` for each retrieval rule
-    (matrix+dynamics, matrix, a random entry); written to `json_out` (JSON) when given."""
+    (pose_descriptor, matrix+dynamics, matrix, a random entry); written to `json_out` (JSON) when given."""
     torch_threads(1)
     models = Path(models)
     rng = np.random.default_rng(seed)
@@ -60,6 +63,8 @@ def evaluate_shipped(models, corpus, features, seed=0, json_out=None) -> dict:
     db, dbm = read_db(models / "pose_styles.amdb")
     km = np.load(models / Path(KMEANS).name)
     temperature, top_k = float(meta["temperature"]), int(meta["top_k"])
+    # a fresh corpus has no cached encoder features: encode what is missing (the shipped encoder)
+    ensure_features(corpus, ["train", "val", "adapt", "adapt_test"], features, models / "speech_encoder.onnx", log)
     tr = load_items(corpus, ["train"], w, features, log=log)
     va = load_items(corpus, ["val"], w, features)
     ad = load_items(corpus, ["adapt"], w, features)
@@ -70,9 +75,11 @@ def evaluate_shipped(models, corpus, features, seed=0, json_out=None) -> dict:
     by = {}
     for it in sorted(ad, key=lambda x: x["id"]):
         by.setdefault(it["persona"], []).append(it)
-    picks = {"matrix+dynamics": {}, "matrix": {}}
+    picks = ({"pose_descriptor": {}} if "descriptor" in db else {}) | {"matrix+dynamics": {}, "matrix": {}}
     for p, its in by.items():
         c, v, n, d = query_from_clips(vq, [(it["pose"], it["features"]) for it in its], km, True)
+        if "descriptor" in db:
+            picks["pose_descriptor"][p] = retrieve_descriptor(db, c, v, n, *pose_descriptor([it["pose"] for it in its]))[0]
         picks["matrix"][p] = retrieve(db, c, v, n)[0]
         picks["matrix+dynamics"][p] = retrieve_combined(db, c, v, n, d)[0] if "dynamics" in db else picks["matrix"][p]
     n_db = len(db["offsets"]) - 1
@@ -98,6 +105,86 @@ def evaluate_shipped(models, corpus, features, seed=0, json_out=None) -> dict:
     if json_out:
         Path(json_out).write_text(json.dumps(res, indent=1))
     return res
+
+
+def evaluate_seeds(models, corpus, features, seeds, json_out=None) -> dict:
+    """evaluate_shipped for each seed of `seeds`; per rule and metric the mean, population std and runs."""
+    runs = [evaluate_shipped(models, corpus, features, seed=s) for s in seeds]
+    first = runs[0]
+    rules = [k for k in first if isinstance(first[k], dict) and "FID" in first[k]]
+    res = {"seeds": list(seeds), "ground_truth": first["ground_truth"],
+           "fid_feature_model_train_acc": first["fid_feature_model_train_acc"], "utterances": first["utterances"],
+           "temperature": first["temperature"], "top_k": first["top_k"],
+           "database_version": first["database_version"],
+           "command": "python -m adamesh_train.pose evaluate-onnx --seeds " + ",".join(str(s) for s in seeds)}
+    for rule in rules:
+        res[rule] = {m: {"mean": float(np.mean([r[rule][m] for r in runs])),
+                         "std": float(np.std([r[rule][m] for r in runs])), "runs": [r[rule][m] for r in runs]}
+                     for m in first[rule]}
+        res[rule]["retrieval_family_accuracy_adapt"] = first[f"retrieval_{rule}"] if rule != "random" else \
+            float(np.mean([r["retrieval_random"] for r in runs]))
+    if json_out:
+        Path(json_out).write_text(json.dumps(res, indent=1))
+    return res
+
+
+def shipped_pick(db, vq, km, its):
+    """The database's own rule for one persona's pooled reference clips -> (entry, rule)."""
+    c, v, n, d = query_from_clips(vq, [(it["pose"], it["features"]) for it in its], km, True)
+    if "descriptor" in db:
+        return retrieve_descriptor(db, c, v, n, *pose_descriptor([it["pose"] for it in its]))[0], "pose_descriptor"
+    if "dynamics" in db:
+        return retrieve_combined(db, c, v, n, d)[0], "matrix+dynamics"
+    return retrieve(db, c, v, n)[0], "matrix"
+
+
+def curves_plot(models, old_models, corpus, features, personas, out, seed=0) -> dict:
+    """Yaw and pitch over time of one held-out (adapt_test) sentence per persona: ground truth, the bundle in
+    `models` and the one in `old_models`, each with the style its database's rule retrieves from the persona's
+    adapt clips (one sampled rollout, seed `seed`)."""
+    import matplotlib  # plotting only
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    ad = load_items(corpus, ["adapt"], 4, features, mel_cache=None)
+    at = sorted(load_items(corpus, ["adapt_test"], 4, features), key=lambda x: x["id"])
+    fig, axes = plt.subplots(2, len(personas), figsize=(6 * len(personas), 5.5), squeeze=False)
+    info = {}
+    for col, p in enumerate(personas):
+        its = sorted([it for it in ad if it["persona"] == p], key=lambda x: x["id"])
+        utt = [it for it in at if it["persona"] == p][0]
+        info[p] = {"sentence": utt["id"], "family": its[0]["archetype"]}
+        tracks = {"ground truth": utt["pose"]}
+        for label, m in (("new", Path(models)), ("old", Path(old_models))):
+            gpt = ort_session(m / "pose_gpt_step.onnx")
+            meta = gpt.get_modelmeta().custom_metadata_map
+            dec = ort_session(m / "pose_vq_decoder.onnx")
+            db, dbm = read_db(m / "pose_styles.amdb")
+            vq = OnnxVQ(m / "pose_vq_encoder.onnx")
+            km = np.load(m / Path(KMEANS).name)
+            i, rule = shipped_pick(db, vq, km, its)
+            fam = dbm["families"].split(",")[int(db["family"][i])]
+            codes = rollout(gpt, meta, utt["features"], utt["mel"], db["embeddings"][i], float(meta["temperature"]),
+                            int(meta["top_k"]), seed)
+            name = f"{label}: GPT {meta['version']}, db {dbm['version']} {rule} -> {fam}"
+            tracks[name] = dec.run(None, {"codes": codes[None]})[0][0]
+            info[p][label] = {"entry": i, "family": fam, "rule": rule, "gpt": meta["version"], "db": dbm["version"]}
+        for row, (axis, j) in enumerate((("yaw", 1), ("pitch", 0))):
+            ax = axes[row, col]
+            for name, tr in tracks.items():
+                t = np.arange(len(tr)) / 25.0
+                ax.plot(t, tr[:, j], lw=2.0 if name == "ground truth" else 1.2,
+                        color="k" if name == "ground truth" else None, label=name)
+            ax.set_title(f"{p} ({its[0]['archetype']}), {utt['id']}: {axis}", fontsize=9)
+            ax.set_xlabel("s")
+            ax.set_ylabel(f"{axis} (deg)")
+        axes[0, col].legend(fontsize=7)
+    fig.tight_layout()
+    fig.savefig(out, dpi=80)
+    plt.close(fig)
+    log(f"wrote {out}")
+    return info
 
 
 def tsne_plot(models, out, seed=0) -> Path:

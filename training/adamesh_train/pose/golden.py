@@ -17,7 +17,10 @@ pose_retrieval.amdb  audio f32 [S] and pose f32 [T, 3] of a reference clip (an a
                      features f32 [F, 256] (speech_encoder.onnx, whole clip), frame_clusters i64 [F], latents f32
                      [N, dz], labels i64 [N], clusters i64 [M], vectors f32 [M, dz], counts i64 [M] (its style
                      matrix), distances f32 [entries] (inf where no common cluster), retrieved i64 [1] (index into
-                     models/pose_styles.amdb)
+                     models/pose_styles.amdb); with dynamics (1.1.0 on) dynamics f32 [2 dz] and scores f32 [entries]
+                     (rule matrix+dynamics); with descriptors (3.0.0) descriptor f32 [15] and mean_pose f32 [3] of
+                     pose[: N w] (descriptor.py) and descriptor_scores f32 [entries] (rule pose_descriptor, the
+                     database's rule, which then gives `retrieved`)
 """
 from __future__ import annotations
 
@@ -29,8 +32,10 @@ import numpy as np
 from ..common import ort_session, sha256_file
 from ..corpus.audio import read_wav
 from ..expression.data import Encoder, corpus_rows
+from .descriptor import pose_descriptor
 from .mel import log_mel, mel_params
 from .style import (KMEANS, assign_clusters, dynamics, latent_labels, read_db, retrieve, retrieve_combined,
+                    retrieve_descriptor,
                     style_matrix, write_db)
 
 
@@ -161,6 +166,11 @@ def make_golden(out: Path, models: Path, corpus: Path) -> dict:
         dyn = dynamics([la])
         idx, sc = retrieve_combined(db, c, v, cnt, dyn)
         extra = {"dynamics": dyn.astype(np.float32), "scores": sc.astype(np.float32)}
+    if "descriptor" in db:  # database 3.0.0: rule pose_descriptor
+        qd, qm = pose_descriptor([pa[: Na * w]])
+        idx, ds = retrieve_descriptor(db, c, v, cnt, qd, qm)
+        extra.update({"descriptor": qd.astype(np.float32), "mean_pose": qm.astype(np.float32),
+                      "descriptor_scores": ds.astype(np.float32)})
     write_db(out / "pose_retrieval.amdb", {"audio": xa.astype(np.float32), "pose": pa, "features": fa.astype(np.float32),
                                            "frame_clusters": fc, "latents": la, "labels": lab, "clusters": c,
                                            "vectors": v, "counts": cnt, "distances": dist.astype(np.float32),

@@ -28,6 +28,7 @@ import torch.nn.functional as F
 
 from ..common import log, save_atomic, sha256_file, torch_threads
 from .data import load_items
+from .descriptor import DIM, pose_descriptor, robust_scale
 from .vq import load_vq
 
 
@@ -48,6 +49,9 @@ class GPTConfig:
     variant: str = "full"
     rope_base: float = 10000.0
     code_dropout: float = 0.0  # training only: each previous-code input replaced by a random code with this probability
+    style_input: str = "onehot"  # "onehot" (1.0.0 / 2.0.0) or "descriptor" (3.0.0: the persona's pose descriptor)
+    desc_dim: int = 0  # style_input "descriptor": width of the normalised descriptor (+ mean pose) per persona
+    style_noise: float = 0.0  # training only: Gaussian noise added to the normalised descriptor (a short reference)
 
     @property
     def head_dim(self):
@@ -117,7 +121,12 @@ class PoseGPT(nn.Module):
         self.register_buffer("mel_std", torch.ones(cfg.mel_bins) if mel_std is None else torch.as_tensor(mel_std).float())
         self.register_buffer("pose_mean", torch.zeros(3) if pose_mean is None else torch.as_tensor(pose_mean).float())
         self.register_buffer("pose_scale", torch.ones(3) if pose_scale is None else torch.as_tensor(pose_scale).float())
-        self.style_mlp = nn.Sequential(nn.Linear(cfg.n_styles, E), nn.SiLU(), nn.Linear(E, E))
+        if cfg.style_input == "descriptor":
+            # the training personas' normalised pose descriptors (descriptor.py), set by train_gpt
+            self.register_buffer("style_table", torch.zeros(cfg.n_styles, cfg.desc_dim))
+            self.style_mlp = nn.Sequential(nn.Linear(cfg.desc_dim, E), nn.SiLU(), nn.Linear(E, E))
+        else:
+            self.style_mlp = nn.Sequential(nn.Linear(cfg.n_styles, E), nn.SiLU(), nn.Linear(E, E))
         self.style_proj = nn.Linear(E, d)
         if cfg.variant == "regress":
             self.tok = nn.Linear(3 * cfg.w, d)
@@ -132,7 +141,13 @@ class PoseGPT(nn.Module):
         self.drop = nn.Dropout(cfg.dropout)
 
     def style_embedding(self, style_index):
-        """int64 [B] -> the E-wide pose style embedding (what the ONNX `style` input takes)."""
+        """int64 [B] -> the E-wide pose style embedding (what the ONNX `style` input takes). With style_input
+        "descriptor" the MLP reads the persona's normalised pose descriptor (noised while training)."""
+        if self.cfg.style_input == "descriptor":
+            x = self.style_table[style_index]
+            if self.training and self.cfg.style_noise > 0:
+                x = x + self.cfg.style_noise * torch.randn_like(x)
+            return self.style_mlp(x)
         return self.style_mlp(F.one_hot(style_index, self.cfg.n_styles).float())
 
     def audio(self, features, mel):  # [B, N, 2w, D], [B, N, 2w, M]
@@ -332,6 +347,17 @@ def val_loss(model, streams, cfg, L=96):
     return tot / n
 
 
+def persona_descriptor_table(items, personas) -> np.ndarray:
+    """[len(personas), 18] float32: per persona (all its `items` pooled) the pose descriptor and mean pose
+    (descriptor.py), each column normalised by the median / 1.4826 MAD over the personas."""
+    by = {}
+    for it in sorted(items, key=lambda x: x["id"]):
+        by.setdefault(it["persona"], []).append(it["pose"])
+    rows = [np.concatenate(pose_descriptor(by[p])) for p in personas]
+    c, s = robust_scale(np.stack(rows))
+    return ((np.stack(rows) - c) / s).astype(np.float32)
+
+
 def load_gpt(path) -> PoseGPT:
     ck = torch.load(path, map_location="cpu", weights_only=False)
     m = PoseGPT(GPTConfig(**ck["cfg"]))
@@ -354,6 +380,8 @@ def train_gpt(train_items, val_items, vq, cfg: GPTConfig, out: Path, steps=4000,
     va = persona_streams(val_items, vq, cfg.w, personas)
     mel = np.concatenate([it["mel"] for it in train_items])
     model = PoseGPT(cfg, mel.mean(0), mel.std(0) + 1e-3, vq.pose_mean, vq.pose_scale)
+    if cfg.style_input == "descriptor":
+        model.style_table.copy_(torch.from_numpy(persona_descriptor_table(train_items, personas)))
     log(f"params {sum(p.numel() for p in model.parameters())}, train streams {len(tr)} "
         f"({sum(s['codes'].shape[0] for s in tr)} tokens), val {len(va)}")
     decay = [p for n, p in model.named_parameters() if p.dim() >= 2]
@@ -412,14 +440,16 @@ def train_gpt(train_items, val_items, vq, cfg: GPTConfig, out: Path, steps=4000,
 
 
 def train_gpt_on_corpus(corpus, features, vq_path, out, variant="full", steps=4000, d=256, layers=4, heads=4,
-                        dropout=0.3, code_dropout=0.15, weight_decay=0.1, seed=0, time_limit=None) -> float:
+                        dropout=0.3, code_dropout=0.15, weight_decay=0.1, seed=0, time_limit=None,
+                        style_input="onehot", style_noise=0.0) -> float:
     """train_gpt on the corpus' train split (val for selection) over the VQ checkpoint `vq_path`; returns the best
     validation loss."""
     vq = load_vq(vq_path)
     tr = load_items(corpus, ["train"], vq.cfg.w, features, log=log)
     va = load_items(corpus, ["val"], vq.cfg.w, features, log=log)
     cfg = GPTConfig(codebook_size=vq.cfg.codebook_size, w=vq.cfg.w, variant=variant, d=d, layers=layers,
-                    heads=heads, dropout=dropout, code_dropout=code_dropout)
+                    heads=heads, dropout=dropout, code_dropout=code_dropout, style_input=style_input,
+                    desc_dim=DIM + 3 if style_input == "descriptor" else 0, style_noise=style_noise)
     _, best = train_gpt(tr, va, vq, cfg, Path(out), steps=steps, seed=seed, time_limit=time_limit,
                         vq_sha=sha256_file(vq_path), wd=weight_decay)
     log(f"best val {best:.4f}")

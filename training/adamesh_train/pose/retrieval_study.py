@@ -16,6 +16,9 @@ archetype (8 families, chance 0.125) is the query's. Descriptors:
 - `global_std`, `global_delta`: the two halves of `global_dyn` alone.
 - `combined`:       `global_dyn` L1 + the `paper` distance, each divided by its median over the entries.
 - `cluster_delta`:  semantic-aware dynamics: per cluster the mean |z_n - z_(n-1)| (absolute pose).
+- `pose_desc[:w_mean[:w_matrix]]`: rule `pose_descriptor` (database 3.0.0, style.py steps 9-10): the 15 log
+                    pose-motion values of the raw pose (descriptor.py), robustly scaled over the entries, plus
+                    w_mean x the mean-pose term and w_matrix x the median-scaled `paper` distance (default 0, 0).
 All distances: the eq. 3 rule (mean over common clusters of the row L1) or plain L1 for `global_dyn`.
 """
 from __future__ import annotations
@@ -25,8 +28,9 @@ from pathlib import Path
 
 import numpy as np
 
-from .data import load_items
+from .data import ensure_features, load_items
 from .onnx_vq import OnnxVQEncoder
+from .descriptor import pose_descriptor, robust_scale
 from .style import FAMILIES, KMEANS, assign_clusters, distance, latent_labels
 
 VARIANTS = ("paper", "centred", "centred_dyn", "global_dyn", "global_std", "global_delta", "combined",
@@ -100,7 +104,39 @@ def first_seconds(items, frames=250):
     return out
 
 
-def accuracy(vq, kmeans, db_groups, query_items, variant):
+def desc_weights(variant):
+    parts = variant.split(":")[1:]
+    return float(parts[0]) if parts else 0.0, float(parts[1]) if len(parts) > 1 else 0.0
+
+
+def accuracy_desc(vq, kmeans, db_groups, query_items, variant, cache):
+    """Rule `pose_descriptor` with the weights in the variant's name (pose_desc:w_mean:w_matrix)."""
+    w_mean, w_matrix = desc_weights(variant)
+    keys = sorted(db_groups)
+    if "desc" not in cache:
+        rows = [pose_descriptor([it["pose"] for it in db_groups[k]]) for k in keys]
+        cache["desc"] = (np.stack([d for d, _ in rows]), np.stack([m for _, m in rows]))
+    E, M = cache["desc"]
+    sd, sm = robust_scale(E)[1], robust_scale(M)[1]
+    if w_matrix > 0 and "paper" not in cache:
+        cache["paper"] = [describe(vq, [(it["pose"], it["features"]) for it in db_groups[k]], kmeans, "paper")
+                          for k in keys]
+    fam_db = [db_groups[k][0]["archetype"] for k in keys]
+    ok = []
+    for p, its in groups_of(query_items).items():
+        q, qm = pose_descriptor([it["pose"] for it in its])
+        c = (np.abs(E - q) / sd).mean(1) + w_mean * (np.abs(M - qm) / sm).mean(1)
+        if w_matrix > 0:
+            qp = describe(vq, [(it["pose"], it["features"]) for it in its], kmeans, "paper")
+            b = np.array([dist(qp, e, "paper") for e in cache["paper"]])
+            c = c + w_matrix * b / np.median(b[np.isfinite(b)])
+        ok.append(fam_db[int(np.argmin(c))] == its[0]["archetype"])
+    return float(np.mean(ok)), len(ok)
+
+
+def accuracy(vq, kmeans, db_groups, query_items, variant, cache=None):
+    if variant.startswith("pose_desc"):
+        return accuracy_desc(vq, kmeans, db_groups, query_items, variant, {} if cache is None else cache)
     keys = sorted(db_groups)
     dbd = [describe(vq, [(it["pose"], it["features"]) for it in db_groups[k]], kmeans, variant) for k in keys]
     fam_db = [db_groups[k][0]["archetype"] for k in keys]
@@ -120,14 +156,16 @@ def study(corpus, features, vq_onnx, variants, json_out=None) -> dict:
     on the unseen test personas' first seconds; written to `json_out` when given."""
     vq = OnnxVQEncoder(vq_onnx)
     km = np.load(KMEANS)
+    ensure_features(corpus, ["train", "adapt", "test"], features)
     tr = load_items(corpus, ["train"], vq.w, features, mel_cache=None)
     ad = load_items(corpus, ["adapt"], vq.w, features, mel_cache=None)
     te = first_seconds(load_items(corpus, ["test"], vq.w, features, mel_cache=None))
     db_groups = groups_of(tr)
     res = {"entries": len(db_groups), "chance": 1 / len(FAMILIES)}
+    cache = {}
     for v in variants.split(","):
-        acc_a, na = accuracy(vq, km, db_groups, ad, v)
-        acc_t, nt = accuracy(vq, km, db_groups, te, v)
+        acc_a, na = accuracy(vq, km, db_groups, ad, v, cache)
+        acc_t, nt = accuracy(vq, km, db_groups, te, v, cache)
         res[v] = {"family_accuracy_adapt": acc_a, "adapt_personas": na,
                   "family_accuracy_test_personas": acc_t, "test_personas": nt}
         print(f"{v}: adapt {acc_a:.3f} ({na}) test {acc_t:.3f} ({nt})", flush=True)

@@ -36,11 +36,23 @@ encode the head's resting orientation, and a 10 s reference fills only ~1 latent
    Retrieved = argmin score (lowest index on ties). The stored `dynamics` of an entry are computed from its pooled
    training clips by step 7.
 
+Database 3.0.0 adds the rule `pose_descriptor` (tensor `descriptor` present; measured in models/pose.md): the
+style families differ in how the head moves per axis, which the reference's raw pose shows directly.
+9. Query descriptor q [15] and mean pose qm [3] of the reference's pose (pose[: N w] of each clip, as in step 1) by
+   descriptor.py; entry i stores descriptor E_i [15] and mean_pose M_i [3] (its pooled training clips), the
+   database stores descriptor_scale s [18] (1.4826 MAD over the entries of the 15 + 3 values) and
+   descriptor_weights [w_mean, w_matrix].
+10. c_i = (1/15) sum_j |q_j - E_ij| / s_j + w_mean (1/3) sum_j |qm_j - M_ij| / s_(15 + j)
+    + w_matrix b_i / B (b_i, B as in step 8; the matrix term only when w_matrix > 0 and some b_i is finite, +inf
+    where b_i is +inf). Retrieved = argmin c (lowest index on ties).
+
 Database file (models/pose_styles.amdb, the project's container format, container.py):
     offsets i64 [N + 1], clusters i64 [M], vectors f32 [M, dz], counts i64 [M], embeddings f32 [N, E],
     family i64 [N] (pose archetype index into meta.families), persona i64 [N] (GPT style index);
     entry i = rows offsets[i] .. offsets[i + 1] (clusters ascending); 1.1.0: dynamics f32 [N, 2 dz] and
-    meta retrieval = "matrix+dynamics" (absent: the rule of steps 1-6 alone).
+    meta retrieval = "matrix+dynamics" (absent: the rule of steps 1-6 alone); 3.0.0: descriptor f32 [N, 15],
+    mean_pose f32 [N, 3], descriptor_scale f32 [18], descriptor_weights f32 [2] and meta retrieval =
+    "pose_descriptor" (steps 9-10).
 """
 from __future__ import annotations
 
@@ -52,7 +64,8 @@ import torch
 from ..common import log, sha256_file
 from ..container import read_container, write_container
 from ..versions import POSE_STYLES_VERSION
-from .data import load_items, shipped_encoder_sha
+from .data import ensure_features, load_items, shipped_encoder_sha
+from .descriptor import DIM, pose_descriptor, robust_scale
 from .gpt import load_gpt
 from .onnx_vq import OnnxVQ
 from .vq import load_vq
@@ -61,6 +74,8 @@ N_CLUSTERS = 512
 KMEANS = "models/speech_encoder.kmeans512.npy"
 RULE = ("common-cluster mean row-L1 (mean over clusters observed in both of sum_j |q-e|); no common cluster -> inf; "
         "all inf -> L1 of count-weighted mean latents; ties -> lowest index")
+DESC_RULE = ("score = mean |q - e| / scale over the 15 log pose-motion values (descriptor.py) + w_mean x mean "
+             "|mean pose difference| / scale + w_matrix x style-matrix distance / median; see pose/style.py steps 9-10")
 DYN_RULE = ("score = L1(dynamics) / median + style-matrix distance / median of the finite ones; dynamics = "
             "[population std of the pooled latents, mean |z_n - z_(n-1)| within clips]; see pose/style.py steps 7-8")
 FAMILIES = ("calm", "lively", "nodder", "shaker", "tilter", "swayer", "stiff", "emphatic")
@@ -152,6 +167,45 @@ def retrieve_combined(db: dict, qc, qv, qn, qdyn) -> tuple[int, np.ndarray]:
     return int(np.argmin(s)), s
 
 
+def descriptor_scores(db: dict, q_desc, q_mean, b=None) -> np.ndarray:
+    """Step 10: the `pose_descriptor` scores of every entry (b: the step-5 distances, needed when w_matrix > 0)."""
+    s = db["descriptor_scale"].astype(np.float64)
+    w_mean, w_matrix = (float(x) for x in db["descriptor_weights"])
+    c = (np.abs(db["descriptor"].astype(np.float64) - np.asarray(q_desc, np.float64)[None]) / s[None, :DIM]).mean(1)
+    if w_mean > 0:
+        c = c + w_mean * (np.abs(db["mean_pose"].astype(np.float64) - np.asarray(q_mean, np.float64)[None])
+                          / s[None, DIM:]).mean(1)
+    if w_matrix > 0 and b is not None:
+        b = np.asarray(b, np.float64)
+        fin = np.isfinite(b)
+        if fin.any():
+            c = c + w_matrix * b / max(float(np.median(b[fin])), 1e-12)
+    return c
+
+
+def retrieve_descriptor(db: dict, qc, qv, qn, q_desc, q_mean) -> tuple[int, np.ndarray]:
+    """Rule `pose_descriptor` -> (index, scores)."""
+    b = None
+    if float(db["descriptor_weights"][1]) > 0:
+        _, b = retrieve({k: db[k] for k in ("offsets", "clusters", "vectors", "counts")}, qc, qv, qn)
+    c = descriptor_scores(db, q_desc, q_mean, b)
+    return int(np.argmin(c)), c
+
+
+def add_descriptors(db: dict, pose_clips_per_entry, w_mean: float, w_matrix: float) -> dict:
+    """Database 3.0.0 tensors (steps 9-10) from each entry's pose clips, added to `db` (returned)."""
+    rows = [pose_descriptor(clips) for clips in pose_clips_per_entry]
+    desc = np.stack([d for d, _ in rows])
+    mean = np.stack([m for _, m in rows])
+    _, sd = robust_scale(desc)
+    _, sm = robust_scale(mean)
+    db = dict(db)
+    db.update({"descriptor": desc.astype(np.float32), "mean_pose": mean.astype(np.float32),
+               "descriptor_scale": np.concatenate([sd, sm]).astype(np.float32),
+               "descriptor_weights": np.array([w_mean, w_matrix], np.float32)})
+    return db
+
+
 def query_from_clips(vq, clips, kmeans, with_dynamics=False):
     """clips: list of (pose, features) -> (clusters, vectors, counts) pooled over the clips (+ dynamics)."""
     zs, ls = zip(*[clip_latents(vq, p, f, kmeans) for p, f in clips])
@@ -159,20 +213,22 @@ def query_from_clips(vq, clips, kmeans, with_dynamics=False):
     return (*m, dynamics(zs)) if with_dynamics else m
 
 
-def build_db(vq, gpt, items, kmeans, entries="persona"):
-    """Database entries per neutral persona (pooled over its training utterances) or per training sequence."""
+def build_db(vq, gpt, items, kmeans, entries="persona", descriptor_weights=None):
+    """Database entries per neutral persona (pooled over its training utterances) or per training sequence; with
+    `descriptor_weights` (w_mean, w_matrix) also the 3.0.0 tensors of rule `pose_descriptor`."""
     personas = list(gpt.personas)
     groups = {}
     for it in items:
         key = it["persona"] if entries == "persona" else it["id"]
         groups.setdefault(key, []).append(it)
-    offsets, cls, vecs, cnts, pidx, fam, dyns = [0], [], [], [], [], [], []
+    offsets, cls, vecs, cnts, pidx, fam, dyns, poses = [0], [], [], [], [], [], [], []
     for key in sorted(groups):
         its = sorted(groups[key], key=lambda x: x["id"])
         if its[0]["persona"] not in personas:  # only in smoke tests with a partial GPT
             continue
         c, v, n, dyn = query_from_clips(vq, [(it["pose"], it["features"]) for it in its], kmeans, True)
         dyns.append(dyn)
+        poses.append([it["pose"] for it in its])
         cls.append(c)
         vecs.append(v)
         cnts.append(n)
@@ -182,20 +238,26 @@ def build_db(vq, gpt, items, kmeans, entries="persona"):
         fam.append(FAMILIES.index(a) if a in FAMILIES else -1)
     with torch.no_grad():
         emb = gpt.style_embedding(torch.tensor(pidx)).numpy().astype(np.float32)
-    return {"offsets": np.array(offsets, np.int64), "clusters": np.concatenate(cls), "vectors": np.concatenate(vecs),
-            "counts": np.concatenate(cnts), "embeddings": emb, "family": np.array(fam, np.int64),
-            "persona": np.array(pidx, np.int64), "dynamics": np.stack(dyns).astype(np.float32)}
+    db = {"offsets": np.array(offsets, np.int64), "clusters": np.concatenate(cls), "vectors": np.concatenate(vecs),
+          "counts": np.concatenate(cnts), "embeddings": emb, "family": np.array(fam, np.int64),
+          "persona": np.array(pidx, np.int64), "dynamics": np.stack(dyns).astype(np.float32)}
+    if descriptor_weights is not None:
+        db = add_descriptors(db, poses, *descriptor_weights)
+    return db
 
 
-def db_meta(vq, gpt, entries, encoder_sha, vq_sha, gpt_sha=None, extra=None, version=POSE_STYLES_VERSION):
+def db_meta(vq, gpt, entries, encoder_sha, vq_sha, gpt_sha=None, extra=None, version=POSE_STYLES_VERSION,
+            rule="matrix+dynamics"):
     m = {"role": "pose_styles", "version": version, "dz": vq.cfg.dz, "n_clusters": N_CLUSTERS,
-         "frames_per_code": vq.cfg.w, "retrieval_rule": RULE, "retrieval": "matrix+dynamics",
+         "frames_per_code": vq.cfg.w, "retrieval_rule": RULE, "retrieval": rule,
          "retrieval_dynamics": DYN_RULE, "latent_label": "mode of the 2w encoder-frame clusters "
          "(ties lowest id)", "entries": entries, "families": ",".join(FAMILIES), "encoder_sha256": encoder_sha,
          "vq_sha256": vq_sha, "style_dim": int(gpt.cfg.style_dim), "kmeans": "speech_encoder.kmeans512.npy",
          "personas": ",".join(gpt.personas)}
     if gpt_sha:
         m["gpt_sha256"] = gpt_sha
+    if rule == "pose_descriptor":
+        m["retrieval_descriptor"] = DESC_RULE
     m.update(extra or {})
     return m
 
@@ -208,8 +270,11 @@ def read_db(path):
     return read_container(path)
 
 
-def retrieve_any(db: dict, qc, qv, qn, qdyn):
-    """The database's rule: `matrix+dynamics` when it stores dynamics, else steps 1-6."""
+def retrieve_any(db: dict, qc, qv, qn, qdyn, q_pose_clips=None):
+    """The database's rule: `pose_descriptor` when it stores descriptors (q_pose_clips: the query's pose clips),
+    `matrix+dynamics` when it stores dynamics, else steps 1-6."""
+    if "descriptor" in db and q_pose_clips is not None:
+        return retrieve_descriptor(db, qc, qv, qn, *pose_descriptor(q_pose_clips))
     if "dynamics" in db:
         return retrieve_combined(db, qc, qv, qn, qdyn)
     return retrieve(db, qc, qv, qn)
@@ -222,9 +287,9 @@ def retrieval_eval(vq, db, items, kmeans, by="persona"):
         groups.setdefault(it["persona"], []).append(it)
     res = []
     for p, its in sorted(groups.items()):
-        q = query_from_clips(vq, [(it["pose"], it["features"]) for it in sorted(its, key=lambda x: x["id"])], kmeans,
-                             True)
-        i, d = retrieve_any(db, *q)
+        its = sorted(its, key=lambda x: x["id"])
+        q = query_from_clips(vq, [(it["pose"], it["features"]) for it in its], kmeans, True)
+        i, d = retrieve_any(db, *q, q_pose_clips=[it["pose"] for it in its])
         fam = FAMILIES.index(its[0]["archetype"]) if its[0]["archetype"] in FAMILIES else -1
         res.append({"persona": p, "family": fam, "retrieved": i, "retrieved_family": int(db["family"][i]),
                     "ok": bool(int(db["family"][i]) == fam), "clusters": int(len(q[0]))})
@@ -233,15 +298,17 @@ def retrieval_eval(vq, db, items, kmeans, by="persona"):
 
 
 def build_db_file(corpus, features, vq_path, gpt_path, out, entries="persona",
-                  version=POSE_STYLES_VERSION) -> dict:
+                  version=POSE_STYLES_VERSION, descriptor_weights=None) -> dict:
     """The style database of the VQ / GPT checkpoints from the corpus' train split, written to `out` (with the
-    sha256 of the shipped ONNX files next to it and the family accuracy on the adapt split); returns its meta."""
+    sha256 of the shipped ONNX files next to it and the family accuracy on the adapt split); returns its meta.
+    `descriptor_weights` (w_mean, w_matrix): rule `pose_descriptor` (3.0.0), else `matrix+dynamics`."""
     vq, gpt = load_vq(vq_path), load_gpt(gpt_path)
     km = np.load(KMEANS)
+    ensure_features(corpus, ["train", "adapt"], features, log=log)
     tr = load_items(corpus, ["train"], vq.cfg.w, features, log=log)
-    db = build_db(vq, gpt, tr, km, entries)
+    db = build_db(vq, gpt, tr, km, entries, descriptor_weights=descriptor_weights)
     meta = db_meta(vq, gpt, entries, shipped_encoder_sha(), sha256_file(vq_path), sha256_file(gpt_path),
-                   version=version)
+                   version=version, rule="pose_descriptor" if descriptor_weights is not None else "matrix+dynamics")
     for n in ("pose_vq_encoder.onnx", "pose_gpt_step.onnx"):  # the shipped files next to the database
         q = Path(out).parent / n
         if q.exists():
