@@ -1,7 +1,8 @@
 //! A person's pose-motion descriptor (retrieval rule `pose_descriptor`, style database 3.0.0), as defined in
 //! `training/adamesh_train/pose/descriptor.py`. The style families differ in how the head moves per axis, so the
-//! descriptor reads the reference's raw head pose (pitch, yaw, roll degrees, 25 fps), each clip centred on its
-//! own mean, in f64:
+//! descriptor reads the reference's raw head pose (pitch, yaw, roll degrees, 25 fps), in f64. Each clip is first
+//! cut where the pose jumps by more than [`JUMP`] degrees from one frame to the next on some axis (concatenated
+//! recordings jump where they meet), and each part is centred on its own mean:
 //!
 //! - `std`: the population std per axis of the pooled centred frames;
 //! - `vel`: the population std of the pooled first differences (clips of at least 2 frames);
@@ -16,6 +17,8 @@
 pub const WINDOW: usize = 25;
 /// Added before the logarithm.
 pub const EPS: f64 = 1e-3;
+/// A frame-to-frame change above this (degrees, on any axis) cuts a clip into parts.
+pub const JUMP: f64 = 3.0;
 /// The number of descriptor values (5 parts x 3 axes).
 pub const DIM: usize = 15;
 
@@ -61,10 +64,31 @@ fn quantile(sorted: &[f64], q: f64) -> f64 {
     }
 }
 
+/// The parts of a track between frame-to-frame jumps of more than [`JUMP`] degrees on some axis.
+pub fn split_at_jumps(clip: &[[f32; 3]]) -> Vec<&[[f32; 3]]> {
+    let mut parts = Vec::new();
+    let mut start = 0;
+    for t in 1..clip.len() {
+        let jump = (0..3).any(|j| (clip[t][j] as f64 - clip[t - 1][j] as f64).abs() > JUMP);
+        if jump {
+            parts.push(&clip[start..t]);
+            start = t;
+        }
+    }
+    if start < clip.len() {
+        parts.push(&clip[start..]);
+    }
+    parts
+}
+
 impl PoseDescriptor {
     /// The descriptor of the clips `clips` (each [T, 3] degrees); `None` when every clip is empty.
     pub fn from_clips(clips: &[&[[f32; 3]]]) -> Option<PoseDescriptor> {
-        let clips: Vec<&[[f32; 3]]> = clips.iter().copied().filter(|c| !c.is_empty()).collect();
+        let clips: Vec<&[[f32; 3]]> = clips
+            .iter()
+            .flat_map(|c| split_at_jumps(c))
+            .filter(|c| !c.is_empty())
+            .collect();
         if clips.is_empty() {
             return None;
         }
@@ -163,6 +187,14 @@ mod tests {
         assert!((d.values[13] - ln(1.0)).abs() < 1e-12, "share yaw");
         assert_eq!(d.mean, [0.0, 5.0, 0.0]);
         assert!(PoseDescriptor::from_clips(&[&[]]).is_none());
+        // the clip and a copy 10 degrees higher, concatenated, jump once: the same as the two clips apart
+        let mut joined = clip.clone();
+        joined.extend(clip.iter().map(|r| [r[0] + 10.0, r[1] + 10.0, r[2] + 10.0]));
+        assert_eq!(split_at_jumps(&joined).len(), 2);
+        let apart = PoseDescriptor::from_clips(&[&clip, &joined[50..]]).expect("non-empty");
+        let cut = PoseDescriptor::from_clips(&[&joined]).expect("non-empty");
+        assert_eq!(apart, cut);
+        assert_eq!(cut.mean, [5.0, 10.0, 5.0]);
     }
 
     #[test]

@@ -471,28 +471,43 @@ impl StyleDb {
         self.descriptor.is_some()
     }
 
-    /// Rule `pose_descriptor` (toolkit step 10): per entry the mean scaled L1 of the descriptors, plus w_mean x
-    /// the mean scaled L1 of the mean poses, plus w_matrix x the style-matrix distance over the median of the
-    /// finite ones (+inf where there is no common cluster; the term is left out when w_matrix is 0 or no distance
-    /// is finite). `None` for a database without descriptors.
+    /// Rule `pose_descriptor`, toolkit step 10: per entry the mean scaled L1 between the query's and the entry's
+    /// descriptor. `None` for a database without descriptors.
+    pub fn descriptor_distances(&self, q: &PoseDescriptor) -> Option<Vec<f64>> {
+        let r = self.descriptor.as_ref()?;
+        Some(
+            r.descriptor
+                .chunks_exact(DESC_DIM)
+                .map(|e| {
+                    e.iter()
+                        .zip(&q.values)
+                        .zip(&r.scale[..DESC_DIM])
+                        .map(|((e, q), s)| (*e as f64 - q).abs() / *s as f64)
+                        .sum::<f64>()
+                        / DESC_DIM as f64
+                })
+                .collect(),
+        )
+    }
+
+    /// Rule `pose_descriptor`, toolkit step 11: per entry [`StyleDb::descriptor_distances`], plus w_mean x the
+    /// mean scaled L1 of the mean poses, plus w_matrix x the style-matrix distance over the median of the finite
+    /// ones (+inf where there is no common cluster; the term is left out when w_matrix is 0 or no distance is
+    /// finite). `None` for a database without descriptors.
     pub fn descriptor_scores(
         &self,
         q: &PoseDescriptor,
         distances: &[Option<f64>],
     ) -> Option<Vec<f64>> {
         let r = self.descriptor.as_ref()?;
+        let a = self.descriptor_distances(q)?;
         let finite: Vec<f64> = distances.iter().flatten().copied().collect();
         let matrix_scale = median(&finite).map(|m| m.max(1e-12));
-        let scores = (0..self.len())
-            .map(|i| {
-                let e = &r.descriptor[i * DESC_DIM..(i + 1) * DESC_DIM];
-                let mut c = e
-                    .iter()
-                    .zip(&q.values)
-                    .zip(&r.scale[..DESC_DIM])
-                    .map(|((e, q), s)| (*e as f64 - q).abs() / *s as f64)
-                    .sum::<f64>()
-                    / DESC_DIM as f64;
+        let scores = a
+            .iter()
+            .enumerate()
+            .map(|(i, &a)| {
+                let mut c = a;
                 if r.w_mean > 0.0 {
                     let m = &r.mean_pose[i * 3..(i + 1) * 3];
                     c += r.w_mean
@@ -516,6 +531,29 @@ impl StyleDb {
         Some(scores)
     }
 
+    /// Rule `pose_descriptor` (toolkit steps 10-11): the family of the entry nearest by descriptor, then the
+    /// entry of that family with the lowest score (all entries when the database stores no families); lowest
+    /// index on ties. `None` for a database without descriptors.
+    fn retrieve_by_descriptor(
+        &self,
+        q: &PoseDescriptor,
+        distances: &[Option<f64>],
+    ) -> Option<(usize, Vec<f64>)> {
+        let scores = self.descriptor_scores(q, distances)?;
+        if self.family.len() != self.len() {
+            return Some((argmin(&scores), scores));
+        }
+        let nearest = argmin(&self.descriptor_distances(q)?);
+        let family = self.family[nearest];
+        let mut best: Option<usize> = None;
+        for (i, &s) in scores.iter().enumerate() {
+            if self.family[i] == family && best.is_none_or(|b| s < scores[b]) {
+                best = Some(i);
+            }
+        }
+        Some((best.unwrap_or(nearest), scores))
+    }
+
     /// The database's rule: `pose_descriptor` when it stores descriptors and `q_descriptor` is given, else
     /// `matrix+dynamics` when it stores dynamics (`q_dynamics` from [`dynamics`]), else the style-matrix rule
     /// alone ([`StyleDb::retrieve`]).
@@ -526,9 +564,11 @@ impl StyleDb {
         q_descriptor: Option<&PoseDescriptor>,
     ) -> Retrieved {
         let (index, distances) = self.retrieve(q);
-        if let Some(scores) = q_descriptor.and_then(|d| self.descriptor_scores(d, &distances)) {
+        if let Some((index, scores)) =
+            q_descriptor.and_then(|d| self.retrieve_by_descriptor(d, &distances))
+        {
             return Retrieved {
-                index: argmin(&scores),
+                index,
                 distances,
                 scores: Some(scores),
                 rule: "pose_descriptor",

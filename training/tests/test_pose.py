@@ -158,6 +158,10 @@ def test_pose_descriptor_follows_its_definition():
     d2, m2 = pose_descriptor([clip, clip + 10.0])
     np.testing.assert_allclose(d2, d, atol=1e-12)
     np.testing.assert_allclose(m2, [5, 10, 5])  # the mean pose is over all pooled frames
+    # concatenated, the two jump once (10 deg): cut there, the same as apart
+    d3, m3 = pose_descriptor([np.concatenate([clip, clip + 10.0])])
+    np.testing.assert_allclose(d3, d2, atol=1e-12)
+    np.testing.assert_allclose(m3, m2)
     c, sc = robust_scale(np.array([[0.0, 1.0], [1.0, 1.0], [3.0, 1.0]]))
     np.testing.assert_allclose(c, [1.0, 1.0])
     np.testing.assert_allclose(sc, [1.4826, 1e-9])
@@ -166,31 +170,39 @@ def test_pose_descriptor_follows_its_definition():
 
 
 def test_pose_descriptor_rule():
-    """Database 3.0.0 rule `pose_descriptor` (style.py steps 9-10)."""
+    """Database 3.0.0 rule `pose_descriptor` (style.py steps 9-11)."""
     from adamesh_train.pose.style import descriptor_scores, retrieve_descriptor
 
-    db = {"offsets": np.array([0, 1, 2, 3]), "clusters": np.array([1, 1, 1]), "counts": np.ones(3, np.int64),
-          "vectors": np.array([[0.0], [0.05], [0.1]], np.float32),
-          "descriptor": np.stack([np.zeros(15), np.full(15, 1.0), np.full(15, 3.0)]).astype(np.float32),
-          "mean_pose": np.array([[9.0, 9, 9], [0, 0, 0], [0, 0, 0]], np.float32),
+    db = {"offsets": np.array([0, 1, 2, 3, 4]), "clusters": np.array([1, 1, 1, 1]), "counts": np.ones(4, np.int64),
+          "vectors": np.array([[0.0], [0.05], [0.1], [0.0]], np.float32),
+          "descriptor": np.stack([np.zeros(15), np.full(15, 1.0), np.full(15, 3.0), np.full(15, 0.4)]).astype(np.float32),
+          "mean_pose": np.array([[9.0, 9, 9], [0, 0, 0], [0, 0, 0], [0, 0, 0]], np.float32),
           "descriptor_scale": np.concatenate([np.full(15, 2.0), np.full(3, 3.0)]).astype(np.float32),
-          "descriptor_weights": np.array([0.0, 0.0], np.float32)}
+          "descriptor_weights": np.array([0.0, 0.0], np.float32), "family": np.array([0, 0, 0, 1])}
     q, qm = np.full(15, 0.5), np.zeros(3)
     qc, qv, qn = np.array([1]), np.array([[0.0]], np.float32), np.array([1])
-    # descriptor alone: [0.25, 0.25, 1.25] -> entry 0 (lowest index on ties)
+    # a = [0.25, 0.25, 1.25, 0.05]: the nearest entry is 3, family 1, its only member
     i, sc = retrieve_descriptor(db, qc, qv, qn, q, qm)
-    assert i == 0
-    np.testing.assert_allclose(sc, [0.25, 0.25, 1.25])
-    # + 0.5 x mean pose [3, 0, 0] -> [1.75, 0.25, 1.25] -> entry 1
+    assert i == 3
+    np.testing.assert_allclose(sc, [0.25, 0.25, 1.25, 0.05], rtol=1e-6)
+    db["family"] = np.array([0, 0, 0, 0])
+    assert retrieve_descriptor(db, qc, qv, qn, q, qm)[0] == 3
+    # family 0 for the entries 0-2 (nearest: entry 0 on the tie with 1); entry 3 (family 1) is no candidate
+    db["family"] = np.array([0, 0, 0, 1])
+    db["descriptor"][3] = 5.0
+    assert retrieve_descriptor(db, qc, qv, qn, q, qm)[0] == 0
+    # + 0.5 x mean pose [3, 0, 0, 0] -> [1.75, 0.25, 1.25, .] -> entry 1
     db["descriptor_weights"] = np.array([0.5, 0.0], np.float32)
     assert retrieve_descriptor(db, qc, qv, qn, q, qm)[0] == 1
-    # + 1 x matrix distances [0, 0.05, 0.1] / median 0.05 -> [1.75, 1.25, 3.25]
+    # + 1 x matrix distances [0, 0.05, 0.1, 0] / median 0.025 -> [1.75, 2.25, 5.25, .] -> entry 0
     db["descriptor_weights"] = np.array([0.5, 1.0], np.float32)
     i, sc = retrieve_descriptor(db, qc, qv, qn, q, qm)
-    np.testing.assert_allclose(sc, [1.75, 1.25, 3.25], rtol=1e-6)
+    assert i == 0
+    np.testing.assert_allclose(sc[:3], [1.75, 2.25, 5.25], rtol=1e-6)
     # an entry without a common cluster is +inf under the matrix term
-    np.testing.assert_allclose(descriptor_scores(db, q, qm, np.array([np.inf, 0.05, 0.05]))[1:], [1.25, 2.25])
-    assert np.isinf(descriptor_scores(db, q, qm, np.array([np.inf, 0.05, 0.05]))[0])
+    s2 = descriptor_scores(db, q, qm, np.array([np.inf, 0.05, 0.05, 0.05]))
+    assert np.isinf(s2[0])
+    np.testing.assert_allclose(s2[1:3], [1.25, 2.25])
 
 
 def test_gpt_descriptor_style_input():

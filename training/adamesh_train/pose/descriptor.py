@@ -3,8 +3,11 @@
 The 8 style families are defined by how the head moves per axis, so the descriptor is built from the reference's
 raw pose track alone (no encoder features, no VQ latents). Exact definition (src/pose/style.rs follows it):
 
-For the clips c of one person, P_c [T_c, 3] (pitch, yaw, roll degrees, 25 fps), in float64:
-1. X_c = P_c - mean_t P_c (each clip centred on its own mean).
+For the clips of one person (pitch, yaw, roll degrees, 25 fps), in float64:
+0. Each clip is cut where the pose jumps: before frame t when |P[t, j] - P[t - 1, j]| > 3 degrees for some axis j
+   (JUMP; a reference made of concatenated recordings jumps where they meet, natural motion rarely does: 99 % of
+   the training clips stay under 4.3 deg/frame). The parts P_c [T_c, 3] are the clips below.
+1. X_c = P_c - mean_t P_c (each part centred on its own mean).
 2. std_j   = population std of the pooled X_c[:, j] (all frames of all clips; its mean is 0, so the RMS).
 3. vel_j   = population std of the pooled first differences X_c[t, j] - X_c[t - 1, j] (clips with T_c >= 2).
 4. low_j   = population std of the pooled 25-frame (1 s) moving averages of X_c: A_c[t] = mean X_c[t .. t + 25)
@@ -24,13 +27,23 @@ import numpy as np
 
 WINDOW = 25
 EPS = 1e-3
+JUMP = 3.0
 PARTS = ("std", "vel", "low", "range", "share")
 DIM = 3 * len(PARTS)
 
 
+def split_at_jumps(pose: np.ndarray) -> list[np.ndarray]:
+    """Step 0: the parts of a [T, 3] track between frame-to-frame jumps of more than JUMP degrees on some axis."""
+    p = np.asarray(pose, np.float64).reshape(-1, 3)
+    if len(p) < 2:
+        return [p] if len(p) else []
+    cut = np.flatnonzero((np.abs(np.diff(p, axis=0)) > JUMP).any(1)) + 1
+    return np.split(p, cut)
+
+
 def pose_descriptor(clips) -> tuple[np.ndarray, np.ndarray]:
     """clips: list of pose arrays [T, 3] -> (descriptor [15] float64, mean pose [3] float64)."""
-    ps = [np.asarray(p, np.float64).reshape(-1, 3) for p in clips if len(p) > 0]
+    ps = [part for p in clips for part in split_at_jumps(p) if len(part) > 0]
     if not ps:
         raise ValueError("pose_descriptor needs at least one non-empty clip")
     xs = [p - p.mean(0) for p in ps]

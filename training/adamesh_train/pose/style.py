@@ -42,9 +42,12 @@ style families differ in how the head moves per axis, which the reference's raw 
    descriptor.py; entry i stores descriptor E_i [15] and mean_pose M_i [3] (its pooled training clips), the
    database stores descriptor_scale s [18] (1.4826 MAD over the entries of the 15 + 3 values) and
    descriptor_weights [w_mean, w_matrix].
-10. c_i = (1/15) sum_j |q_j - E_ij| / s_j + w_mean (1/3) sum_j |qm_j - M_ij| / s_(15 + j)
-    + w_matrix b_i / B (b_i, B as in step 8; the matrix term only when w_matrix > 0 and some b_i is finite, +inf
-    where b_i is +inf). Retrieved = argmin c (lowest index on ties).
+10. a_i = (1/15) sum_j |q_j - E_ij| / s_j; the family is family[argmin a] (lowest index on ties), the candidates
+    are the entries of that family (all entries if `family` is absent).
+11. c_i = a_i + w_mean (1/3) sum_j |qm_j - M_ij| / s_(15 + j) + w_matrix b_i / B (b_i, B as in step 8; the matrix
+    term only when w_matrix > 0 and some b_i is finite, +inf where b_i is +inf). Retrieved = the candidate with the
+    lowest c (lowest index on ties). Shipped 3.0.0: w_mean 0, w_matrix 1 (the descriptor finds the family, the
+    paper's matrix picks the person within it).
 
 Database file (models/pose_styles.amdb, the project's container format, container.py):
     offsets i64 [N + 1], clusters i64 [M], vectors f32 [M, dz], counts i64 [M], embeddings f32 [N, E],
@@ -52,7 +55,7 @@ Database file (models/pose_styles.amdb, the project's container format, containe
     entry i = rows offsets[i] .. offsets[i + 1] (clusters ascending); 1.1.0: dynamics f32 [N, 2 dz] and
     meta retrieval = "matrix+dynamics" (absent: the rule of steps 1-6 alone); 3.0.0: descriptor f32 [N, 15],
     mean_pose f32 [N, 3], descriptor_scale f32 [18], descriptor_weights f32 [2] and meta retrieval =
-    "pose_descriptor" (steps 9-10).
+    "pose_descriptor" (steps 9-11).
 """
 from __future__ import annotations
 
@@ -74,8 +77,9 @@ N_CLUSTERS = 512
 KMEANS = "models/speech_encoder.kmeans512.npy"
 RULE = ("common-cluster mean row-L1 (mean over clusters observed in both of sum_j |q-e|); no common cluster -> inf; "
         "all inf -> L1 of count-weighted mean latents; ties -> lowest index")
-DESC_RULE = ("score = mean |q - e| / scale over the 15 log pose-motion values (descriptor.py) + w_mean x mean "
-             "|mean pose difference| / scale + w_matrix x style-matrix distance / median; see pose/style.py steps 9-10")
+DESC_RULE = ("family = that of the entry nearest by a = mean |q - e| / scale over the 15 log pose-motion values "
+             "(descriptor.py); within it argmin a + w_mean x mean |mean pose difference| / scale + w_matrix x "
+             "style-matrix distance / median; see pose/style.py steps 9-11")
 DYN_RULE = ("score = L1(dynamics) / median + style-matrix distance / median of the finite ones; dynamics = "
             "[population std of the pooled latents, mean |z_n - z_(n-1)| within clips]; see pose/style.py steps 7-8")
 FAMILIES = ("calm", "lively", "nodder", "shaker", "tilter", "swayer", "stiff", "emphatic")
@@ -167,11 +171,17 @@ def retrieve_combined(db: dict, qc, qv, qn, qdyn) -> tuple[int, np.ndarray]:
     return int(np.argmin(s)), s
 
 
+def descriptor_distances(db: dict, q_desc) -> np.ndarray:
+    """Step 10: a_i, the mean scaled L1 between the query's and each entry's descriptor."""
+    s = db["descriptor_scale"].astype(np.float64)
+    return (np.abs(db["descriptor"].astype(np.float64) - np.asarray(q_desc, np.float64)[None]) / s[None, :DIM]).mean(1)
+
+
 def descriptor_scores(db: dict, q_desc, q_mean, b=None) -> np.ndarray:
-    """Step 10: the `pose_descriptor` scores of every entry (b: the step-5 distances, needed when w_matrix > 0)."""
+    """Step 11: the `pose_descriptor` scores c of every entry (b: the step-5 distances, needed when w_matrix > 0)."""
     s = db["descriptor_scale"].astype(np.float64)
     w_mean, w_matrix = (float(x) for x in db["descriptor_weights"])
-    c = (np.abs(db["descriptor"].astype(np.float64) - np.asarray(q_desc, np.float64)[None]) / s[None, :DIM]).mean(1)
+    c = descriptor_distances(db, q_desc)
     if w_mean > 0:
         c = c + w_mean * (np.abs(db["mean_pose"].astype(np.float64) - np.asarray(q_mean, np.float64)[None])
                           / s[None, DIM:]).mean(1)
@@ -184,16 +194,20 @@ def descriptor_scores(db: dict, q_desc, q_mean, b=None) -> np.ndarray:
 
 
 def retrieve_descriptor(db: dict, qc, qv, qn, q_desc, q_mean) -> tuple[int, np.ndarray]:
-    """Rule `pose_descriptor` -> (index, scores)."""
+    """Rule `pose_descriptor` (steps 9-11) -> (index, scores c of every entry)."""
     b = None
     if float(db["descriptor_weights"][1]) > 0:
         _, b = retrieve({k: db[k] for k in ("offsets", "clusters", "vectors", "counts")}, qc, qv, qn)
     c = descriptor_scores(db, q_desc, q_mean, b)
-    return int(np.argmin(c)), c
+    if "family" not in db:
+        return int(np.argmin(c)), c
+    fam = db["family"]
+    cand = np.flatnonzero(fam == fam[int(np.argmin(descriptor_distances(db, q_desc)))])
+    return int(cand[np.argmin(c[cand])]), c
 
 
 def add_descriptors(db: dict, pose_clips_per_entry, w_mean: float, w_matrix: float) -> dict:
-    """Database 3.0.0 tensors (steps 9-10) from each entry's pose clips, added to `db` (returned)."""
+    """Database 3.0.0 tensors (steps 9-11) from each entry's pose clips, added to `db` (returned)."""
     rows = [pose_descriptor(clips) for clips in pose_clips_per_entry]
     desc = np.stack([d for d, _ in rows])
     mean = np.stack([m for _, m in rows])
