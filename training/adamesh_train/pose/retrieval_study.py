@@ -19,6 +19,8 @@ archetype (8 families, chance 0.125) is the query's. Descriptors:
 - `pose_desc[:w_mean[:w_matrix]]`: rule `pose_descriptor` (database 3.0.0, style.py steps 9-10): the 15 log
                     pose-motion values of the raw pose (descriptor.py), robustly scaled over the entries, plus
                     w_mean x the mean-pose term and w_matrix x the median-scaled `paper` distance (default 0, 0).
+- `pose_fam[:w_mean[:w_matrix]]`: the shipped 3.0.0 form: the family of the entry nearest by the descriptor alone,
+                    then within that family the lowest `pose_desc:w_mean:w_matrix` score (shipped: pose_fam:0:1).
 All distances: the eq. 3 rule (mean over common clusters of the row L1) or plain L1 for `global_dyn`.
 """
 from __future__ import annotations
@@ -130,12 +132,18 @@ def accuracy_desc(vq, kmeans, db_groups, query_items, variant, cache):
             qp = describe(vq, [(it["pose"], it["features"]) for it in its], kmeans, "paper")
             b = np.array([dist(qp, e, "paper") for e in cache["paper"]])
             c = c + w_matrix * b / np.median(b[np.isfinite(b)])
-        ok.append(fam_db[int(np.argmin(c))] == its[0]["archetype"])
+        if variant.startswith("pose_fam"):
+            f = fam_db[int(np.argmin((np.abs(E - q) / sd).mean(1)))]
+            cand = [i for i in range(len(keys)) if fam_db[i] == f]
+            i = cand[int(np.argmin(c[cand]))]
+        else:
+            i = int(np.argmin(c))
+        ok.append(fam_db[i] == its[0]["archetype"])
     return float(np.mean(ok)), len(ok)
 
 
 def accuracy(vq, kmeans, db_groups, query_items, variant, cache=None):
-    if variant.startswith("pose_desc"):
+    if variant.startswith(("pose_desc", "pose_fam")):
         return accuracy_desc(vq, kmeans, db_groups, query_items, variant, {} if cache is None else cache)
     keys = sorted(db_groups)
     dbd = [describe(vq, [(it["pose"], it["features"]) for it in db_groups[k]], kmeans, variant) for k in keys]
