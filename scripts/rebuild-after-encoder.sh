@@ -30,7 +30,8 @@ $PY -m adamesh_train.expression pretrain --corpus data/corpus --encoder models/s
     --time-limit $((MIN * 60)) --time-schedule --val-limit 40 --lip-weight 3 --bilabial-weight 40 \
     --aug-copies 2 --real-train > $CK/expression-$V.log 2>&1 &
 pe=$!
-$PY -m adamesh_train.pose train-gpt --variant full --d 128 --heads 4 --dropout 0.2 --time-limit $((MIN * 60)) \
+$PY -m adamesh_train.pose train-gpt --variant full --d 128 --heads 4 --dropout 0.2 --style-input descriptor --style-noise 0.3 \
+    --steps 1500 --time-limit $((MIN * 60)) \
     --vq $CK/pose_vq/best.pt --out $CK/pose_gpt-$V > $CK/pose_gpt-$V.log 2>&1 &
 pg=$!
 wait $pe

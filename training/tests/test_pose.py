@@ -279,8 +279,16 @@ def test_golden_files_consistent():
     ctx, w = int(vm["context_codes"]), int(vm["frames_per_code"])
     np.testing.assert_allclose(v["dec_window_pose"].reshape(-1, 3), v["dec_pose"][0, ctx * w:], atol=1e-4)
     r, _ = read_container(GOLDEN / "pose_retrieval.amdb")
-    by = r["descriptor_scores"] if "descriptor_scores" in r else r["scores"] if "scores" in r else np.where(np.isfinite(r["distances"]), r["distances"], np.inf)
-    assert int(r["retrieved"][0]) == int(np.argmin(by))
+    if "descriptor_scores" in r:  # rule pose_descriptor: the family of the nearest descriptor, then its best entry
+        from adamesh_train.pose.style import descriptor_distances
+
+        db, _ = read_container(ROOT / "models" / "pose_styles.amdb")
+        fam = db["family"][int(np.argmin(descriptor_distances(db, r["descriptor"])))]
+        cand = np.flatnonzero(db["family"] == fam)
+        assert int(r["retrieved"][0]) == int(cand[np.argmin(r["descriptor_scores"][cand])])
+    else:
+        by = r["scores"] if "scores" in r else np.where(np.isfinite(r["distances"]), r["distances"], np.inf)
+        assert int(r["retrieved"][0]) == int(np.argmin(by))
     assert sum(p.stat().st_size for p in GOLDEN.glob("pose_*.amdb")) < 2_000_000
 
 

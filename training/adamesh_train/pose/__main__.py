@@ -65,8 +65,9 @@ def parser() -> argparse.ArgumentParser:
     b.add_argument("--rule", default="pose_descriptor", choices=["pose_descriptor", "matrix+dynamics"],
                    help="the retrieval rule stored with the database (pose/style.py)")
     b.add_argument("--w-mean", type=float, default=0.0, help="rule pose_descriptor: weight of the mean-pose term")
-    b.add_argument("--w-matrix", type=float, default=0.0,
-                   help="rule pose_descriptor: weight of the median-scaled style-matrix (eq. 3) term")
+    b.add_argument("--w-matrix", type=float, default=1.0,
+                   help="rule pose_descriptor: weight of the median-scaled style-matrix (eq. 3) term within the family "
+                        "(shipped 3.0.0: 1)")
     e = sub.add_parser("export")
     e.add_argument("--vq", default="data/checkpoints/pose_vq/best.pt")
     e.add_argument("--gpt", default="data/checkpoints/pose_gpt/best.pt")
