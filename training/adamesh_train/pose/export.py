@@ -102,7 +102,9 @@ def gpt_meta(gpt: PoseGPT, version: str, vq_sha: str | None, encoder_sha=None) -
          "audio_window_frames": 2 * c.w, "audio_window": "encoder/mel frames [2(n-1)w, 2nw) for token n, zeros for n=0",
          "position": "rotary, half-split, base 10000, absolute token index", "rope_base": c.rope_base,
          "temperature": TEMPERATURE, "top_k": TOP_K, "encoder_sha256": encoder_sha, "variant": c.variant,
-         "n_styles": c.n_styles, "style_input": c.style_input}
+         "n_styles": c.n_styles}
+    if c.style_input != "onehot":  # 3.0.0: the style MLP read the persona's pose descriptor in training
+        m["style_input"] = c.style_input
     if not encoder_sha:
         del m["encoder_sha256"]
     if vq_sha:
