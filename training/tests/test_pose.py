@@ -205,6 +205,21 @@ def test_pose_descriptor_rule():
     np.testing.assert_allclose(s2[1:3], [1.25, 2.25])
 
 
+def test_uncached_features_name_the_command_that_builds_them(tmp_path):
+    """A fresh corpus has no cached encoder features: load_items stops with the cache-features command (it used to
+    return nothing and fail later in np.stack); ensure_features is what evaluate-onnx runs first."""
+    import json
+
+    from adamesh_train.pose.data import cache_command, load_items
+
+    row = {"id": "train-pn000-000", "split": "train", "persona": "pn000", "wav": "wav/x.wav", "npz": "arrays/x.npz",
+           "n_samples": 16000}
+    (tmp_path / "manifest.jsonl").write_text(json.dumps(row) + "\n")
+    with pytest.raises(SystemExit, match="cache-features --encoder models/speech_encoder.onnx --splits train"):
+        load_items(tmp_path, ["train"], 4, tmp_path / "features", mel_cache=None, encoder_sha="0" * 64)
+    assert cache_command(["train", "val"]).endswith("--splits train,val")
+
+
 def test_gpt_descriptor_style_input():
     """style_input "descriptor": the style MLP reads the persona's normalised descriptor row (noise only in
     training), so style_embedding stays what the ONNX `style` input takes."""
