@@ -103,6 +103,8 @@ def gpt_meta(gpt: PoseGPT, version: str, vq_sha: str | None, encoder_sha=None) -
          "position": "rotary, half-split, base 10000, absolute token index", "rope_base": c.rope_base,
          "temperature": TEMPERATURE, "top_k": TOP_K, "encoder_sha256": encoder_sha, "variant": c.variant,
          "n_styles": c.n_styles}
+    if c.style_input != "onehot":  # 3.0.0: the style MLP read the persona's pose descriptor in training
+        m["style_input"] = c.style_input
     if not encoder_sha:
         del m["encoder_sha256"]
     if vq_sha:
