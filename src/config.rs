@@ -51,6 +51,9 @@ pub struct ModelsConfig {
 #[derive(Debug, Clone, PartialEq, serde::Deserialize, serde::Serialize)]
 #[serde(default, deny_unknown_fields)]
 pub struct AudioConfig {
+    /// Audio host the microphone is opened on: auto (ALSA, then PulseAudio: the first that has the device),
+    /// alsa, pulseaudio.
+    pub host: crate::audio::host::AudioHost,
     /// Input device name (substring of its id or description); None = the default input.
     pub device: Option<String>,
     /// Capacity of the capture ring, seconds.
@@ -117,6 +120,7 @@ impl Default for ModelsConfig {
 impl Default for AudioConfig {
     fn default() -> Self {
         Self {
+            host: crate::audio::host::AudioHost::Auto,
             device: None,
             ring_seconds: 2.0,
             max_backlog_ms: 400,
@@ -345,6 +349,19 @@ mod tests {
         );
         std::fs::write(&p, "[audio]\nring_seconds = 0.4\nmax_backlog_ms = 400\n").unwrap();
         Config::load(&p).unwrap();
+        // audio.host: the three names (and "pulse"); anything else is refused naming the key.
+        for (name, want) in [
+            ("auto", crate::audio::host::AudioHost::Auto),
+            ("alsa", crate::audio::host::AudioHost::Alsa),
+            ("pulseaudio", crate::audio::host::AudioHost::PulseAudio),
+            ("pulse", crate::audio::host::AudioHost::PulseAudio),
+        ] {
+            std::fs::write(&p, format!("[audio]\nhost = \"{name}\"\n")).unwrap();
+            assert_eq!(Config::load(&p).unwrap().audio.host, want);
+        }
+        std::fs::write(&p, "[audio]\nhost = \"jack\"\n").unwrap();
+        let e = Config::load(&p).unwrap_err().to_string();
+        assert!(e.contains("host") && e.contains("jack"), "{e}");
         assert!(matches!(
             Config::load(&dir.path().join("none.toml")),
             Err(ConfigError::Read { .. })

@@ -37,6 +37,8 @@ pub enum AudioError {
     NoDefaultDevice,
     #[error("audio device {name:?}: {reason}")]
     Device { name: String, reason: String },
+    #[error("audio host {host}: {reason}")]
+    Host { host: String, reason: String },
     #[error("resampler: {0}")]
     Resample(String),
 }

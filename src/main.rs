@@ -39,6 +39,9 @@ struct Cli {
     /// Capture block (device period) to ask for in ms, 1..=50 (overrides audio.block_ms).
     #[arg(long, global = true, value_parser = clap::value_parser!(u32).range(1..=50))]
     block_ms: Option<u32>,
+    /// Audio host for the microphone: auto, alsa, pulseaudio (overrides audio.host).
+    #[arg(long, global = true)]
+    audio_host: Option<adamesh::audio::host::AudioHost>,
     /// More log output (-v info, -vv debug).
     #[arg(short, long, global = true, action = clap::ArgAction::Count)]
     verbose: u8,
@@ -48,8 +51,8 @@ struct Cli {
 
 #[derive(Subcommand)]
 enum Command {
-    /// List audio input devices.
-    Devices,
+    /// List audio input devices, per audio host (--probe: time each host's capture start).
+    Devices(DevicesArgs),
     /// Render a speech file to an animation file, as fast as possible.
     Render(RenderArgs),
     /// Run live from a microphone (or a paced WAV file / raw PCM on stdin).
@@ -69,6 +72,22 @@ enum Command {
     /// Serve many avatars: speech in and face frames out over a WebSocket (/v1/stream), a browser client at /,
     /// /healthz, /readyz, /metrics. SIGTERM or Ctrl-C drains.
     Serve(ServeArgs),
+}
+
+#[derive(Args)]
+struct DevicesArgs {
+    /// Open the device on each host and time it: open, first callback, callback period, xruns.
+    #[arg(long)]
+    probe: bool,
+    /// The device to probe (substring of its name); default: each host's default input.
+    #[arg(long, requires = "probe")]
+    device: Option<String>,
+    /// Seconds to listen after the first callback.
+    #[arg(long, default_value_t = 1.0, requires = "probe", value_parser = probe_seconds)]
+    seconds: f64,
+    /// Print each probe as a JSON line.
+    #[arg(long, requires = "probe")]
+    json: bool,
 }
 
 /// `adamesh serve` (library: `adamesh::serve`; defaults in `ServeOptions::default`).
@@ -397,6 +416,9 @@ fn load_config(cli: &Cli) -> Result<Config> {
     if let Some(p) = &cli.profile {
         cfg.models.profile = p.clone();
     }
+    if let Some(h) = cli.audio_host {
+        cfg.audio.host = h;
+    }
     if let Some(b) = cli.block_ms {
         cfg.audio.block_ms = b;
     }
@@ -452,7 +474,7 @@ fn skip_hopeless_wayland_probe() {
 fn run(cli: Cli) -> Result<()> {
     let cfg = load_config(&cli)?;
     match cli.command {
-        Command::Devices => devices(),
+        Command::Devices(a) => devices(&cfg, &a),
         Command::Render(args) => render(&cfg, &args),
         Command::Live(args) => live(&cfg, &args),
         Command::Bench(args) => bench(&cfg, &args),
@@ -841,11 +863,12 @@ fn live_in_window(
     };
     eprintln!(
         "window: {} frames presented, {} skipped; first presented {} after the window started ({} after start: \
-         the neutral face, before the models are ready)",
+         the neutral face, before the models are ready; {})",
         stats.frames,
         stats.skipped,
         at(0.0),
-        at(since_start)
+        at(since_start),
+        stats.startup.describe()
     );
     Ok(report)
 }
@@ -877,22 +900,64 @@ fn profile_create(cfg: &Config, req: &CreateRequest) -> Result<()> {
     Ok(())
 }
 
-fn devices() -> Result<()> {
-    let list = capture::list_input_devices()?;
-    if list.is_empty() {
-        println!("no audio input devices");
+fn devices(cfg: &Config, a: &DevicesArgs) -> Result<()> {
+    if a.probe {
+        return probe_devices(cfg, a);
     }
-    for d in list {
-        println!(
-            "{} {}  [{}]  {}",
-            if d.is_default { "*" } else { " " },
-            d.id,
-            d.description,
-            d.default_config
-                .unwrap_or_else(|| "no default config".into())
-        );
+    for (host, list) in capture::list_input_devices(cfg.audio.host) {
+        match list {
+            Ok(list) if list.is_empty() => println!("{host}: no audio input devices"),
+            Ok(list) => {
+                println!("{host}:");
+                for d in list {
+                    println!(
+                        "{} {}  [{}]  {}",
+                        if d.is_default { "*" } else { " " },
+                        d.id,
+                        d.description,
+                        d.default_config
+                            .unwrap_or_else(|| "no default config".into())
+                    );
+                }
+            }
+            Err(e) => println!("{host}: {e}"),
+        }
     }
     Ok(())
+}
+
+fn probe_devices(cfg: &Config, a: &DevicesArgs) -> Result<()> {
+    use adamesh::audio::start_probe::probe_start;
+    let device = a.device.as_deref().or(cfg.audio.device.as_deref());
+    let mut failed = 0;
+    for &host in cfg.audio.host.candidates() {
+        let listen = Duration::from_secs_f64(a.seconds);
+        let probe = probe_start(
+            host,
+            device,
+            capture::CaptureRequest::default(),
+            cfg.audio.block_ms,
+            listen,
+            Duration::from_secs(10),
+        );
+        match probe {
+            Ok(p) if a.json => println!("{}", serde_json::to_string(&p)?),
+            Ok(p) => println!("{}", p.summary()),
+            Err(e) => {
+                failed += 1;
+                eprintln!("{host}: {e}");
+            }
+        }
+    }
+    if failed == cfg.audio.host.candidates().len() {
+        bail!("no host could open the device");
+    }
+    Ok(())
+}
+
+/// `devices --seconds`: 0.1..=60.
+fn probe_seconds(s: &str) -> Result<f64, String> {
+    seconds_within(s, 0.1..=60.0, "within 0.1..=60").map(|d| d.as_secs_f64())
 }
 
 fn parse_size(s: &str) -> Result<(u32, u32)> {
@@ -931,20 +996,22 @@ fn doctor(cfg: &Config) -> Result<()> {
             println!("FAIL models: {e:#}");
         }
     }
-    match capture::list_input_devices() {
-        Ok(list) if list.is_empty() => {
-            println!("warn audio: no input devices (live mode needs a microphone; render works)")
-        }
-        Ok(list) => {
-            for d in list {
-                println!(
-                    "ok   audio input: {}{}",
-                    d.id,
-                    if d.is_default { " (default)" } else { "" }
-                );
+    for (host, list) in capture::list_input_devices(cfg.audio.host) {
+        match list {
+            Ok(list) if list.is_empty() => println!(
+                "warn audio ({host}): no input devices (live mode needs a microphone; render works)"
+            ),
+            Ok(list) => {
+                for d in list {
+                    println!(
+                        "ok   audio input ({host}): {}{}",
+                        d.id,
+                        if d.is_default { " (default)" } else { "" }
+                    );
+                }
             }
+            Err(e) => println!("warn audio ({host}): {e}"),
         }
-        Err(e) => println!("warn audio: {e}"),
     }
     let instance = wgpu::Instance::default();
     let adapters = pollster::block_on(instance.enumerate_adapters(wgpu::Backends::all()));

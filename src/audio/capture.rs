@@ -4,6 +4,7 @@
 //! overflow policy). The error callback records the error kind in an atomic; the live runner polls it and
 //! reopens the device when it vanished, keeping the pipeline's state.
 
+use super::host::{self, AudioHost, HostKind};
 use super::ring::{capture_ring, CaptureConsumer, CaptureProducer};
 use crate::clock::{Clock, MonotonicClock};
 use crate::error::AudioError;
@@ -16,27 +17,22 @@ use std::time::Duration;
 /// One input device as listed by `adamesh devices`.
 #[derive(Debug, Clone)]
 pub struct InputDeviceInfo {
+    /// The host that lists it.
+    pub host: HostKind,
     pub id: String,
     pub description: String,
+    /// The host's default input.
     pub is_default: bool,
     pub default_config: Option<String>,
 }
 
-/// Lists input devices of the default host.
-pub fn list_input_devices() -> Result<Vec<InputDeviceInfo>, AudioError> {
-    let host = cpal::default_host();
-    let default_id = host
-        .default_input_device()
-        .and_then(|d| d.id().ok())
-        .map(|i| i.to_string());
-    let devices = host.input_devices().map_err(|e| AudioError::Device {
-        name: "(host)".into(),
-        reason: e.to_string(),
-    })?;
+/// Lists the input devices of one host.
+pub fn list_input_devices_of(kind: HostKind) -> Result<Vec<InputDeviceInfo>, AudioError> {
+    let host = kind.open()?;
+    let default_id = host.default_input_device().map(|d| host::id_of(&d));
     let mut out = Vec::new();
-    for d in devices {
-        let id = d.id().map(|i| i.to_string()).unwrap_or_default();
-        let description = d.description().map(|x| x.to_string()).unwrap_or_default();
+    for d in host::input_devices(&host, kind)? {
+        let id = host::id_of(&d);
         let default_config = d.default_input_config().ok().map(|c| {
             format!(
                 "{} Hz, {} ch, {:?}",
@@ -46,53 +42,26 @@ pub fn list_input_devices() -> Result<Vec<InputDeviceInfo>, AudioError> {
             )
         });
         out.push(InputDeviceInfo {
+            host: kind,
             is_default: default_id.as_deref() == Some(id.as_str()),
+            description: host::description_of(&d),
             id,
-            description,
             default_config,
         });
     }
     Ok(out)
 }
 
-fn find_device(name: Option<&str>) -> Result<cpal::Device, AudioError> {
-    let host = cpal::default_host();
-    let Some(want) = name else {
-        return host
-            .default_input_device()
-            .ok_or(AudioError::NoDefaultDevice);
-    };
-    let devices: Vec<cpal::Device> = host
-        .input_devices()
-        .map_err(|e| AudioError::Device {
-            name: want.into(),
-            reason: e.to_string(),
-        })?
-        .collect();
-    let id_of = |d: &cpal::Device| d.id().map(|i| i.to_string()).unwrap_or_default();
-    let desc_of = |d: &cpal::Device| d.description().map(|x| x.to_string()).unwrap_or_default();
-    let lower = want.to_ascii_lowercase();
-    // Exact id, then exact description, then a substring of either (case-insensitive).
-    let pick = devices
+/// Lists the input devices of every host `choice` allows (auto: all of them), host by host; a host that is not
+/// there (no PulseAudio server) gives its error in place of its list.
+pub fn list_input_devices(
+    choice: AudioHost,
+) -> Vec<(HostKind, Result<Vec<InputDeviceInfo>, AudioError>)> {
+    choice
+        .candidates()
         .iter()
-        .position(|d| id_of(d) == want)
-        .or_else(|| devices.iter().position(|d| desc_of(d) == want))
-        .or_else(|| {
-            devices.iter().position(|d| {
-                id_of(d).to_ascii_lowercase().contains(&lower)
-                    || desc_of(d).to_ascii_lowercase().contains(&lower)
-            })
-        });
-    match pick {
-        Some(i) => Ok(devices
-            .into_iter()
-            .nth(i)
-            .ok_or(AudioError::NoDefaultDevice)?),
-        None => Err(AudioError::DeviceNotFound {
-            name: want.into(),
-            available: devices.iter().map(id_of).collect::<Vec<_>>().join(", "),
-        }),
-    }
+        .map(|&k| (k, list_input_devices_of(k)))
+        .collect()
 }
 
 /// What to ask of the device; None = the device's default.
@@ -190,6 +159,8 @@ pub struct Capture {
     pub sample_rate: u32,
     pub channels: u16,
     pub device_id: String,
+    /// The host the device was opened on.
+    pub host: HostKind,
     /// Frames per callback as the backend set it up (None where it cannot tell).
     pub period_frames: Option<u32>,
     health: Arc<AtomicU8>,
@@ -197,28 +168,36 @@ pub struct Capture {
 }
 
 impl Capture {
-    /// Opens `name` (or the default input) at the requested (or its default) configuration, with a ring of
-    /// `ring_seconds`, asking for [`DEFAULT_BLOCK_MS`] blocks.
+    /// Opens `name` (or the default input) on the host "auto" picks ([`AudioHost::Auto`]) at the requested (or
+    /// its default) configuration, with a ring of `ring_seconds`, asking for [`DEFAULT_BLOCK_MS`] blocks.
     pub fn open(
         name: Option<&str>,
         req: CaptureRequest,
         ring_seconds: f32,
         clock: MonotonicClock,
     ) -> Result<Capture, AudioError> {
-        Self::open_with_blocks(name, req, ring_seconds, DEFAULT_BLOCK_MS, clock)
+        Self::open_with_blocks(
+            AudioHost::Auto,
+            name,
+            req,
+            ring_seconds,
+            DEFAULT_BLOCK_MS,
+            clock,
+        )
     }
 
-    /// [`Capture::open`], asking the device for callbacks of `block_ms` milliseconds (clamped to the range the
-    /// device reports; devices that report none keep their own period): the device period is latency too, the
-    /// newest sample of a frame waits for the end of its block.
+    /// [`Capture::open`] on the hosts `host` allows, asking the device for callbacks of `block_ms`
+    /// milliseconds (clamped to the range the device reports; devices that report none keep their own period):
+    /// the device period is latency too, the newest sample of a frame waits for the end of its block.
     pub fn open_with_blocks(
+        host: AudioHost,
         name: Option<&str>,
         req: CaptureRequest,
         ring_seconds: f32,
         block_ms: u32,
         clock: MonotonicClock,
     ) -> Result<Capture, AudioError> {
-        let device = find_device(name)?;
+        let (device, host) = host::find_device(host, name)?;
         let device_id = device.id().map(|i| i.to_string()).unwrap_or_default();
         let dev_err = |reason: String| AudioError::Device {
             name: device_id.clone(),
@@ -267,6 +246,7 @@ impl Capture {
             .map_err(|e| dev_err(format!("cannot start input stream: {e}")))?;
         let period_frames = stream.buffer_size().ok();
         Ok(Capture {
+            host,
             period_frames,
             _stream: stream,
             consumer,

@@ -1,9 +1,11 @@
 //! Audio input: WAV and raw PCM decoding, microphone capture, downmixing and resampling to 16 kHz.
 
 pub mod capture;
+pub mod host;
 pub mod raw;
 pub mod resample;
 pub mod ring;
+pub mod start_probe;
 pub mod wav;
 
 /// The sample rate every model stage consumes.

@@ -258,6 +258,16 @@ impl CaptureConsumer {
             .map(|m| m.time)
     }
 
+    /// Appends the time marks that came since the last call (one per callback) to `out`, for a caller that
+    /// times the callbacks themselves (the start probe) rather than looking samples up: marks taken here are
+    /// not known to [`Self::capture_time`] and [`Self::callback_time`].
+    pub fn take_marks(&mut self, out: &mut Vec<TimeMark>) {
+        out.extend(self.known.drain(..));
+        while let Some(m) = self.marks.try_pop() {
+            out.push(m);
+        }
+    }
+
     /// Forgets marks that only cover positions before `pos`.
     pub fn forget_before(&mut self, pos: u64) {
         while self.known.len() >= 2 && self.known[0].end <= pos {
@@ -294,6 +304,45 @@ mod tests {
             .all(|(i, &v)| v == i as f32 / 1024.0));
         assert_eq!(c.capture_time(299, 100), Some(1.0));
         assert!((c.capture_time(199, 100).unwrap() - 0.0).abs() < 1e-12);
+    }
+
+    #[test]
+    fn take_marks_returns_every_callback_once_in_order() {
+        let (mut p, mut c) = capture_ring(1024, 16);
+        p.push_interleaved(&[0.0f32; 64], 1, 1.0, |s| s);
+        // pop() collects the first mark into what capture_time knows; take_marks hands it out all the same.
+        let mut out = vec![0.0; 16];
+        c.pop(&mut out);
+        p.push_interleaved(&[0.0f32; 32], 1, 1.5, |s| s);
+        let mut marks = Vec::new();
+        c.take_marks(&mut marks);
+        assert_eq!(
+            marks,
+            vec![
+                TimeMark {
+                    start: 0,
+                    end: 64,
+                    time: 1.0
+                },
+                TimeMark {
+                    start: 64,
+                    end: 96,
+                    time: 1.5
+                }
+            ]
+        );
+        c.take_marks(&mut marks);
+        assert_eq!(marks.len(), 2, "taken twice");
+        p.push_interleaved(&[0.0f32; 8], 1, 2.0, |s| s);
+        c.take_marks(&mut marks);
+        assert_eq!(
+            marks.last(),
+            Some(&TimeMark {
+                start: 96,
+                end: 104,
+                time: 2.0
+            })
+        );
     }
 
     #[test]

@@ -188,6 +188,7 @@ fn open_source(
     let (consumer, rate) = match source {
         LiveSource::Microphone { device, request } => supervisor::spawn_mic_supervisor(
             MicRequest {
+                host: cfg.audio.host,
                 device: device.or_else(|| cfg.audio.device.clone()),
                 request,
                 ring_seconds,

@@ -2,6 +2,7 @@
 
 use super::worker::SourceSwap;
 use crate::audio::capture::{health, Capture, CaptureRequest, REOPEN_INTERVAL};
+use crate::audio::host::AudioHost;
 use crate::audio::ring::{capture_ring, CaptureConsumer, CaptureCounters};
 use crate::clock::MonotonicClock;
 use crate::error::{AudioError, Error, ThreadFailure};
@@ -21,6 +22,8 @@ const FIRST: Duration = Duration::from_secs(4);
 
 /// The device to open and how.
 pub struct MicRequest {
+    /// The audio host(s) to look for the device on (`audio.host`).
+    pub host: AudioHost,
     /// Substring of the device's name; None: the system's default input.
     pub device: Option<String>,
     pub request: CaptureRequest,
@@ -49,6 +52,7 @@ pub fn spawn_mic_supervisor(
     stop: Arc<AtomicBool>,
 ) -> Result<(CaptureConsumer, u32), Error> {
     let MicRequest {
+        host,
         device,
         request,
         ring_seconds: ring_secs,
@@ -65,6 +69,7 @@ pub fn spawn_mic_supervisor(
         .spawn(move || {
             let open = || -> Result<(Capture, CaptureConsumer), AudioError> {
                 let mut c = Capture::open_with_blocks(
+                    host,
                     device.as_deref(),
                     request,
                     ring_secs,
@@ -78,8 +83,9 @@ pub fn spawn_mic_supervisor(
             let mut capture = match open() {
                 Ok((c, cons)) => {
                     log::info!(
-                        "capturing from {} at {} Hz, {} channels, {} frames per callback (opened in {:.0} ms)",
+                        "capturing from {} ({}) at {} Hz, {} channels, {} frames per callback (opened in {:.0} ms)",
                         c.device_id,
+                        c.host,
                         c.sample_rate,
                         c.channels,
                         c.period_frames.map_or("?".into(), |p| p.to_string()),

@@ -192,12 +192,55 @@ impl WindowHandle {
     }
 }
 
+/// Where the window's start-up went: when each step ended, milliseconds after [`run`] was called.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
+pub struct StartupSteps {
+    /// The event loop (connection to the display server).
+    pub event_loop_ms: u64,
+    /// The window itself.
+    pub window_ms: u64,
+    /// The wgpu instance, the window's surface and an adapter that presents to it.
+    pub adapter_ms: u64,
+    /// The wgpu device and queue.
+    pub device_ms: u64,
+    /// The avatar's renderer (shaders, pipelines, mesh buffers) and the HUD.
+    pub renderer_ms: u64,
+    /// The first frame drawn and handed to the surface (with [`WindowStats::first_present_ms`]).
+    pub first_present_ms: u64,
+}
+
+impl StartupSteps {
+    /// "event loop 12, window 3, adapter 80, device 40, renderer 200, first frame 30 ms": each step's own time.
+    pub fn describe(&self) -> String {
+        let steps = [
+            ("event loop", self.event_loop_ms),
+            ("window", self.window_ms),
+            ("adapter", self.adapter_ms),
+            ("device", self.device_ms),
+            ("renderer", self.renderer_ms),
+            ("first frame", self.first_present_ms),
+        ];
+        let mut prev = 0;
+        let parts: Vec<String> = steps
+            .iter()
+            .map(|&(name, end)| {
+                let own = end.saturating_sub(prev);
+                prev = prev.max(end);
+                format!("{name} {own}")
+            })
+            .collect();
+        format!("{} ms", parts.join(", "))
+    }
+}
+
 /// What happened while the window ran.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
 pub struct WindowStats {
     pub frames: u64,
     /// When the first frame was presented, milliseconds after [`run`] was called (the window's start-up).
     pub first_present_ms: Option<u64>,
+    /// The start-up's steps (complete once a frame was presented).
+    pub startup: StartupSteps,
     /// Surface (re)configurations, the first one included.
     pub configures: u64,
     /// Frames skipped because the surface was lost, outdated, timed out, occluded or zero-sized.
@@ -312,6 +355,7 @@ pub fn run(
         EventLoopBuilderExtX11::with_any_thread(&mut builder, true);
     }
     let event_loop = builder.build()?;
+    let event_loop_ms = opened.elapsed().as_millis() as u64;
     event_loop.set_control_flow(ControlFlow::Poll);
     if options.nice != 0 {
         match crate::rt::set_thread_nice(options.nice) {
@@ -338,7 +382,13 @@ pub fn run(
         source,
         gfx: None,
         error: None,
-        stats: WindowStats::default(),
+        stats: WindowStats {
+            startup: StartupSteps {
+                event_loop_ms,
+                ..Default::default()
+            },
+            ..Default::default()
+        },
         frames,
         hud_visible,
         t0: Instant::now(),
@@ -367,6 +417,8 @@ impl App {
                 .with_window_level(WindowLevel::AlwaysOnTop);
         }
         let window = Arc::new(el.create_window(attrs)?);
+        let ms = |t: Instant| t.elapsed().as_millis() as u64;
+        self.stats.startup.window_ms = ms(self.opened);
         let (instance, surface, adapter) = surface_and_adapter(el, &window, None)?;
         // lavapipe's Vulkan X11 swapchain shows nothing in a 32-bit (transparent) window: use GL there.
         let info = adapter.get_info();
@@ -391,11 +443,13 @@ impl App {
         } else {
             (instance, surface, adapter)
         };
+        self.stats.startup.adapter_ms = ms(self.opened);
         let (device, queue) =
             pollster::block_on(adapter.request_device(&wgpu::DeviceDescriptor {
                 label: Some("adamesh window"),
                 ..Default::default()
             }))?;
+        self.stats.startup.device_ms = ms(self.opened);
         let size = window.inner_size();
         let mut config = surface
             .get_default_config(&adapter, size.width.max(1), size.height.max(1))
@@ -439,6 +493,7 @@ impl App {
             config.format,
             HudState::new(o.hud, o.stats.clone()),
         );
+        self.stats.startup.renderer_ms = ms(self.opened);
         let info = adapter.get_info();
         log::info!(
             "window: adapter {} ({:?}), surface {:?} {:?} {}x{}, MSAA {}",
@@ -542,7 +597,9 @@ impl App {
         }
         g.hud.state.frame_presented();
         if self.stats.first_present_ms.is_none() {
-            self.stats.first_present_ms = Some(self.opened.elapsed().as_millis() as u64);
+            let at = self.opened.elapsed().as_millis() as u64;
+            self.stats.first_present_ms = Some(at);
+            self.stats.startup.first_present_ms = at;
         }
         self.stats.frames += 1;
         self.frames.store(self.stats.frames, Ordering::Relaxed);
@@ -790,6 +847,31 @@ impl ApplicationHandler<Command> for App {
 
 #[cfg(test)]
 mod tests {
+    #[test]
+    fn startup_steps_give_each_steps_own_time() {
+        let s = super::StartupSteps {
+            event_loop_ms: 12,
+            window_ms: 15,
+            adapter_ms: 95,
+            device_ms: 135,
+            renderer_ms: 335,
+            first_present_ms: 365,
+        };
+        assert_eq!(
+            s.describe(),
+            "event loop 12, window 3, adapter 80, device 40, renderer 200, first frame 30 ms"
+        );
+        // Before the first present the missing steps read 0 rather than wrapping.
+        let early = super::StartupSteps {
+            event_loop_ms: 12,
+            ..Default::default()
+        };
+        assert_eq!(
+            early.describe(),
+            "event loop 12, window 0, adapter 0, device 0, renderer 0, first frame 0 ms"
+        );
+    }
+
     #[test]
     fn overlay_alpha_prefers_transparent_modes_and_trusts_gl_argb_visuals() {
         use super::{overlay_alpha, OverlayAlpha};
