@@ -10,6 +10,7 @@
 #   --idle-sink   the daemon without its keep-awake loopback (VMIC_KEEP_AWAKE=0; see scripts/vmic/vmic.pa.in):
 #                 the null sink idles at 2 s blocks, as the harness did before issue 19
 #
+# ADAMESH_BIN=PATH uses that binary instead of building target/release/adamesh.
 # Say the machine's load (printed first) beside every figure.
 set -euo pipefail
 root=$(cd "$(dirname "$0")/.." && pwd)
@@ -30,8 +31,12 @@ while [ $# -gt 0 ]; do
   shift
 done
 echo "load: $(uptime)"
-cargo build --release --locked -q
-bin=$root/target/release/adamesh
+if [ -n "${ADAMESH_BIN:-}" ]; then
+  bin=$ADAMESH_BIN
+else
+  cargo build --release --locked -q
+  bin=$root/target/release/adamesh
+fi
 out=$root/out/bench
 mkdir -p "$out"
 log=$out/capture-start.jsonl
@@ -47,7 +52,9 @@ for i in $(seq "$runs"); do
     eval "$(VMIC_KEEP_AWAKE=$awake bash scripts/vmic/start.sh | sed 's/^/export /')"
     dev=()
     [ "$device" = - ] || dev=(--device "$device")
+    # As the latency harness opens the virtual mic: 16 kHz mono i16.
     if ! "$bin" --audio-host "$host" "${block[@]}" devices --probe "${dev[@]}" --seconds "$seconds" --json \
+      --rate 16000 --channels 1 --format i16 \
       >> "$log" 2> "$VMIC_DIR/err.txt"; then
       echo "run $i $host $device failed: $(cat "$VMIC_DIR/err.txt")" >&2
     fi

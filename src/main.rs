@@ -88,6 +88,13 @@ struct DevicesArgs {
     /// Print each probe as a JSON line.
     #[arg(long, requires = "probe")]
     json: bool,
+    /// Sample rate, channels and sample format (i16, f32, ...) to ask of the device (default: its own).
+    #[arg(long, requires = "probe", value_parser = clap::value_parser!(u32).range(i64::from(MIN_RATE)..=i64::from(MAX_RATE)))]
+    rate: Option<u32>,
+    #[arg(long, requires = "probe", value_parser = clap::value_parser!(u16).range(1..=i64::from(MAX_CHANNELS)))]
+    channels: Option<u16>,
+    #[arg(long, requires = "probe")]
+    format: Option<String>,
 }
 
 /// `adamesh serve` (library: `adamesh::serve`; defaults in `ServeOptions::default`).
@@ -929,13 +936,22 @@ fn devices(cfg: &Config, a: &DevicesArgs) -> Result<()> {
 fn probe_devices(cfg: &Config, a: &DevicesArgs) -> Result<()> {
     use adamesh::audio::start_probe::probe_start;
     let device = a.device.as_deref().or(cfg.audio.device.as_deref());
+    let request = capture::CaptureRequest {
+        sample_rate: a.rate,
+        channels: a.channels,
+        format: a
+            .format
+            .as_deref()
+            .map(capture::parse_sample_format)
+            .transpose()?,
+    };
     let mut failed = 0;
     for &host in cfg.audio.host.candidates() {
         let listen = Duration::from_secs_f64(a.seconds);
         let probe = probe_start(
             host,
             device,
-            capture::CaptureRequest::default(),
+            request,
             cfg.audio.block_ms,
             listen,
             Duration::from_secs(10),

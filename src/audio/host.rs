@@ -181,7 +181,7 @@ pub fn find_device(
                         return Ok((d, kind));
                     }
                 }
-                available.extend(names.into_iter().map(|(id, _)| format!("{kind}:{id}")));
+                available.extend(names.into_iter().map(|(id, _)| id));
             }
         }
     }

@@ -419,7 +419,7 @@ impl App {
         let window = Arc::new(el.create_window(attrs)?);
         let ms = |t: Instant| t.elapsed().as_millis() as u64;
         self.stats.startup.window_ms = ms(self.opened);
-        let (instance, surface, adapter) = surface_and_adapter(el, &window, None)?;
+        let (instance, surface, adapter) = window_adapter(el, &window, o.mode)?;
         // lavapipe's Vulkan X11 swapchain shows nothing in a 32-bit (transparent) window: use GL there.
         let info = adapter.get_info();
         let (instance, surface, adapter) = if o.mode == WindowMode::Overlay
@@ -644,6 +644,47 @@ fn overlay_alpha(backend: wgpu::Backend, offered: &[wgpu::CompositeAlphaMode]) -
     }
 }
 
+/// The surface and adapter for a window in `mode`. Without `WGPU_BACKEND`, a normal or chroma-key window first
+/// asks the primary backends only (Vulkan, Metal, DX12): their adapter is taken when it is a GPU, or when it is a
+/// CPU rasterizer and no DRM device node exists ([`gl_could_offer_a_gpu`]), where the GL backend could only add
+/// another CPU rasterizer; starting GL (EGL, a second llvmpipe) took ~0.1-0.3 s of the window's start-up on
+/// lavapipe. Otherwise (and for the overlay) every backend the environment allows is asked, as before.
+fn window_adapter(
+    el: &ActiveEventLoop,
+    window: &Arc<Window>,
+    mode: WindowMode,
+) -> Result<(wgpu::Instance, wgpu::Surface<'static>, wgpu::Adapter), WindowError> {
+    if mode != WindowMode::Overlay && std::env::var_os("WGPU_BACKEND").is_none() {
+        if let Ok((instance, surface, adapter)) =
+            surface_and_adapter(el, window, Some(wgpu::Backends::PRIMARY))
+        {
+            let cpu = adapter.get_info().device_type == wgpu::DeviceType::Cpu;
+            if !cpu || !gl_could_offer_a_gpu(std::path::Path::new("/dev/dri")) {
+                return Ok((instance, surface, adapter));
+            }
+            drop(surface);
+            drop(instance);
+        }
+    }
+    surface_and_adapter(el, window, None)
+}
+
+/// Whether a GL driver could offer a GPU here: Mesa's hardware drivers need a DRM node (`card*` or `renderD*`)
+/// under `dri` (`/dev/dri`); other platforms have no such test and answer true.
+fn gl_could_offer_a_gpu(dri: &std::path::Path) -> bool {
+    if !cfg!(any(target_os = "linux", target_os = "freebsd")) {
+        return true;
+    }
+    match std::fs::read_dir(dri) {
+        Ok(entries) => entries.flatten().any(|e| {
+            let name = e.file_name();
+            let name = name.to_string_lossy();
+            name.starts_with("card") || name.starts_with("renderD")
+        }),
+        Err(_) => false,
+    }
+}
+
 fn surface_and_adapter(
     el: &ActiveEventLoop,
     window: &Arc<Window>,
@@ -847,6 +888,25 @@ impl ApplicationHandler<Command> for App {
 
 #[cfg(test)]
 mod tests {
+    #[test]
+    fn gl_gpu_needs_a_drm_node() {
+        let dir = tempfile::tempdir().unwrap();
+        let dri = dir.path().join("dri");
+        if cfg!(any(target_os = "linux", target_os = "freebsd")) {
+            assert!(!super::gl_could_offer_a_gpu(&dri), "no dri folder");
+            std::fs::create_dir(&dri).unwrap();
+            std::fs::write(dri.join("by-path"), b"").unwrap();
+            assert!(!super::gl_could_offer_a_gpu(&dri), "no card or render node");
+            std::fs::write(dri.join("renderD128"), b"").unwrap();
+            assert!(super::gl_could_offer_a_gpu(&dri));
+            std::fs::remove_file(dri.join("renderD128")).unwrap();
+            std::fs::write(dri.join("card0"), b"").unwrap();
+            assert!(super::gl_could_offer_a_gpu(&dri));
+        } else {
+            assert!(super::gl_could_offer_a_gpu(&dri));
+        }
+    }
+
     #[test]
     fn startup_steps_give_each_steps_own_time() {
         let s = super::StartupSteps {
