@@ -17,7 +17,7 @@ const THREAD: &str = "adamesh-mic-supervisor";
 /// A stream whose callbacks stop for this long is treated as gone (some backends never report a lost server).
 const STALL: Duration = Duration::from_secs(2);
 /// A stream that delivers nothing for this long after opening is treated as gone (the first callback can take
-/// about 2 s).
+/// about 2 s, e.g. from the monitor of an idle PulseAudio null sink).
 const FIRST: Duration = Duration::from_secs(4);
 
 /// The device to open and how.
