@@ -104,7 +104,8 @@ fn capture_is_bit_exact_and_live_run_matches_offline() {
     let (_, live) = adamesh::sink::jsonl::read_jsonl(&out).unwrap();
     let shown: Vec<_> = live.iter().filter(|f| f.latency.is_some()).collect();
     let from_worker = r["frames_from_worker"].as_u64().unwrap() as usize;
-    // The first callback can come up to ~2 s after the stream starts (PulseAudio): expect >= 5 s of frames.
+    // The first callback comes within milliseconds of the open (the virtual mic's sink is kept awake; up to ~2 s
+    // where it idles): expect >= 5 s of frames.
     assert!(
         from_worker > 125,
         "only {from_worker} frames computed in 9 s"
@@ -114,14 +115,24 @@ fn capture_is_bit_exact_and_live_run_matches_offline() {
         "only {} of {from_worker} frames shown on time",
         shown.len()
     );
-    // Offline render of exactly what the mic delivered: `lead` samples of silence, then the file.
+    // Offline render of exactly what the mic delivered: `lead` samples of silence, then the file. The audio
+    // captured while the models loaded is dropped when the worker starts, and the pipeline starts fresh at the
+    // frame boundary after it, keeping the stream's frame numbers: the first frame shown is stream frame `k0`,
+    // so render offline from its first sample on.
     let mut audio = vec![0.0f32; lead];
     audio.extend(mic.samples.iter().map(|&s| s as f32 / 32768.0));
-    let offline = offline_frames(&fixture_config(), &audio, 16000, 16000);
+    let k0 = shown.first().map_or(0, |f| f.index as usize);
+    let hop = 16000 / 25;
+    assert!(
+        k0 * hop < audio.len() / 2,
+        "the live run started at frame {k0}"
+    );
+    let offline = offline_frames(&fixture_config(), &audio[k0 * hop..], 16000, 16000);
     let mut compared = 0;
     for f in &shown {
-        if let Some(o) = offline.get(f.index as usize) {
-            if (f.index as usize) < offline.len() - 2 {
+        let j = f.index as usize - k0;
+        if let Some(o) = offline.get(j) {
+            if j < offline.len() - 2 {
                 assert_eq!(
                     f.face, o.face,
                     "frame {} differs between live capture and offline render",
