@@ -927,7 +927,7 @@ fn devices(cfg: &Config, a: &DevicesArgs) -> Result<()> {
                     );
                 }
             }
-            Err(e) => println!("{host}: {e}"),
+            Err(e) => println!("{e}"),
         }
     }
     Ok(())
@@ -1026,7 +1026,7 @@ fn doctor(cfg: &Config) -> Result<()> {
                     );
                 }
             }
-            Err(e) => println!("warn audio ({host}): {e}"),
+            Err(e) => println!("warn {e}"),
         }
     }
     let instance = wgpu::Instance::default();
