@@ -197,6 +197,22 @@ impl Capture {
         block_ms: u32,
         clock: MonotonicClock,
     ) -> Result<Capture, AudioError> {
+        let c = Self::open_paused(host, name, req, ring_seconds, block_ms, clock)?;
+        c.play()?;
+        Ok(c)
+    }
+
+    /// [`Capture::open_with_blocks`] without starting the stream: the device is found and configured (its rate
+    /// and channels are known) but delivers nothing until [`Capture::play`]. `adamesh live` opens the
+    /// microphone this way while the models load, so the first callback comes when the pipeline can take it.
+    pub fn open_paused(
+        host: AudioHost,
+        name: Option<&str>,
+        req: CaptureRequest,
+        ring_seconds: f32,
+        block_ms: u32,
+        clock: MonotonicClock,
+    ) -> Result<Capture, AudioError> {
         let (device, host) = host::find_device(host, name)?;
         let device_id = device.id().map(|i| i.to_string()).unwrap_or_default();
         let dev_err = |reason: String| AudioError::Device {
@@ -241,9 +257,6 @@ impl Capture {
             other => return Err(dev_err(format!("unsupported sample format {other:?}"))),
         }
         .map_err(|e| dev_err(format!("cannot open input stream: {e}")))?;
-        stream
-            .play()
-            .map_err(|e| dev_err(format!("cannot start input stream: {e}")))?;
         let period_frames = stream.buffer_size().ok();
         Ok(Capture {
             host,
@@ -255,6 +268,14 @@ impl Capture {
             device_id,
             health,
             counters,
+        })
+    }
+
+    /// Starts (or resumes) the stream.
+    pub fn play(&self) -> Result<(), AudioError> {
+        self._stream.play().map_err(|e| AudioError::Device {
+            name: self.device_id.clone(),
+            reason: format!("cannot start input stream: {e}"),
         })
     }
 

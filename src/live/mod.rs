@@ -193,6 +193,7 @@ fn open_source(
                 request,
                 ring_seconds,
                 block_ms: cfg.audio.block_ms,
+                start: Some(go.clone()),
             },
             clock,
             Reopened {

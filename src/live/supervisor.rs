@@ -31,6 +31,9 @@ pub struct MicRequest {
     pub ring_seconds: f32,
     /// The capture block asked of the device, milliseconds (`audio.block_ms`).
     pub block_ms: u32,
+    /// Start the first stream only once this is set (the pipeline is ready), so no audio is captured while the
+    /// models load and the first callback is one the worker takes; None: at once. Reopened streams start at once.
+    pub start: Option<Arc<AtomicBool>>,
 }
 
 /// Where the supervisor hands a reopened device: its ring to the worker, its counters to the live loop.
@@ -57,6 +60,7 @@ pub fn spawn_mic_supervisor(
         request,
         ring_seconds: ring_secs,
         block_ms,
+        start,
     } = mic;
     let Reopened {
         swap,
@@ -67,8 +71,8 @@ pub fn spawn_mic_supervisor(
     std::thread::Builder::new()
         .name(THREAD.into())
         .spawn(move || {
-            let open = || -> Result<(Capture, CaptureConsumer), AudioError> {
-                let mut c = Capture::open_with_blocks(
+            let open = |paused: bool| -> Result<(Capture, CaptureConsumer), AudioError> {
+                let mut c = Capture::open_paused(
                     host,
                     device.as_deref(),
                     request,
@@ -76,11 +80,14 @@ pub fn spawn_mic_supervisor(
                     block_ms,
                     clock,
                 )?;
+                if !paused {
+                    c.play()?;
+                }
                 let cons = std::mem::replace(&mut c.consumer, capture_ring(1, 2).1);
                 Ok((c, cons))
             };
             let opening = Instant::now();
-            let mut capture = match open() {
+            let mut capture = match open(start.is_some()) {
                 Ok((c, cons)) => {
                     log::info!(
                         "capturing from {} ({}) at {} Hz, {} channels, {} frames per callback (opened in {:.0} ms)",
@@ -99,6 +106,15 @@ pub fn spawn_mic_supervisor(
                     return;
                 }
             };
+            if let (Some(go), Some(c)) = (&start, &capture) {
+                while !go.load(Ordering::SeqCst) && !stop.load(Ordering::Relaxed) {
+                    std::thread::sleep(Duration::from_millis(1));
+                }
+                if let Err(e) = c.play() {
+                    // No callbacks follow: the stall check below reopens the device.
+                    log::warn!("{e}");
+                }
+            }
             let mut seen = (0u64, Instant::now());
             while !stop.load(Ordering::Relaxed) {
                 std::thread::sleep(REOPEN_INTERVAL);
@@ -116,7 +132,7 @@ pub fn spawn_mic_supervisor(
                 if capture.take().is_some() {
                     log::warn!("audio device vanished; holding the face and retrying every 500 ms");
                 }
-                if let Ok((c, cons)) = open() {
+                if let Ok((c, cons)) = open(false) {
                     seen = (0, Instant::now());
                     *live_counters.lock() = Some(cons.counters().clone());
                     let rate = c.sample_rate;

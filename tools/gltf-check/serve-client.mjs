@@ -54,7 +54,8 @@ try {
   await page.screenshot({ path: path.join(outDir, "closed.png"), clip: { x: 0, y: 0, width: size, height: size } });
   await page.evaluate(() => window.adameshStart());
   const streaming = await wait("frames", (s) => s.frames >= 25, 60000);
-  const open = await wait("an open mouth", (s) => s.jawOpen >= 0.3, 60000);
+  // Parted lips, not only a lowered jaw: a frame with jawOpen high but mouthClose too shows little of the inside.
+  const open = await wait("an open mouth", (s) => s.jawOpen >= 0.3 && s.lipGap >= 0.3, 60000);
   await page.evaluate(() => { window.adamesh.freeze = true; });
   const held = await page.evaluate(() => window.adamesh.jawOpen);
   // Two animation frames: the held face is drawn.

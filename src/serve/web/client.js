@@ -6,7 +6,7 @@ import * as THREE from "three";
 import { GLTFLoader } from "three/addons/loaders/GLTFLoader.js";
 
 const params = new URLSearchParams(location.search);
-const state = (window.adamesh = { status: "loading", frames: 0, header: null, jawOpen: 0, maxJawOpen: 0, error: null, done: null });
+const state = (window.adamesh = { status: "loading", frames: 0, header: null, jawOpen: 0, lipGap: 0, maxJawOpen: 0, error: null, done: null });
 const statusEl = document.getElementById("status");
 const setStatus = (s) => { state.status = s; statusEl.textContent = s; };
 
@@ -50,6 +50,9 @@ function applyFrame(f) {
   if (headNode) headNode.rotation.set(f.head.pitch * deg, f.head.yaw * deg, f.head.roll * deg, "XYZ");
   const jaw = names.indexOf("jawOpen");
   state.jawOpen = jaw >= 0 ? f.blendshapes[jaw] : 0;
+  // How far the lips part (what shows the mouth's dark inside): jawOpen less mouthClose.
+  const close = names.indexOf("mouthClose");
+  state.lipGap = state.jawOpen - (close >= 0 ? f.blendshapes[close] : 0);
   state.maxJawOpen = Math.max(state.maxJawOpen, state.jawOpen);
   state.frames += 1;
   state.lastFrame = f.frame;
