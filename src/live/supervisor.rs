@@ -31,8 +31,9 @@ pub struct MicRequest {
     pub ring_seconds: f32,
     /// The capture block asked of the device, milliseconds (`audio.block_ms`).
     pub block_ms: u32,
-    /// Start the first stream only once this is set (the pipeline is ready), so no audio is captured while the
-    /// models load and the first callback is one the worker takes; None: at once. Reopened streams start at once.
+    /// Start capturing only once this is set (the pipeline is ready): the device is opened paused to learn its
+    /// rate, then opened afresh and started, so no audio is captured while the models load and the first callback
+    /// is one the worker takes; None: at once. Reopened streams start at once.
     pub start: Option<Arc<AtomicBool>>,
 }
 
@@ -106,13 +107,25 @@ pub fn spawn_mic_supervisor(
                     return;
                 }
             };
-            if let (Some(go), Some(c)) = (&start, &capture) {
+            if let Some(go) = &start {
                 while !go.load(Ordering::SeqCst) && !stop.load(Ordering::Relaxed) {
                     std::thread::sleep(Duration::from_millis(1));
                 }
-                if let Err(e) = c.play() {
-                    // No callbacks follow: the stall check below reopens the device.
-                    log::warn!("{e}");
+                // The paused stream told the pipeline the device's rate. Opened while the models loaded, it may
+                // already hold audio from then (ALSA's pulse plugin records from the moment it is opened, and
+                // delivers that backlog in a burst on start): close it and open the device afresh, handing the
+                // new ring to the worker the way a reopen does. If that fails, the stall check below reopens.
+                drop(capture.take());
+                match open(false) {
+                    Ok((c, cons)) => {
+                        *live_counters.lock() = Some(cons.counters().clone());
+                        let rate = c.sample_rate;
+                        if swap.send(SourceSwap { consumer: cons, rate }).is_err() {
+                            return;
+                        }
+                        capture = Some(c);
+                    }
+                    Err(e) => log::warn!("audio device: {e}; retrying every 500 ms"),
                 }
             }
             let mut seen = (0u64, Instant::now());
