@@ -146,56 +146,20 @@ impl OnnxModel {
         inputs: &[Input<'_>],
         outputs: &mut [(&str, &mut [f32])],
     ) -> Result<(), ModelError> {
-        let t0 = std::time::Instant::now();
-        let mut values: Vec<(&str, ort::session::SessionInputValue<'_>)> =
-            Vec::with_capacity(inputs.len());
-        for input in inputs {
-            match input {
-                Input::F32(name, shape, data) => {
-                    let t = TensorRef::from_array_view((shape.to_vec(), *data))
-                        .map_err(|e| self.run_err(e))?;
-                    values.push((name, t.into()));
-                }
-                Input::I64(name, shape, data) => {
-                    let t = TensorRef::from_array_view((shape.to_vec(), *data))
-                        .map_err(|e| self.run_err(e))?;
-                    values.push((name, t.into()));
-                }
-            }
-        }
-        let path = self.path.clone();
-        let before_run = t0.elapsed();
-        let outs = self.session.run(values).map_err(|e| ModelError::Run {
-            path: path.clone(),
-            reason: e.to_string(),
-        })?;
-        let after_run = std::time::Instant::now();
-        for (name, buf) in outputs.iter_mut() {
-            let v = outs.get(*name).ok_or_else(|| ModelError::Run {
-                path: path.clone(),
-                reason: format!("no output `{name}`"),
-            })?;
-            let (_, data) = v.try_extract_tensor::<f32>().map_err(|e| ModelError::Run {
-                path: path.clone(),
-                reason: format!("output `{name}`: {e}"),
-            })?;
-            if data.len() != buf.len() {
-                return Err(ModelError::Run {
-                    path: path.clone(),
-                    reason: format!(
+        self.run_with(inputs, |outs| {
+            for (name, buf) in outputs.iter_mut() {
+                let (_, data) = f32_output(outs, name)?;
+                if data.len() != buf.len() {
+                    return Err(format!(
                         "output `{name}` has {} values, expected {}",
                         data.len(),
                         buf.len()
-                    ),
-                });
+                    ));
+                }
+                buf.copy_from_slice(data);
             }
-            buf.copy_from_slice(data);
-        }
-        timing::add(
-            timing::Stage::OrtOverhead,
-            (before_run + after_run.elapsed()).as_nanos() as u64,
-        );
-        Ok(())
+            Ok(())
+        })
     }
 
     /// Runs with f32 and i64 inputs; returns each named f32 output's shape and data, in `outputs` order.
@@ -223,20 +187,40 @@ impl OnnxModel {
         inputs: &[Input<'_>],
         outputs: &mut [OutputInto<'_>],
     ) -> Result<(), ModelError> {
+        self.run_with(inputs, |outs| {
+            for (output, shape_out, data_out) in outputs.iter_mut() {
+                let (shape, data) = f32_output(outs, output)?;
+                shape_out.clear();
+                shape_out.extend(shape.iter().map(|&d| d.max(0) as usize));
+                data_out.clear();
+                data_out.extend_from_slice(data);
+            }
+            Ok(())
+        })
+    }
+
+    /// The one place a session runs: binds `inputs` as tensor views, runs, and hands the outputs to `read`
+    /// (which copies what it needs, see [`f32_output`]); what this costs beyond the session's own run (tensor
+    /// views in, `read`'s copies out) goes to the ONNX Runtime overhead stage.
+    fn run_with(
+        &mut self,
+        inputs: &[Input<'_>],
+        read: impl FnOnce(&ort::session::SessionOutputs<'_>) -> Result<(), String>,
+    ) -> Result<(), ModelError> {
         let t0 = std::time::Instant::now();
-        let mut values: Vec<(String, ort::session::SessionInputValue<'_>)> =
+        let mut values: Vec<(&str, ort::session::SessionInputValue<'_>)> =
             Vec::with_capacity(inputs.len());
         for input in inputs {
             match input {
                 Input::F32(name, shape, data) => {
                     let t = TensorRef::from_array_view((shape.to_vec(), *data))
                         .map_err(|e| self.run_err(e))?;
-                    values.push((name.to_string(), t.into()));
+                    values.push((name, t.into()));
                 }
                 Input::I64(name, shape, data) => {
                     let t = TensorRef::from_array_view((shape.to_vec(), *data))
                         .map_err(|e| self.run_err(e))?;
-                    values.push((name.to_string(), t.into()));
+                    values.push((name, t.into()));
                 }
             }
         }
@@ -247,27 +231,27 @@ impl OnnxModel {
             reason: e.to_string(),
         })?;
         let after_run = std::time::Instant::now();
-        for (output, shape_out, data_out) in outputs.iter_mut() {
-            let v = outs.get(*output).ok_or_else(|| ModelError::Run {
-                path: path.clone(),
-                reason: format!("no output `{output}`"),
-            })?;
-            let (shape, data) = v.try_extract_tensor::<f32>().map_err(|e| ModelError::Run {
-                path: path.clone(),
-                reason: format!("output `{output}`: {e}"),
-            })?;
-            shape_out.clear();
-            shape_out.extend(shape.iter().map(|&d| d.max(0) as usize));
-            data_out.clear();
-            data_out.extend_from_slice(data);
-        }
-        // What this call cost beyond the session's own run (tensor views in, copies out).
+        read(&outs).map_err(|reason| ModelError::Run { path, reason })?;
         timing::add(
             timing::Stage::OrtOverhead,
             (before_run + after_run.elapsed()).as_nanos() as u64,
         );
         Ok(())
     }
+}
+
+/// The named f32 output of a run: its shape and values.
+fn f32_output<'a>(
+    outs: &'a ort::session::SessionOutputs<'_>,
+    name: &str,
+) -> Result<(&'a [i64], &'a [f32]), String> {
+    let v = outs
+        .get(name)
+        .ok_or_else(|| format!("no output `{name}`"))?;
+    let (shape, data) = v
+        .try_extract_tensor::<f32>()
+        .map_err(|e| format!("output `{name}`: {e}"))?;
+    Ok((&**shape, data))
 }
 
 /// Where [`OnnxModel::run_into`] writes one output: (name, shape, values).
