@@ -5,5 +5,5 @@ without --version names the files it replaces; tests/test_versions.py checks the
 SPEECH_ENCODER_VERSION = "2.0.0"   # models/speech_encoder.onnx
 EXPRESSION_VERSION = "2.1.0"       # models/expression.onnx
 POSE_VQ_VERSION = "1.0.0"          # models/pose_vq_encoder.onnx, pose_vq_decoder.onnx (unchanged since 1.0.0)
-POSE_GPT_VERSION = "3.0.0"         # models/pose_gpt_step.onnx (style MLP reads the pose descriptor)
+POSE_GPT_VERSION = "3.1.0"         # models/pose_gpt_step.onnx (3.0.0 weights; sampling 0.85 / top_k 192)
 POSE_STYLES_VERSION = "3.0.0"      # models/pose_styles.amdb (rule pose_descriptor; 1.1.0 tensors kept)

@@ -322,3 +322,50 @@ def test_onnx_rollout_on_the_fixture_step_graph():
     b = rollout(sess, meta, f, m, st, 1.0, 5, seed=3)
     assert a.shape == (n_tok,) and np.array_equal(a, b)
     assert a.min() >= 0 and a.max() < int(meta["codebook_size"])
+
+
+def test_set_sampling_rewrites_only_the_sampling_metadata(tmp_path):
+    """pose set-sampling: temperature / top_k / version change, the graph's weights and the other metadata do not,
+    the file keeps its mode; a file that is not a Pose GPT is refused and left as it was."""
+    import onnx
+    from onnx import numpy_helper
+
+    from adamesh_train.pose.export import set_sampling
+
+    src = ROOT / "tests" / "fixtures" / "models" / "fixture_pose_gpt_step.onnx"
+    p = tmp_path / "gpt.onnx"
+    p.write_bytes(src.read_bytes())
+    p.chmod(0o644)
+    before = onnx.load(str(p))
+    meta0 = {m.key: m.value for m in before.metadata_props}
+    meta = set_sampling(p, 0.85, 192, "9.9.9", "a test")
+    after = onnx.load(str(p))
+    meta1 = {m.key: m.value for m in after.metadata_props}
+    assert meta1 == meta
+    assert (meta1["temperature"], meta1["top_k"], meta1["version"]) == ("0.85", "192", "9.9.9")
+    assert meta1["sampling_selected_by"] == "a test"
+    assert {k: v for k, v in meta1.items() if k not in ("temperature", "top_k", "version", "sampling_selected_by")} \
+        == {k: v for k, v in meta0.items() if k not in ("temperature", "top_k", "version")}
+    assert [numpy_helper.to_array(t).tobytes() for t in after.graph.initializer] == \
+        [numpy_helper.to_array(t).tobytes() for t in before.graph.initializer]
+    assert p.stat().st_mode & 0o777 == 0o644
+    assert [x.name for x in tmp_path.iterdir()] == ["gpt.onnx"]  # no temporary file left
+    sess = ort_session(p)  # still runs, and onnxruntime reads the new sampling
+    assert sess.get_modelmeta().custom_metadata_map["top_k"] == "192"
+    vq = tmp_path / "vq.onnx"
+    vq.write_bytes((ROOT / "tests" / "fixtures" / "models" / "fixture_pose_vq_decoder.onnx").read_bytes())
+    old = vq.read_bytes()
+    with pytest.raises(ValueError, match="not a Pose GPT"):
+        set_sampling(vq, 0.85, 192, "9.9.9", "a test")
+    assert vq.read_bytes() == old
+    with pytest.raises(ValueError, match=">= 0"):
+        set_sampling(p, -1.0, 5, "9.9.9", "a test")
+
+
+def test_sampling_sweep_configs_parse_or_fail_loudly():
+    from adamesh_train.pose.evaluate_onnx import parse_sampling_configs
+
+    assert parse_sampling_configs("1.0:50, 0.85:192,0.9") == [(1.0, 50), (0.85, 192), (0.9, 0)]
+    for bad in ("0.85:x", "hot:5", "0.85:192,", "-1:5", "nan:5", "0.9:-3"):
+        with pytest.raises(ValueError, match="sampling config"):
+            parse_sampling_configs(bad)

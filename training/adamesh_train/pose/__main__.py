@@ -1,10 +1,14 @@
-"""python -m adamesh_train.pose <train-vq|train-gpt|build-db|export|evaluate|golden|fixtures> [options]
+"""python -m adamesh_train.pose <train-vq|train-gpt|build-db|export|evaluate|evaluate-onnx|sampling-sweep|set-sampling|
+                                 golden|fixtures|...> [options]
 
     train-vq   --corpus data/corpus --out data/checkpoints/pose_vq [--codebook 256 --w 4 --dz 32 --steps 3000]
     train-gpt  --vq data/checkpoints/pose_vq/best.pt --out data/checkpoints/pose_gpt [--variant full|mel_only|regress]
     build-db   --vq ... --gpt ... --out models/pose_styles.amdb [--entries persona|sequence]
     export     --vq ... --gpt ... --out models
     evaluate   --vq ... --gpt ... --db models/pose_styles.amdb --out models/pose.eval.json [--plots models]
+    evaluate-onnx   --seeds 0,1,2,3 [--temperature T --top-k K --rules pose_descriptor,...]  (shipped files only)
+    sampling-sweep  --split adapt_test|test --seeds ... --configs T:K,... --json FILE  (FID etc. per sampling)
+    set-sampling    --temperature T --top-k K --version V  (rewrite the GPT's sampling metadata, weights kept)
     golden     --out tests/fixtures/golden [--models models]
     fixtures   --out tests/fixtures/models
 """
@@ -108,6 +112,23 @@ def parser() -> argparse.ArgumentParser:
     eo.add_argument("--seed", type=int, default=0)
     eo.add_argument("--seeds", default="", help="comma list: run each seed and write mean / std / runs (e.g. 0,1,2,3)")
     eo.add_argument("--json", default="models/pose.eval_onnx.json")
+    eo.add_argument("--temperature", type=float, default=None, help="override the GPT metadata's temperature")
+    eo.add_argument("--top-k", type=int, default=None, help="override the GPT metadata's top_k (0 = all codes)")
+    eo.add_argument("--rules", default="", help="comma list of retrieval rules to run (default: all)")
+    sw = sub.add_parser("sampling-sweep", help="FID / LSD / Div / bias per GPT sampling (evaluate_onnx.sampling_sweep)")
+    sw.add_argument("--models", default="models")
+    sw.add_argument("--corpus", default="data/corpus")
+    sw.add_argument("--features", default="data/features")
+    sw.add_argument("--configs", default="1.0:50,0.85:0", help="comma list of temperature:top_k (top_k 0 = all codes)")
+    sw.add_argument("--seeds", default="10,11,12,13,14,15")
+    sw.add_argument("--split", default="adapt_test", choices=["adapt_test", "test"])
+    sw.add_argument("--json", default="")
+    ss = sub.add_parser("set-sampling", help="rewrite the Pose GPT's sampling metadata (export.set_sampling)")
+    ss.add_argument("--gpt", default="models/pose_gpt_step.onnx")
+    ss.add_argument("--temperature", type=float, required=True)
+    ss.add_argument("--top-k", type=int, required=True, help="0 = all codes")
+    ss.add_argument("--version", required=True)
+    ss.add_argument("--selected-by", default="python -m adamesh_train.pose sampling-sweep (models/pose.md)")
     cv = sub.add_parser("curves", help="yaw / pitch over time against ground truth, new vs old bundle")
     cv.add_argument("--models", default="models")
     cv.add_argument("--old-models", required=True, help="a models folder with the previous pose files")
@@ -179,10 +200,20 @@ def main(argv=None):
         upgrade_db(a_.from_db, a_.vq_onnx, a_.corpus, a_.features, a_.out, version=a_.version)
     elif a_.cmd == "evaluate-onnx":
         from .evaluate_onnx import evaluate_seeds, evaluate_shipped
+        kw = {"temperature": a_.temperature, "top_k": a_.top_k, "rules": [r for r in a_.rules.split(",") if r] or None}
         if a_.seeds:
-            evaluate_seeds(a_.models, a_.corpus, a_.features, [int(s) for s in a_.seeds.split(",")], json_out=a_.json)
+            evaluate_seeds(a_.models, a_.corpus, a_.features, [int(s) for s in a_.seeds.split(",")], json_out=a_.json,
+                           **kw)
         else:
-            evaluate_shipped(a_.models, a_.corpus, a_.features, seed=a_.seed, json_out=a_.json)
+            evaluate_shipped(a_.models, a_.corpus, a_.features, seed=a_.seed, json_out=a_.json, **kw)
+    elif a_.cmd == "sampling-sweep":
+        from .evaluate_onnx import parse_sampling_configs, sampling_sweep
+        cfgs = parse_sampling_configs(a_.configs)
+        sampling_sweep(a_.models, a_.corpus, a_.features, cfgs, [int(s) for s in a_.seeds.split(",")], split=a_.split,
+                       json_out=a_.json or None)
+    elif a_.cmd == "set-sampling":
+        from .export import set_sampling
+        print(json.dumps(set_sampling(a_.gpt, a_.temperature, a_.top_k, a_.version, a_.selected_by), indent=1))
     elif a_.cmd == "curves":
         from .evaluate_onnx import curves_plot
         print(json.dumps(curves_plot(a_.models, a_.old_models, a_.corpus, a_.features, a_.personas.split(","),

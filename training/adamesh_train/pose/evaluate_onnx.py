@@ -23,6 +23,7 @@ from .gpt import sample_logits
 from .data import ensure_features, load_items
 from .onnx_vq import OnnxVQ
 from .descriptor import pose_descriptor
+from .retrieval_study import first_seconds
 from .style import KMEANS, query_from_clips, read_db, retrieve, retrieve_combined, retrieve_descriptor
 
 
@@ -49,9 +50,12 @@ def rollout(sess, meta, features, mel, style, temperature, top_k, seed):
     return np.array(codes, np.int64)
 
 
-def evaluate_shipped(models, corpus, features, seed=0, json_out=None) -> dict:
+def evaluate_shipped(models, corpus, features, seed=0, json_out=None, temperature=None, top_k=None,
+                     rules=None) -> dict:
     """Tables 1 / 3 metrics of the shipped ONNX files and database in `models` for each retrieval rule
-    (pose_descriptor, matrix+dynamics, matrix, a random entry); written to `json_out` (JSON) when given."""
+    (pose_descriptor, matrix+dynamics, matrix, a random entry; `rules` keeps a subset); written to `json_out`
+    (JSON) when given. `temperature` / `top_k` override the GPT metadata's sampling (a sweep; the runtime reads
+    the metadata)."""
     torch_threads(1)
     models = Path(models)
     rng = np.random.default_rng(seed)
@@ -62,7 +66,8 @@ def evaluate_shipped(models, corpus, features, seed=0, json_out=None) -> dict:
     w = vq.cfg.w
     db, dbm = read_db(models / "pose_styles.amdb")
     km = np.load(models / Path(KMEANS).name)
-    temperature, top_k = float(meta["temperature"]), int(meta["top_k"])
+    temperature = float(meta["temperature"]) if temperature is None else float(temperature)
+    top_k = int(meta["top_k"]) if top_k is None else int(top_k)
     # a fresh corpus has no cached encoder features: encode what is missing (the shipped encoder)
     ensure_features(corpus, ["train", "val", "adapt", "adapt_test"], features, models / "speech_encoder.onnx", log)
     tr = load_items(corpus, ["train"], w, features, log=log)
@@ -84,6 +89,11 @@ def evaluate_shipped(models, corpus, features, seed=0, json_out=None) -> dict:
         picks["matrix+dynamics"][p] = retrieve_combined(db, c, v, n, d)[0] if "dynamics" in db else picks["matrix"][p]
     n_db = len(db["offsets"]) - 1
     picks["random"] = {p: int(rng.integers(n_db)) for p in sorted(by)}
+    if rules:
+        unknown = sorted(set(rules) - set(picks))
+        if unknown:
+            raise ValueError(f"unknown retrieval rule(s) {unknown}; this database has {sorted(picks)}")
+        picks = {r: picks[r] for r in picks if r in rules}
     fam_of = {it["persona"]: it["archetype"] for it in ad}
     families = dbm["families"].split(",")
     for rule, pk in picks.items():
@@ -107,16 +117,19 @@ def evaluate_shipped(models, corpus, features, seed=0, json_out=None) -> dict:
     return res
 
 
-def evaluate_seeds(models, corpus, features, seeds, json_out=None) -> dict:
+def evaluate_seeds(models, corpus, features, seeds, json_out=None, temperature=None, top_k=None, rules=None) -> dict:
     """evaluate_shipped for each seed of `seeds`; per rule and metric the mean, population std and runs."""
-    runs = [evaluate_shipped(models, corpus, features, seed=s) for s in seeds]
+    runs = [evaluate_shipped(models, corpus, features, seed=s, temperature=temperature, top_k=top_k, rules=rules)
+            for s in seeds]
     first = runs[0]
     rules = [k for k in first if isinstance(first[k], dict) and "FID" in first[k]]
     res = {"seeds": list(seeds), "ground_truth": first["ground_truth"],
            "fid_feature_model_train_acc": first["fid_feature_model_train_acc"], "utterances": first["utterances"],
            "temperature": first["temperature"], "top_k": first["top_k"],
            "database_version": first["database_version"],
-           "command": "python -m adamesh_train.pose evaluate-onnx --seeds " + ",".join(str(s) for s in seeds)}
+           "command": "python -m adamesh_train.pose evaluate-onnx --seeds " + ",".join(str(s) for s in seeds)
+           + (f" --temperature {temperature}" if temperature is not None else "")
+           + (f" --top-k {top_k}" if top_k is not None else "") + (f" --rules {','.join(rules)}" if rules else "")}
     for rule in rules:
         res[rule] = {m: {"mean": float(np.mean([r[rule][m] for r in runs])),
                          "std": float(np.std([r[rule][m] for r in runs])), "runs": [r[rule][m] for r in runs]}
@@ -125,6 +138,85 @@ def evaluate_seeds(models, corpus, features, seeds, json_out=None) -> dict:
             float(np.mean([r["retrieval_random"] for r in runs]))
     if json_out:
         Path(json_out).write_text(json.dumps(res, indent=1))
+    return res
+
+
+def parse_sampling_configs(text: str) -> list[tuple[float, int]]:
+    """"T:K,T:K,..." -> [(temperature, top_k)]; K may be left out (= 0, every code). A bad item is an error that
+    names it, not a silent skip."""
+    out = []
+    for item in (x.strip() for x in text.split(",")):
+        t, _, k = item.partition(":")
+        try:
+            temperature, top_k = float(t), int(k or 0)
+        except ValueError:
+            raise ValueError(f"sampling config {item!r} is not TEMPERATURE:TOP_K (e.g. 0.85:192)") from None
+        if not np.isfinite(temperature) or temperature < 0 or top_k < 0:
+            raise ValueError(f"sampling config {item!r}: temperature and top_k must be finite and >= 0")
+        out.append((temperature, top_k))
+    return out
+
+
+def sampling_sweep(models, corpus, features, configs, seeds, split="adapt_test", json_out=None) -> dict:
+    """FID / LSD / Div / bias error of the shipped files in `models` under each sampling (temperature, top_k) of
+    `configs`, over `seeds`, with the style the database's own rule retrieves. `split` "adapt_test": the stylized
+    personas (reference = their pooled adapt clips, held out = adapt_test, as evaluate-onnx); "test": the 24 unseen
+    test personas (reference = their first ~10 s of `test` utterances, held out = the rest). The data and the FID
+    feature model are loaded once; each run's rollout is evaluate-onnx's (seed + utterance index). Chooses the
+    GPT's sampling (models/pose.md); `set-sampling` writes it."""
+    torch_threads(1)
+    models = Path(models)
+    gpt = ort_session(models / "pose_gpt_step.onnx")
+    meta = gpt.get_modelmeta().custom_metadata_map
+    dec = ort_session(models / "pose_vq_decoder.onnx")
+    vq = OnnxVQ(models / "pose_vq_encoder.onnx")
+    db, dbm = read_db(models / "pose_styles.amdb")
+    km = np.load(models / Path(KMEANS).name)
+    if split not in ("adapt_test", "test"):
+        raise ValueError(f"split must be adapt_test or test, not {split!r}")
+    splits = ["train", "val"] + (["adapt", "adapt_test"] if split == "adapt_test" else ["test"])
+    ensure_features(corpus, splits, features, models / "speech_encoder.onnx", log)
+    w = vq.cfg.w
+    tr, va = load_items(corpus, ["train"], w, features), load_items(corpus, ["val"], w, features)
+    if split == "adapt_test":
+        ref, held = load_items(corpus, ["adapt"], w, features), load_items(corpus, ["adapt_test"], w, features)
+    else:
+        te = load_items(corpus, ["test"], w, features)
+        ref = first_seconds(te)
+        ids = {it["id"] for it in ref}
+        held = [it for it in te if it["id"] not in ids]
+    held = sorted(held, key=lambda x: x["id"])
+    by = {}
+    for it in sorted(ref, key=lambda x: x["id"]):
+        by.setdefault(it["persona"], []).append(it)
+    pick = {p: shipped_pick(db, vq, km, its)[0] for p, its in by.items()}
+    fm, facc = train_feat(tr + va)
+    gt = [it["pose"] for it in held]
+    fg = feat_of(fm, gt)
+    res = {"split": split, "held_out_utterances": len(held), "reference_utterances": len(ref), "seeds": list(seeds),
+           "gpt_version": meta.get("version"), "database_version": dbm.get("version"),
+           "fid_feature_model_train_acc": facc,
+           "ground_truth": {"LSD": lsd(gt), "Div": div(fg, np.random.default_rng(0))}, "configs": []}
+    for temperature, top_k in configs:
+        runs = []
+        for s in seeds:
+            gen = []
+            for k, it in enumerate(held):
+                codes = rollout(gpt, meta, it["features"], it["mel"], db["embeddings"][pick[it["persona"]]],
+                                temperature, top_k, s + k)
+                gen.append(dec.run(None, {"codes": codes[None]})[0][0])
+            f = feat_of(fm, gen)
+            runs.append({"FID": fid(fg, f), "LSD": lsd(gen), "Div": div(f, np.random.default_rng(s)),
+                         "bias_error_deg": bias_err(gen, gt)})
+        row = {"temperature": temperature, "top_k": top_k}
+        for m in runs[0]:
+            v = [r[m] for r in runs]
+            row[m] = {"mean": float(np.mean(v)), "std": float(np.std(v)), "runs": v}
+        log(f"{split} T {temperature} top_k {top_k}: " + ", ".join(f"{m} {row[m]['mean']:.3f} ± {row[m]['std']:.3f}"
+                                                                  for m in runs[0]))
+        res["configs"].append(row)
+        if json_out:
+            Path(json_out).write_text(json.dumps(res, indent=1))
     return res
 
 

@@ -12,11 +12,14 @@ pose_gpt_step.onnx    code int64 [1, 1], position int64 [1], features f32 [1, 2w
 """
 from __future__ import annotations
 
+import os
+import tempfile
 from pathlib import Path
 
 import numpy as np
 import onnx
 import torch
+from onnx import numpy_helper
 
 from ..common import ort_session, sha256_file, time_runs
 from ..versions import POSE_GPT_VERSION, POSE_VQ_VERSION
@@ -25,8 +28,10 @@ from .gpt import PoseGPT, StepExport, empty_cache, load_gpt
 from .mel import mel_params
 from .vq import PoseVQ, load_vq
 
-TEMPERATURE = 1.0
-TOP_K = 50
+# Sampling of a new export. 1.0.0-3.0.0 shipped 1.0 / 50 (top_k chosen on val CE in session 2); 3.1.0 ships
+# 0.85 / 192 (the 64 least likely of the 256 codes dropped), chosen by `pose sampling-sweep` (models/pose.md) and written by `pose set-sampling`.
+TEMPERATURE = 0.85
+TOP_K = 192
 
 
 def _set_meta(path, meta: dict, static: dict | None = None):
@@ -44,6 +49,40 @@ def _set_meta(path, meta: dict, static: dict | None = None):
                     d.dim_value = val
     onnx.checker.check_model(m)
     onnx.save(m, str(path))
+
+
+def set_sampling(gpt_onnx: Path | str, temperature: float, top_k: int, version: str, selected_by: str) -> dict:
+    """Rewrites the Pose GPT's sampling metadata (`temperature`, `top_k`, `version`, `sampling_selected_by`) of
+    `gpt_onnx`; the graph and its weights stay as they are (checked). The new file goes through an exclusive
+    temporary file beside it and an atomic rename. Returns the new metadata."""
+    path = Path(gpt_onnx)
+    if temperature < 0 or top_k < 0:
+        raise ValueError(f"temperature {temperature} and top_k {top_k} must be >= 0")
+    m = onnx.load(str(path))
+    meta = {p.key: p.value for p in m.metadata_props}
+    if meta.get("role") != "pose_gpt":
+        raise ValueError(f"{path} is not a Pose GPT step graph (role {meta.get('role')!r})")
+    before = [numpy_helper.to_array(t).tobytes() for t in m.graph.initializer]
+    meta.update({"temperature": str(float(temperature)), "top_k": str(int(top_k)), "version": version,
+                 "sampling_selected_by": selected_by})
+    del m.metadata_props[:]
+    for k, v in meta.items():
+        p = m.metadata_props.add()
+        p.key, p.value = k, v
+    onnx.checker.check_model(m)
+    fd, tmp = tempfile.mkstemp(prefix=path.name + ".", suffix=".tmp", dir=path.parent)
+    try:
+        with os.fdopen(fd, "wb") as fh:
+            fh.write(m.SerializeToString())
+        after = onnx.load(tmp)
+        if [numpy_helper.to_array(t).tobytes() for t in after.graph.initializer] != before:
+            raise RuntimeError("set-sampling changed the weights; nothing written")
+        os.chmod(tmp, path.stat().st_mode & 0o777)  # mkstemp makes it 0600; keep the old file's mode
+        os.replace(tmp, path)
+    except BaseException:
+        Path(tmp).unlink(missing_ok=True)
+        raise
+    return meta
 
 
 class _Enc(torch.nn.Module):

@@ -38,7 +38,9 @@ def make_pose_fixtures(out_dir) -> dict:
     vq, gpt = fixture_models()
     version = "0.0.0-fixture"
     export_vq(vq, out, version, prefix="fixture_pose", extra=FIX_META)
-    export_gpt(gpt, out / "fixture_pose_gpt_step.onnx", version, vq_sha="fixture", extra=FIX_META,
+    # the fixture keeps the sampling it was made with (1.0 / 50), whatever the shipped default is now
+    export_gpt(gpt, out / "fixture_pose_gpt_step.onnx", version, vq_sha="fixture",
+               extra=FIX_META | {"temperature": 1.0, "top_k": 50},
                encoder_sha="")  # random weights: trained on no encoder, so it pairs with any 256-wide one
     rng = np.random.default_rng(0)
     offsets, cls, vecs, cnts = [0], [], [], []
