@@ -115,6 +115,8 @@ def parser() -> argparse.ArgumentParser:
     eo.add_argument("--temperature", type=float, default=None, help="override the GPT metadata's temperature")
     eo.add_argument("--top-k", type=int, default=None, help="override the GPT metadata's top_k (0 = all codes)")
     eo.add_argument("--rules", default="", help="comma list of retrieval rules to run (default: all)")
+    eo.add_argument("--descriptor-weights", default="",
+                    help="W_MEAN:W_MATRIX: override the database's within-family weights of rule pose_descriptor")
     sw = sub.add_parser("sampling-sweep", help="FID / LSD / Div / bias per GPT sampling (evaluate_onnx.sampling_sweep)")
     sw.add_argument("--models", default="models")
     sw.add_argument("--corpus", default="data/corpus")
@@ -201,6 +203,11 @@ def main(argv=None):
     elif a_.cmd == "evaluate-onnx":
         from .evaluate_onnx import evaluate_seeds, evaluate_shipped
         kw = {"temperature": a_.temperature, "top_k": a_.top_k, "rules": [r for r in a_.rules.split(",") if r] or None}
+        if a_.descriptor_weights:
+            wm, sep, wx = a_.descriptor_weights.partition(":")
+            if not sep:
+                raise SystemExit(f"--descriptor-weights {a_.descriptor_weights!r}: expected W_MEAN:W_MATRIX, e.g. 1:0")
+            kw["descriptor_weights"] = (float(wm), float(wx))
         if a_.seeds:
             evaluate_seeds(a_.models, a_.corpus, a_.features, [int(s) for s in a_.seeds.split(",")], json_out=a_.json,
                            **kw)

@@ -51,11 +51,12 @@ def rollout(sess, meta, features, mel, style, temperature, top_k, seed):
 
 
 def evaluate_shipped(models, corpus, features, seed=0, json_out=None, temperature=None, top_k=None,
-                     rules=None) -> dict:
+                     rules=None, descriptor_weights=None) -> dict:
     """Tables 1 / 3 metrics of the shipped ONNX files and database in `models` for each retrieval rule
     (pose_descriptor, matrix+dynamics, matrix, a random entry; `rules` keeps a subset); written to `json_out`
     (JSON) when given. `temperature` / `top_k` override the GPT metadata's sampling (a sweep; the runtime reads
-    the metadata)."""
+    the metadata). `descriptor_weights` (w_mean, w_matrix) overrides the database's within-family weights of rule
+    pose_descriptor (a study; the file is not changed)."""
     torch_threads(1)
     models = Path(models)
     rng = np.random.default_rng(seed)
@@ -65,6 +66,10 @@ def evaluate_shipped(models, corpus, features, seed=0, json_out=None, temperatur
     vq = OnnxVQ(models / "pose_vq_encoder.onnx")
     w = vq.cfg.w
     db, dbm = read_db(models / "pose_styles.amdb")
+    if descriptor_weights is not None:
+        if "descriptor" not in db:
+            raise ValueError("--descriptor-weights needs a database with descriptors (3.0.0 on)")
+        db["descriptor_weights"] = np.asarray(descriptor_weights, np.float32)
     km = np.load(models / Path(KMEANS).name)
     temperature = float(meta["temperature"]) if temperature is None else float(temperature)
     top_k = int(meta["top_k"]) if top_k is None else int(top_k)
@@ -76,6 +81,8 @@ def evaluate_shipped(models, corpus, features, seed=0, json_out=None, temperatur
     at = load_items(corpus, ["adapt_test"], w, features)
     res = {"temperature": temperature, "top_k": top_k, "database_version": dbm.get("version"),
            "utterances": len(at), "seed": seed}
+    if "descriptor_weights" in db:
+        res["descriptor_weights"] = [float(x) for x in db["descriptor_weights"]]
     # retrieval per stylized persona, by each rule
     by = {}
     for it in sorted(ad, key=lambda x: x["id"]):
@@ -117,10 +124,11 @@ def evaluate_shipped(models, corpus, features, seed=0, json_out=None, temperatur
     return res
 
 
-def evaluate_seeds(models, corpus, features, seeds, json_out=None, temperature=None, top_k=None, rules=None) -> dict:
+def evaluate_seeds(models, corpus, features, seeds, json_out=None, temperature=None, top_k=None, rules=None,
+                   descriptor_weights=None) -> dict:
     """evaluate_shipped for each seed of `seeds`; per rule and metric the mean, population std and runs."""
-    runs = [evaluate_shipped(models, corpus, features, seed=s, temperature=temperature, top_k=top_k, rules=rules)
-            for s in seeds]
+    runs = [evaluate_shipped(models, corpus, features, seed=s, temperature=temperature, top_k=top_k, rules=rules,
+                             descriptor_weights=descriptor_weights) for s in seeds]
     first = runs[0]
     rules = [k for k in first if isinstance(first[k], dict) and "FID" in first[k]]
     res = {"seeds": list(seeds), "ground_truth": first["ground_truth"],
@@ -129,7 +137,10 @@ def evaluate_seeds(models, corpus, features, seeds, json_out=None, temperature=N
            "database_version": first["database_version"],
            "command": "python -m adamesh_train.pose evaluate-onnx --seeds " + ",".join(str(s) for s in seeds)
            + (f" --temperature {temperature}" if temperature is not None else "")
-           + (f" --top-k {top_k}" if top_k is not None else "") + (f" --rules {','.join(rules)}" if rules else "")}
+           + (f" --top-k {top_k}" if top_k is not None else "") + (f" --rules {','.join(rules)}" if rules else "")
+           + (f" --descriptor-weights {descriptor_weights[0]:g}:{descriptor_weights[1]:g}" if descriptor_weights else "")}
+    if "descriptor_weights" in first:
+        res["descriptor_weights"] = first["descriptor_weights"]
     for rule in rules:
         res[rule] = {m: {"mean": float(np.mean([r[rule][m] for r in runs])),
                          "std": float(np.std([r[rule][m] for r in runs])), "runs": [r[rule][m] for r in runs]}
