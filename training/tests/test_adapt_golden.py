@@ -21,9 +21,12 @@ def test_fixture_is_reproduced(tmp_path):
     assert meta["role"] == "adapt_golden" and meta["steps"] == len(got["losses"])
     np.testing.assert_allclose(got["losses"], t["loss"], rtol=1e-4)
     new, _ = read_profile(tmp_path / "golden.amdb")
+    # The Rust replay's bound (tests/adapt_golden.rs: 1e-4 absolute, which any real mismatch exceeds). A tighter
+    # 1e-5 failed on another CPU (session 9: 1.03e-5 on one weight of 1664 after the 12 Adam steps, torch's float
+    # arithmetic differing between CPUs), so it tested the machine, not the code.
     for k in t:
         if k.startswith("merged.") or k.startswith("init."):
-            np.testing.assert_allclose(new[k], t[k], atol=1e-5, err_msg=k)
+            np.testing.assert_allclose(new[k], t[k], rtol=0, atol=1e-4, err_msg=k)
 
 
 def test_replay_options_apply_and_defaults_are_unchanged():

@@ -16,6 +16,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import math
 import sys
 from pathlib import Path
 
@@ -125,6 +126,8 @@ def parser() -> argparse.ArgumentParser:
     sw.add_argument("--seeds", default="10,11,12,13,14,15")
     sw.add_argument("--split", default="adapt_test", choices=["adapt_test", "test"])
     sw.add_argument("--json", default="")
+    sw.add_argument("--descriptor-weights", default="",
+                    help="W_MEAN:W_MATRIX: override the database's within-family weights of rule pose_descriptor")
     ss = sub.add_parser("set-sampling", help="rewrite the Pose GPT's sampling metadata (export.set_sampling)")
     ss.add_argument("--gpt", default="models/pose_gpt_step.onnx")
     ss.add_argument("--temperature", type=float, required=True)
@@ -156,6 +159,18 @@ def parser() -> argparse.ArgumentParser:
     e.add_argument("--gpt-only", action="store_true",
                    help="export only pose_gpt_step.onnx (the shipped VQ files stay as they are)")
     return ap
+
+
+def parse_descriptor_weights(text: str) -> tuple[float, float]:
+    """"W_MEAN:W_MATRIX" -> (w_mean, w_matrix), both finite and >= 0, or SystemExit naming the value."""
+    wm, sep, wx = text.partition(":")
+    try:
+        w = (float(wm), float(wx))
+    except ValueError:
+        w = None
+    if not sep or w is None or not all(math.isfinite(x) and x >= 0 for x in w):
+        raise SystemExit(f"--descriptor-weights {text!r}: expected W_MEAN:W_MATRIX, two numbers >= 0, e.g. 1:0")
+    return w
 
 
 def main(argv=None):
@@ -204,10 +219,7 @@ def main(argv=None):
         from .evaluate_onnx import evaluate_seeds, evaluate_shipped
         kw = {"temperature": a_.temperature, "top_k": a_.top_k, "rules": [r for r in a_.rules.split(",") if r] or None}
         if a_.descriptor_weights:
-            wm, sep, wx = a_.descriptor_weights.partition(":")
-            if not sep:
-                raise SystemExit(f"--descriptor-weights {a_.descriptor_weights!r}: expected W_MEAN:W_MATRIX, e.g. 1:0")
-            kw["descriptor_weights"] = (float(wm), float(wx))
+            kw["descriptor_weights"] = parse_descriptor_weights(a_.descriptor_weights)
         if a_.seeds:
             evaluate_seeds(a_.models, a_.corpus, a_.features, [int(s) for s in a_.seeds.split(",")], json_out=a_.json,
                            **kw)
@@ -217,7 +229,9 @@ def main(argv=None):
         from .evaluate_onnx import parse_sampling_configs, sampling_sweep
         cfgs = parse_sampling_configs(a_.configs)
         sampling_sweep(a_.models, a_.corpus, a_.features, cfgs, [int(s) for s in a_.seeds.split(",")], split=a_.split,
-                       json_out=a_.json or None)
+                       json_out=a_.json or None,
+                       descriptor_weights=parse_descriptor_weights(a_.descriptor_weights) if a_.descriptor_weights
+                       else None)
     elif a_.cmd == "set-sampling":
         from .export import set_sampling
         print(json.dumps(set_sampling(a_.gpt, a_.temperature, a_.top_k, a_.version, a_.selected_by), indent=1))

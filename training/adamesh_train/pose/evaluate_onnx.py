@@ -168,13 +168,15 @@ def parse_sampling_configs(text: str) -> list[tuple[float, int]]:
     return out
 
 
-def sampling_sweep(models, corpus, features, configs, seeds, split="adapt_test", json_out=None) -> dict:
+def sampling_sweep(models, corpus, features, configs, seeds, split="adapt_test", json_out=None,
+                   descriptor_weights=None) -> dict:
     """FID / LSD / Div / bias error of the shipped files in `models` under each sampling (temperature, top_k) of
     `configs`, over `seeds`, with the style the database's own rule retrieves. `split` "adapt_test": the stylized
     personas (reference = their pooled adapt clips, held out = adapt_test, as evaluate-onnx); "test": the 24 unseen
     test personas (reference = their first ~10 s of `test` utterances, held out = the rest). The data and the FID
     feature model are loaded once; each run's rollout is evaluate-onnx's (seed + utterance index). Chooses the
-    GPT's sampling (models/pose.md); `set-sampling` writes it."""
+    GPT's sampling (models/pose.md); `set-sampling` writes it. `descriptor_weights` (w_mean, w_matrix) overrides
+    the database's within-family weights of rule pose_descriptor, in memory."""
     torch_threads(1)
     models = Path(models)
     gpt = ort_session(models / "pose_gpt_step.onnx")
@@ -183,6 +185,10 @@ def sampling_sweep(models, corpus, features, configs, seeds, split="adapt_test",
     vq = OnnxVQ(models / "pose_vq_encoder.onnx")
     db, dbm = read_db(models / "pose_styles.amdb")
     km = np.load(models / Path(KMEANS).name)
+    if descriptor_weights is not None:
+        if "descriptor" not in db:
+            raise ValueError("descriptor weights need a database with descriptors (3.0.0 on)")
+        db["descriptor_weights"] = np.asarray(descriptor_weights, np.float32)
     if split not in ("adapt_test", "test"):
         raise ValueError(f"split must be adapt_test or test, not {split!r}")
     splits = ["train", "val"] + (["adapt", "adapt_test"] if split == "adapt_test" else ["test"])
@@ -206,6 +212,7 @@ def sampling_sweep(models, corpus, features, configs, seeds, split="adapt_test",
     fg = feat_of(fm, gt)
     res = {"split": split, "held_out_utterances": len(held), "reference_utterances": len(ref), "seeds": list(seeds),
            "gpt_version": meta.get("version"), "database_version": dbm.get("version"),
+           "descriptor_weights": [float(x) for x in db["descriptor_weights"]] if "descriptor_weights" in db else None,
            "fid_feature_model_train_acc": facc,
            "ground_truth": {"LSD": lsd(gt), "Div": div(fg, np.random.default_rng(0))}, "configs": []}
     for temperature, top_k in configs:
