@@ -6,18 +6,15 @@ set -euo pipefail
 cd "$(dirname "$0")/.."
 PERSONA="${1:-ps026}"
 PY=.venv/bin/python
-FILES=(speech_encoder.onnx speech_encoder.frontend.onnx speech_encoder.context.onnx speech_encoder.stream.onnx
-       expression.onnx expression.step.onnx
-       pose_gpt_step.onnx pose_vq_encoder.onnx pose_vq_decoder.onnx pose_styles=pose_styles.amdb
-       speech_clusters=speech_encoder.kmeans512.npy)
+source scripts/bundle-files.sh
 $PY -m adamesh_train.encoder split --model models/speech_encoder.onnx
 $PY -m adamesh_train.encoder stream-export --model models/speech_encoder.onnx
 $PY -m adamesh_train.expression export-step
-$PY -m adamesh_train.manifest --dir models "${FILES[@]}" > /dev/null
+$PY -m adamesh_train.manifest --dir models "${BUNDLE_FILES[@]}" > /dev/null
 $PY -m adamesh_train.reference --corpus data/corpus --persona "$PERSONA" --out models/profiles/default.ref
 cargo build --release --quiet
 ./target/release/adamesh --models models --profile none profile create \
     --audio models/profiles/default.ref.wav --track models/profiles/default.ref.jsonl \
     --expression models/profiles/example.profile --name "$PERSONA" -o models/profiles/default.profile
-$PY -m adamesh_train.manifest --dir models "${FILES[@]}" profile=profiles/default.profile
+$PY -m adamesh_train.manifest --dir models "${BUNDLE_FILES[@]}" profile=profiles/default.profile
 $PY -m adamesh_train.golden --models models --out tests/fixtures/golden

@@ -18,11 +18,8 @@ for f in models/*.onnx models/*.npy models/*.amdb; do ln -s "$PWD/$f" "$work/old
 rm "$work/old/pose_gpt_step.onnx" "$work/old/pose_styles.amdb"
 git show "$OLD_REV:models/pose_gpt_step.onnx" > "$work/old/pose_gpt_step.onnx"
 git show "$OLD_REV:models/pose_styles.amdb" > "$work/old/pose_styles.amdb"
-FILES=(speech_encoder.onnx speech_encoder.frontend.onnx speech_encoder.context.onnx speech_encoder.stream.onnx
-       expression.onnx expression.step.onnx
-       pose_gpt_step.onnx pose_vq_encoder.onnx pose_vq_decoder.onnx pose_styles=pose_styles.amdb
-       speech_clusters=speech_encoder.kmeans512.npy)
-$PY -m adamesh_train.manifest --dir "$work/old" "${FILES[@]}" > /dev/null
+source scripts/bundle-files.sh
+$PY -m adamesh_train.manifest --dir "$work/old" "${BUNDLE_FILES[@]}" > /dev/null
 cargo build --release --quiet
 BIN=./target/release/adamesh
 $BIN --models "$work/old" --profile none profile create --audio models/profiles/default.ref.wav \

@@ -16,7 +16,6 @@ from __future__ import annotations
 
 import argparse
 import json
-import math
 import sys
 from pathlib import Path
 
@@ -161,18 +160,6 @@ def parser() -> argparse.ArgumentParser:
     return ap
 
 
-def parse_descriptor_weights(text: str) -> tuple[float, float]:
-    """"W_MEAN:W_MATRIX" -> (w_mean, w_matrix), both finite and >= 0, or SystemExit naming the value."""
-    wm, sep, wx = text.partition(":")
-    try:
-        w = (float(wm), float(wx))
-    except ValueError:
-        w = None
-    if not sep or w is None or not all(math.isfinite(x) and x >= 0 for x in w):
-        raise SystemExit(f"--descriptor-weights {text!r}: expected W_MEAN:W_MATRIX, two numbers >= 0, e.g. 1:0")
-    return w
-
-
 def main(argv=None):
     a_ = parser().parse_args(argv)
 
@@ -216,7 +203,7 @@ def main(argv=None):
         from .style import upgrade_db
         upgrade_db(a_.from_db, a_.vq_onnx, a_.corpus, a_.features, a_.out, version=a_.version)
     elif a_.cmd == "evaluate-onnx":
-        from .evaluate_onnx import evaluate_seeds, evaluate_shipped
+        from .evaluate_onnx import evaluate_seeds, evaluate_shipped, parse_descriptor_weights
         kw = {"temperature": a_.temperature, "top_k": a_.top_k, "rules": [r for r in a_.rules.split(",") if r] or None}
         if a_.descriptor_weights:
             kw["descriptor_weights"] = parse_descriptor_weights(a_.descriptor_weights)
@@ -226,7 +213,7 @@ def main(argv=None):
         else:
             evaluate_shipped(a_.models, a_.corpus, a_.features, seed=a_.seed, json_out=a_.json, **kw)
     elif a_.cmd == "sampling-sweep":
-        from .evaluate_onnx import parse_sampling_configs, sampling_sweep
+        from .evaluate_onnx import parse_descriptor_weights, parse_sampling_configs, sampling_sweep
         cfgs = parse_sampling_configs(a_.configs)
         sampling_sweep(a_.models, a_.corpus, a_.features, cfgs, [int(s) for s in a_.seeds.split(",")], split=a_.split,
                        json_out=a_.json or None,

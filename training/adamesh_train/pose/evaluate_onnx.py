@@ -50,6 +50,73 @@ def rollout(sess, meta, features, mel, style, temperature, top_k, seed):
     return np.array(codes, np.int64)
 
 
+class Shipped:
+    """The pose files of a models folder, loaded once: the GPT step graph and its metadata, the VQ decoder and
+    encoder, the style database and the speech k-means. `descriptor_weights` (w_mean, w_matrix) overrides the
+    database's within-family weights of rule pose_descriptor in memory (a study; the file is not changed)."""
+
+    def __init__(self, models, descriptor_weights=None):
+        models = Path(models)
+        self.models = models
+        self.gpt = ort_session(models / "pose_gpt_step.onnx")
+        self.meta = self.gpt.get_modelmeta().custom_metadata_map
+        self.dec = ort_session(models / "pose_vq_decoder.onnx")
+        self.vq = OnnxVQ(models / "pose_vq_encoder.onnx")
+        self.db, self.dbm = read_db(models / "pose_styles.amdb")
+        if descriptor_weights is not None:
+            if "descriptor" not in self.db:
+                raise ValueError("descriptor weights need a database with descriptors (3.0.0 on)")
+            self.db["descriptor_weights"] = np.asarray(descriptor_weights, np.float32)
+        self.km = np.load(models / Path(KMEANS).name)
+
+    def descriptor_weights(self):
+        dw = self.db.get("descriptor_weights")
+        return None if dw is None else [float(x) for x in dw]
+
+    def generate(self, items, entry_of, temperature, top_k, seed) -> list:
+        """One rollout per item (seed + its index) with the style of database entry entry_of[persona], decoded."""
+        out = []
+        for k, it in enumerate(items):
+            style = self.db["embeddings"][entry_of[it["persona"]]]
+            codes = rollout(self.gpt, self.meta, it["features"], it["mel"], style, temperature, top_k, seed + k)
+            out.append(self.dec.run(None, {"codes": codes[None]})[0][0])
+        return out
+
+
+def mean_std_runs(runs: list[dict]) -> dict:
+    """Per metric of the runs: mean, population std and the runs' values."""
+    return {m: {"mean": float(np.mean([r[m] for r in runs])), "std": float(np.std([r[m] for r in runs])),
+                "runs": [r[m] for r in runs]} for m in runs[0]}
+
+
+def parse_sampling_configs(text: str) -> list[tuple[float, int]]:
+    """"T:K,T:K,..." -> [(temperature, top_k)]; K may be left out (= 0, every code). A bad item is an error that
+    names it, not a silent skip."""
+    out = []
+    for item in (x.strip() for x in text.split(",")):
+        t, _, k = item.partition(":")
+        try:
+            temperature, top_k = float(t), int(k or 0)
+        except ValueError:
+            raise ValueError(f"sampling config {item!r} is not TEMPERATURE:TOP_K (e.g. 0.85:192)") from None
+        if not np.isfinite(temperature) or temperature < 0 or top_k < 0:
+            raise ValueError(f"sampling config {item!r}: temperature and top_k must be finite and >= 0")
+        out.append((temperature, top_k))
+    return out
+
+
+def parse_descriptor_weights(text: str) -> tuple[float, float]:
+    """"W_MEAN:W_MATRIX" -> (w_mean, w_matrix), both finite and >= 0, or a ValueError naming the value."""
+    wm, sep, wx = text.partition(":")
+    try:
+        w = (float(wm), float(wx))
+    except ValueError:
+        w = None
+    if not sep or w is None or not all(np.isfinite(x) and x >= 0 for x in w):
+        raise ValueError(f"descriptor weights {text!r}: expected W_MEAN:W_MATRIX, two numbers >= 0, e.g. 1:0")
+    return w
+
+
 def evaluate_shipped(models, corpus, features, seed=0, json_out=None, temperature=None, top_k=None,
                      rules=None, descriptor_weights=None) -> dict:
     """Tables 1 / 3 metrics of the shipped ONNX files and database in `models` for each retrieval rule
@@ -60,17 +127,9 @@ def evaluate_shipped(models, corpus, features, seed=0, json_out=None, temperatur
     torch_threads(1)
     models = Path(models)
     rng = np.random.default_rng(seed)
-    gpt = ort_session(models / "pose_gpt_step.onnx")
-    meta = gpt.get_modelmeta().custom_metadata_map
-    dec = ort_session(models / "pose_vq_decoder.onnx")
-    vq = OnnxVQ(models / "pose_vq_encoder.onnx")
+    sh = Shipped(models, descriptor_weights)
+    meta, vq, db, dbm, km = sh.meta, sh.vq, sh.db, sh.dbm, sh.km
     w = vq.cfg.w
-    db, dbm = read_db(models / "pose_styles.amdb")
-    if descriptor_weights is not None:
-        if "descriptor" not in db:
-            raise ValueError("--descriptor-weights needs a database with descriptors (3.0.0 on)")
-        db["descriptor_weights"] = np.asarray(descriptor_weights, np.float32)
-    km = np.load(models / Path(KMEANS).name)
     temperature = float(meta["temperature"]) if temperature is None else float(temperature)
     top_k = int(meta["top_k"]) if top_k is None else int(top_k)
     # a fresh corpus has no cached encoder features: encode what is missing (the shipped encoder)
@@ -82,7 +141,7 @@ def evaluate_shipped(models, corpus, features, seed=0, json_out=None, temperatur
     res = {"temperature": temperature, "top_k": top_k, "database_version": dbm.get("version"),
            "utterances": len(at), "seed": seed}
     if "descriptor_weights" in db:
-        res["descriptor_weights"] = [float(x) for x in db["descriptor_weights"]]
+        res["descriptor_weights"] = sh.descriptor_weights()
     # retrieval per stylized persona, by each rule
     by = {}
     for it in sorted(ad, key=lambda x: x["id"]):
@@ -111,11 +170,7 @@ def evaluate_shipped(models, corpus, features, seed=0, json_out=None, temperatur
     fg = feat_of(fm, gt)
     res["ground_truth"] = {"LSD": lsd(gt), "Div": div(fg, rng), "windows": int(len(fg))}
     for rule, pk in picks.items():
-        gen = []
-        for k, it in enumerate(at):
-            codes = rollout(gpt, meta, it["features"], it["mel"], db["embeddings"][pk[it["persona"]]], temperature,
-                            top_k, seed + k)
-            gen.append(dec.run(None, {"codes": codes[None]})[0][0])
+        gen = sh.generate(at, pk, temperature, top_k, seed)
         f = feat_of(fm, gen)
         res[rule] = {"FID": fid(fg, f), "LSD": lsd(gen), "Div": div(f, rng), "bias_error_deg": bias_err(gen, gt)}
         log(f"{rule}: retrieval {res[f'retrieval_{rule}']:.3f} {res[rule]}")
@@ -138,34 +193,17 @@ def evaluate_seeds(models, corpus, features, seeds, json_out=None, temperature=N
            "command": "python -m adamesh_train.pose evaluate-onnx --seeds " + ",".join(str(s) for s in seeds)
            + (f" --temperature {temperature}" if temperature is not None else "")
            + (f" --top-k {top_k}" if top_k is not None else "") + (f" --rules {','.join(rules)}" if rules else "")
-           + (f" --descriptor-weights {descriptor_weights[0]:g}:{descriptor_weights[1]:g}" if descriptor_weights else "")}
+           + (f" --descriptor-weights {descriptor_weights[0]:g}:{descriptor_weights[1]:g}"
+              if descriptor_weights else "")}
     if "descriptor_weights" in first:
         res["descriptor_weights"] = first["descriptor_weights"]
     for rule in rules:
-        res[rule] = {m: {"mean": float(np.mean([r[rule][m] for r in runs])),
-                         "std": float(np.std([r[rule][m] for r in runs])), "runs": [r[rule][m] for r in runs]}
-                     for m in first[rule]}
+        res[rule] = mean_std_runs([r[rule] for r in runs])
         res[rule]["retrieval_family_accuracy_adapt"] = first[f"retrieval_{rule}"] if rule != "random" else \
             float(np.mean([r["retrieval_random"] for r in runs]))
     if json_out:
         Path(json_out).write_text(json.dumps(res, indent=1))
     return res
-
-
-def parse_sampling_configs(text: str) -> list[tuple[float, int]]:
-    """"T:K,T:K,..." -> [(temperature, top_k)]; K may be left out (= 0, every code). A bad item is an error that
-    names it, not a silent skip."""
-    out = []
-    for item in (x.strip() for x in text.split(",")):
-        t, _, k = item.partition(":")
-        try:
-            temperature, top_k = float(t), int(k or 0)
-        except ValueError:
-            raise ValueError(f"sampling config {item!r} is not TEMPERATURE:TOP_K (e.g. 0.85:192)") from None
-        if not np.isfinite(temperature) or temperature < 0 or top_k < 0:
-            raise ValueError(f"sampling config {item!r}: temperature and top_k must be finite and >= 0")
-        out.append((temperature, top_k))
-    return out
 
 
 def sampling_sweep(models, corpus, features, configs, seeds, split="adapt_test", json_out=None,
@@ -179,16 +217,8 @@ def sampling_sweep(models, corpus, features, configs, seeds, split="adapt_test",
     the database's within-family weights of rule pose_descriptor, in memory."""
     torch_threads(1)
     models = Path(models)
-    gpt = ort_session(models / "pose_gpt_step.onnx")
-    meta = gpt.get_modelmeta().custom_metadata_map
-    dec = ort_session(models / "pose_vq_decoder.onnx")
-    vq = OnnxVQ(models / "pose_vq_encoder.onnx")
-    db, dbm = read_db(models / "pose_styles.amdb")
-    km = np.load(models / Path(KMEANS).name)
-    if descriptor_weights is not None:
-        if "descriptor" not in db:
-            raise ValueError("descriptor weights need a database with descriptors (3.0.0 on)")
-        db["descriptor_weights"] = np.asarray(descriptor_weights, np.float32)
+    sh = Shipped(models, descriptor_weights)
+    meta, vq, db, dbm, km = sh.meta, sh.vq, sh.db, sh.dbm, sh.km
     if split not in ("adapt_test", "test"):
         raise ValueError(f"split must be adapt_test or test, not {split!r}")
     splits = ["train", "val"] + (["adapt", "adapt_test"] if split == "adapt_test" else ["test"])
@@ -212,24 +242,17 @@ def sampling_sweep(models, corpus, features, configs, seeds, split="adapt_test",
     fg = feat_of(fm, gt)
     res = {"split": split, "held_out_utterances": len(held), "reference_utterances": len(ref), "seeds": list(seeds),
            "gpt_version": meta.get("version"), "database_version": dbm.get("version"),
-           "descriptor_weights": [float(x) for x in db["descriptor_weights"]] if "descriptor_weights" in db else None,
+           "descriptor_weights": sh.descriptor_weights(),
            "fid_feature_model_train_acc": facc,
            "ground_truth": {"LSD": lsd(gt), "Div": div(fg, np.random.default_rng(0))}, "configs": []}
     for temperature, top_k in configs:
         runs = []
         for s in seeds:
-            gen = []
-            for k, it in enumerate(held):
-                codes = rollout(gpt, meta, it["features"], it["mel"], db["embeddings"][pick[it["persona"]]],
-                                temperature, top_k, s + k)
-                gen.append(dec.run(None, {"codes": codes[None]})[0][0])
+            gen = sh.generate(held, pick, temperature, top_k, s)
             f = feat_of(fm, gen)
             runs.append({"FID": fid(fg, f), "LSD": lsd(gen), "Div": div(f, np.random.default_rng(s)),
                          "bias_error_deg": bias_err(gen, gt)})
-        row = {"temperature": temperature, "top_k": top_k}
-        for m in runs[0]:
-            v = [r[m] for r in runs]
-            row[m] = {"mean": float(np.mean(v)), "std": float(np.std(v)), "runs": v}
+        row = {"temperature": temperature, "top_k": top_k} | mean_std_runs(runs)
         log(f"{split} T {temperature} top_k {top_k}: " + ", ".join(f"{m} {row[m]['mean']:.3f} ± {row[m]['std']:.3f}"
                                                                   for m in runs[0]))
         res["configs"].append(row)

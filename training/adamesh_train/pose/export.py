@@ -29,7 +29,8 @@ from .mel import mel_params
 from .vq import PoseVQ, load_vq
 
 # Sampling of a new export. 1.0.0-3.0.0 shipped 1.0 / 50 (top_k chosen on val CE in session 2); 3.1.0 ships
-# 0.85 / 192 (the 64 least likely of the 256 codes dropped), chosen by `pose sampling-sweep` (models/pose.md) and written by `pose set-sampling`.
+# 0.85 / 192 (the 64 least likely of the 256 codes dropped), chosen by `pose sampling-sweep` (models/pose.md)
+# and written by `pose set-sampling`.
 TEMPERATURE = 0.85
 TOP_K = 192
 
